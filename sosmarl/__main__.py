@@ -1,0 +1,5 @@
+import sys
+
+from sosmarl.cli import main
+
+sys.exit(main())
