@@ -1,0 +1,99 @@
+"""Checkpoints: written atomically, read back without unpickling code.
+
+A checkpoint is one ``torch.save`` file whose content is restricted to what
+``torch.load(weights_only=True)`` accepts (tensors, dicts, lists, tuples,
+numbers, strings, booleans, None), so loading a file from an untrusted source
+can never run code. It is written to a temporary file in the same directory,
+flushed and fsync'ed, then moved over the destination with ``os.replace``: a
+reader sees either the old checkpoint or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+CHECKPOINT_PATTERN = re.compile(r"^ckpt_(\d{9})\.pt$")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, unreadable or not one of ours."""
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temp file + fsync + rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def save_checkpoint(payload: dict[str, Any], path: str | Path) -> Path:
+    """Save a weights-only payload atomically; returns the final path."""
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    path = Path(path)
+    atomic_write_bytes(path, buffer.getvalue())
+    return path
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Load a checkpoint with ``weights_only=True`` (no code is ever unpickled)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # a corrupt or foreign file: say which, do not leak the unpickler's traceback
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read safely: {type(err).__name__}: {err}") from None
+    if not isinstance(payload, dict):
+        raise CheckpointError(f"checkpoint {str(path)!r} does not hold a dict")
+    return payload
+
+
+def checkpoint_path(directory: str | Path, step: int) -> Path:
+    """The file name of the checkpoint taken after ``step`` learner updates."""
+    return Path(directory) / f"ckpt_{step:09d}.pt"
+
+
+def latest_checkpoint(directory: str | Path) -> Path | None:
+    """The newest complete checkpoint in ``directory`` (temp files are never matched)."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return None
+    found = sorted(p for p in directory.iterdir() if CHECKPOINT_PATTERN.match(p.name))
+    return found[-1] if found else None
+
+
+def prune_checkpoints(directory: str | Path, keep: int) -> None:
+    """Delete all but the ``keep`` newest checkpoints."""
+    directory = Path(directory)
+    found = sorted(p for p in directory.iterdir() if CHECKPOINT_PATTERN.match(p.name))
+    for old in found[:-keep] if keep > 0 else []:
+        old.unlink(missing_ok=True)
+
+
+def _fsync_dir(directory: Path) -> None:
+    # The rename itself must reach the disk, or a crash can lose a completed checkpoint.
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -1,0 +1,189 @@
+"""Model-side configs of SOS-MARL (networks, grouping, losses) and the project's config entry points.
+
+Every config is a frozen dataclass with a docstring per field; derived values
+are properties. Configs are built with :func:`from_dict` / :func:`load_yaml`
+(strict: unknown keys, wrong types and invalid values raise
+:class:`ConfigError`), and later configs (the trainer's) compose these as
+nested fields.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from env_server.constants import NUM_ACTIONS
+from learner.config_io import (
+    ConfigError,
+    apply_overrides,
+    from_dict,
+    load_yaml,
+    parse_override,
+    to_dict,
+    with_overrides,
+)
+
+__all__ = [
+    "ConfigError",
+    "GroupingConfig",
+    "GroupingMode",
+    "LossConfig",
+    "ModelConfig",
+    "ReturnTarget",
+    "StatePooling",
+    "apply_overrides",
+    "from_dict",
+    "load_yaml",
+    "parse_override",
+    "to_dict",
+    "with_overrides",
+]
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ConfigError(message)
+
+
+class StatePooling(enum.Enum):
+    """How the global-state encoder pools a set of entities into one vector."""
+
+    MEAN = "mean"
+    """DeepSets: per-entity MLP, masked mean and max over the set."""
+    ATTENTION = "attention"
+    """One learned query attends over the set (pooling by multi-head attention)."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of the SOS-MARL networks (one set shared by actor, critic, mixer and scoring nets)."""
+
+    embed_dim: int = 64
+    """d: width of observation codes, transformer tokens and action embeddings."""
+    num_heads: int = 4
+    """Attention heads of the group encoder, the decoders and the GAT fusion; divides embed_dim."""
+    encoder_layers: int = 1
+    """Transformer encoder blocks over a group's codes."""
+    decoder_layers: int = 1
+    """Causal decoder blocks of the actor and of the critic (each has its own)."""
+    mlp_ratio: int = 2
+    """Hidden width of every transformer MLP, as a multiple of embed_dim."""
+    obs_boxes: int = 3
+    """x: box maps per observation (the observation has 3 + 2x channels)."""
+    cnn_channels: tuple[int, int] = (16, 32)
+    """Channels of the two stride-2 convolutions of each map CNN (11x11 -> 6x6 -> 3x3)."""
+    mixer_hidden: int = 32
+    """Hidden width of the QMIX mixing layer."""
+    state_dim: int = 64
+    """Width of the global-state encoding that feeds the mixer's hypernetworks."""
+    state_pooling: StatePooling = StatePooling.MEAN
+    """Entity-set pooling of the global-state encoder."""
+    scoring_hidden: int = 32
+    """Hidden width of the affect GRU and of the related-score MLP."""
+
+    def __post_init__(self) -> None:
+        for name in ("embed_dim", "num_heads", "mlp_ratio", "obs_boxes", "mixer_hidden", "state_dim", "scoring_hidden"):
+            _require(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
+        _require(self.encoder_layers >= 0, f"encoder_layers must be >= 0, got {self.encoder_layers}")
+        _require(self.decoder_layers >= 1, f"decoder_layers must be >= 1, got {self.decoder_layers}")
+        _require(
+            self.embed_dim % self.num_heads == 0,
+            f"embed_dim ({self.embed_dim}) must be divisible by num_heads ({self.num_heads})",
+        )
+        _require(all(c >= 1 for c in self.cnn_channels), f"cnn_channels must be positive, got {self.cnn_channels}")
+
+    @property
+    def obs_channels(self) -> int:
+        """C = 3 + 2x channels of one observation grid."""
+        return 3 + 2 * self.obs_boxes
+
+    @property
+    def num_actions(self) -> int:
+        """A: actions per agent."""
+        return NUM_ACTIONS
+
+
+class GroupingMode(enum.Enum):
+    """How agents are grouped every step (the paper's grouping ablations)."""
+
+    AUTO = "auto"
+    """Self-organised: edges where the related score w > tau between neighbours, capped components."""
+    SINGLE = "single"
+    """One group of all agents of an environment copy (MAT-like sequential decision)."""
+    RANDOM = "random"
+    """Rand-group: sigma and w drawn uniformly in [0, 1], then the auto procedure."""
+    NONE = "none"
+    """Every agent its own group: no sequence."""
+
+
+@dataclass(frozen=True)
+class GroupingConfig:
+    """Self-organised grouping (DESIGN.md 3.2)."""
+
+    mode: GroupingMode = GroupingMode.AUTO
+    """Which grouping procedure runs every step."""
+    tau: float = 0.5
+    """Edge threshold: i and j are joined when w_ij > tau (auto and random modes)."""
+    neighbour_distance: float = 3.0
+    """v: only agents at Euclidean cell distance < v are candidate pairs."""
+    max_group_size: int = 4
+    """Cap on the size of a group in auto and random modes (single mode ignores it)."""
+
+    def __post_init__(self) -> None:
+        _require(0.0 <= self.tau <= 1.0, f"tau must lie in [0, 1], got {self.tau}")
+        _require(self.neighbour_distance > 0.0, f"neighbour_distance must be > 0, got {self.neighbour_distance}")
+        _require(self.max_group_size >= 1, f"max_group_size must be >= 1, got {self.max_group_size}")
+
+
+class ReturnTarget(enum.Enum):
+    """Which bootstrapped target the TD loss on Q_tot uses."""
+
+    LAMBDA = "lambda"
+    """TD(lambda) returns with lambda = td_lambda."""
+    NSTEP = "nstep"
+    """n-step returns with n = n_step."""
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Coefficients and targets of the SOS-MARL losses (DESIGN.md 3.4)."""
+
+    clip_eps: float = 0.2
+    """PPO clip range epsilon of the per-agent ratio (paper eq. 2)."""
+    entropy_coef: float = 0.01
+    """Weight of the entropy bonus (subtracted from the actor loss)."""
+    gamma: float = 0.99
+    """Discount factor of the TD targets."""
+    target: ReturnTarget = ReturnTarget.LAMBDA
+    """TD(lambda) or n-step target for Q_tot."""
+    td_lambda: float = 0.8
+    """lambda of the TD(lambda) target."""
+    n_step: int = 3
+    """n of the n-step target."""
+    td_coef: float = 1.0
+    """Weight of the TD loss on Q_tot (paper eq. 3)."""
+    decomposition_coef: float = 1.0
+    """Weight of the recursive decomposition loss Q^m -> V^{m+1}."""
+    aux_coef: float = 0.1
+    """Weight of the auxiliary state-reconstruction loss (paper eq. 1)."""
+    affect_coef: float = 1.0
+    """Weight of the affect-score MSE."""
+    related_coef: float = 1.0
+    """Weight of the related-score MSE."""
+    normalise_advantages: bool = True
+    """Normalise A^m = Q^m - V^m to zero mean, unit std over the valid agents of a minibatch."""
+
+    def __post_init__(self) -> None:
+        _require(0.0 < self.clip_eps < 1.0, f"clip_eps must lie in (0, 1), got {self.clip_eps}")
+        _require(0.0 <= self.gamma <= 1.0, f"gamma must lie in [0, 1], got {self.gamma}")
+        _require(0.0 <= self.td_lambda <= 1.0, f"td_lambda must lie in [0, 1], got {self.td_lambda}")
+        _require(self.n_step >= 1, f"n_step must be >= 1, got {self.n_step}")
+        for name in (
+            "entropy_coef",
+            "td_coef",
+            "decomposition_coef",
+            "aux_coef",
+            "affect_coef",
+            "related_coef",
+        ):
+            _require(getattr(self, name) >= 0.0, f"{name} must be >= 0, got {getattr(self, name)}")
