@@ -1,0 +1,384 @@
+"""``BoxPushCore``: E copies of the box-pushing world stepped at once (docs/INTERFACES.md, "Core").
+
+All arrays are preallocated at construction; a step is one numba call over
+every copy and agent (``env_server.kernels``), an observation one more
+(``env_server.window``). Each copy keeps an occupancy grid updated in place,
+so a step costs O(N + M) per copy. Every copy has its own random generator
+(spawned from the core's seed), so a copy's episodes depend only on the seed
+and its index. A core is not thread-safe.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from env_server import kernels
+from env_server.constants import NUM_ACTIONS, WINDOW, Mode
+from env_server.counterfactual import counterfactual_kernel
+from env_server.errors import BoxPushError
+from env_server.layout import Layout
+from env_server.placement import PlacementSampler
+from env_server.potential import box_potential
+from env_server.state import BranchResult, EnvState, GlobalState, Observation, StepResult
+from env_server.window import best_push_directions, observe_batch
+
+__all__ = ["BoxPushCore", "BranchResult", "EnvState", "GlobalState", "Observation", "StepResult"]
+
+_PAD = kernels.PAD
+
+
+class _Scratch:
+    """Per-step working memory of the kernels, at rest between calls (zeros / -1)."""
+
+    def __init__(self, n_agents: int, n_boxes: int, grid_shape: tuple[int, int]) -> None:
+        self.push_cnt = np.zeros((n_boxes, 4), dtype=np.int8)  # [M, 4] push attempts per direction
+        self.able_dir = np.full(n_boxes, -1, dtype=np.int8)  # [M]
+        self.move_dir = np.full(n_boxes, -1, dtype=np.int8)  # [M]
+        self.touched = np.zeros(n_agents, dtype=np.int32)  # [N] boxes with a push attempt
+        self.counts = np.zeros(grid_shape, dtype=np.uint8)  # [Hp, Wp] claims, then agent targets
+        self.status = np.zeros(n_agents, dtype=np.int8)  # [N]
+        self.follow = np.zeros(n_agents, dtype=np.int32)  # [N]
+        self.target = np.zeros(n_agents, dtype=np.int64)  # [N]
+        self.stack = np.zeros(n_agents, dtype=np.int32)  # [N]
+
+    @property
+    def step_args(self) -> tuple[np.ndarray, ...]:
+        return (self.push_cnt, self.able_dir, self.move_dir, self.touched, self.counts,
+                self.status, self.follow, self.target, self.stack)
+
+
+def _check_int(name: str, value: object, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise BoxPushError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+class BoxPushCore:
+    """E copies of one layout, stepped together. See docs/ENVIRONMENT.md for the rules."""
+
+    def __init__(
+        self,
+        layout: Layout,
+        n_envs: int = 1,
+        mode: Mode | str = Mode.CLOSE,
+        max_steps: int = 500,
+        obs_boxes: int = 3,
+        seed: int | None = 0,
+        auto_reset: bool = False,
+    ) -> None:
+        if not isinstance(layout, Layout):
+            raise BoxPushError(f"layout must be an env_server.layout.Layout, got {type(layout).__name__}")
+        try:
+            self.mode = Mode(mode)
+        except ValueError:
+            raise BoxPushError(f"mode must be one of {[m.value for m in Mode]}, got {mode!r}") from None
+        self.layout = layout
+        self.n_envs = _check_int("n_envs", n_envs, 1)
+        self.max_steps = _check_int("max_steps", max_steps, 1)
+        self.obs_boxes = _check_int("obs_boxes", obs_boxes, 0)
+        self.auto_reset = bool(auto_reset)
+        if max(layout.height, layout.width) > np.iinfo(np.int16).max - 2 * _PAD:
+            raise BoxPushError(f"map of {layout.height}x{layout.width} cells is too large for int16 positions")
+        h, w = layout.height, layout.width
+        n, m, e = layout.n_agents, layout.n_boxes, self.n_envs
+
+        self.potential = box_potential(layout.walls, layout.goal_mask)  # int32 [H, W]
+        self.potential.setflags(write=False)
+        self._best_dir = best_push_directions(layout.walls, self.potential)  # int8 [H, W]
+        self._empty_grid = np.full((h + 2 * _PAD, w + 2 * _PAD), kernels.WALL, dtype=np.int32)
+        self._empty_grid[_PAD : _PAD + h, _PAD : _PAD + w][~layout.walls] = kernels.EMPTY
+        self._goals_pad = np.zeros(self._empty_grid.shape, dtype=np.uint8)
+        self._goals_pad[layout.goals[:, 0] + _PAD, layout.goals[:, 1] + _PAD] = 1
+        if layout.boxes is not None:
+            on_goal = np.flatnonzero(self.potential[layout.boxes[:, 0], layout.boxes[:, 1]] == 0)
+            if len(on_goal):
+                r, c = layout.boxes[on_goal[0]]
+                raise BoxPushError(f"box {on_goal[0]} starts at anchor (row {r}, column {c}) already covering a goal")
+        self._sampler = PlacementSampler.from_layout(layout, self.potential)
+
+        self._occ = np.broadcast_to(self._empty_grid, (e, *self._empty_grid.shape)).copy()  # int32 [E, Hp, Wp]
+        self._agent_pos = np.zeros((e, n, 2), dtype=np.int16)
+        self._box_pos = np.zeros((e, m, 2), dtype=np.int16)
+        self._delivered = np.zeros((e, m), dtype=np.bool_)
+        self._last_action = np.zeros((e, n), dtype=np.int8)
+        self._t = np.zeros(e, dtype=np.int32)
+        self._n_left = np.zeros(e, dtype=np.int32)
+        self._reward = np.zeros(e, dtype=np.float32)
+        self._scratch = _Scratch(n, m, self._empty_grid.shape)
+        self._branch_grid = self._empty_grid.copy()  # one entity-free grid for branch / counterfactual
+        self._populated = np.zeros(e, dtype=np.bool_)  # whether entities are on copy e's grid
+        self._seed = seed
+        self._rngs = self._spawn_rngs(seed)
+        self.reset()
+
+    # ------------------------------------------------------------------ sizes
+
+    @property
+    def n_agents(self) -> int:
+        return self.layout.n_agents
+
+    @property
+    def n_boxes(self) -> int:
+        return self.layout.n_boxes
+
+    @property
+    def n_channels(self) -> int:
+        """Observation channels C = 3 + 2x."""
+        return 3 + 2 * self.obs_boxes
+
+    @property
+    def steps(self) -> np.ndarray:
+        """int32 [E] steps taken in each copy's current episode."""
+        return self._t.copy()
+
+    # ------------------------------------------------------------------ episodes
+
+    def _spawn_rngs(self, seed: int | None) -> list[np.random.Generator]:
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise BoxPushError(f"seed must be a non-negative integer or None, got {seed!r}")
+        return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(self.n_envs)]
+
+    def reset(self, seed: int | None = None, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        """Start new episodes in the copies ``env_ids`` (all by default).
+
+        ``seed`` re-seeds every copy's generator first (only with all copies),
+        so ``reset(seed=s)`` gives the same episodes as a core built with ``seed=s``.
+        """
+        if seed is not None:
+            if env_ids is not None:
+                raise BoxPushError("reset(seed=...) re-seeds every copy; pass no env_ids with it")
+            self._rngs = self._spawn_rngs(seed)
+        ids = range(self.n_envs) if env_ids is None else [self._check_env(int(e)) for e in np.asarray(env_ids).reshape(-1)]
+        for e in ids:
+            agents, boxes = self._sampler.sample(self._rngs[e])
+            self._put(e, agents, boxes, np.zeros(self.n_boxes, dtype=np.bool_), np.zeros(self.n_agents, dtype=np.int8), 0)
+
+    def _put(self, e: int, agents: np.ndarray, boxes: np.ndarray, delivered: np.ndarray, last: np.ndarray, t: int) -> None:
+        """Replace copy e's dynamic state, rebuilding its grid in O(N + M)."""
+        if self._populated[e]:
+            kernels.erase_entities(self._occ[e], self._agent_pos[e], self._box_pos[e], self._delivered[e])
+            self._populated[e] = False
+        bad = kernels.write_entities(self._occ[e], agents, boxes, delivered)
+        if bad >= 0:
+            raise BoxPushError(self._describe_bad_entity(bad, agents, boxes))
+        self._populated[e] = True
+        self._agent_pos[e] = agents
+        self._box_pos[e] = boxes
+        self._delivered[e] = delivered
+        self._last_action[e] = last
+        self._t[e] = t
+        self._n_left[e] = self.n_boxes - int(delivered.sum())
+
+    def _describe_bad_entity(self, bad: int, agents: np.ndarray, boxes: np.ndarray) -> str:
+        if bad < self.n_agents:
+            r, c = agents[bad]
+            return f"agent {bad} at (row {r}, column {c}) is off the floor or overlaps another agent or a box"
+        b = bad - self.n_agents
+        r, c = boxes[b]
+        return f"box {b} at anchor (row {r}, column {c}) is off the floor or overlaps another box"
+
+    def _check_env(self, e: int) -> int:
+        if not 0 <= e < self.n_envs:
+            raise BoxPushError(f"copy index {e} is out of range 0..{self.n_envs - 1}")
+        return e
+
+    # ------------------------------------------------------------------ stepping
+
+    def _actions(self, actions: object, shape: tuple[int, ...]) -> np.ndarray:
+        """Validated int8 actions of the given shape; BoxPushError names the problem."""
+        arr = np.asarray(actions)
+        if arr.shape != shape:
+            raise BoxPushError(f"actions must have shape {shape}, got {arr.shape}")
+        if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
+            raise BoxPushError(f"actions must be integers in 0..{NUM_ACTIONS - 1}, got dtype {arr.dtype}")
+        if arr.dtype != np.int8:
+            # range check before the cast, which would wrap values such as 256 to 0
+            if arr.size and (arr.min() < 0 or arr.max() >= NUM_ACTIONS):
+                bad = np.argwhere((arr < 0) | (arr >= NUM_ACTIONS))[0]
+                raise BoxPushError(f"action {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)} is out of range 0..{NUM_ACTIONS - 1}")
+            arr = arr.astype(np.int8)
+        else:
+            arr = np.ascontiguousarray(arr)
+            flat_bad = kernels.first_bad_action(arr.reshape(-1))
+            if flat_bad >= 0:
+                bad = np.unravel_index(flat_bad, shape)
+                raise BoxPushError(f"action {arr[bad]} at index {tuple(int(i) for i in bad)} is out of range 0..{NUM_ACTIONS - 1}")
+        return np.ascontiguousarray(arr)
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Step every copy under actions int [E, N] in 0..4; finished copies auto-reset when enabled."""
+        acts = self._actions(actions, (self.n_envs, self.n_agents))
+        kernels.step_batch(
+            self._occ, self._agent_pos, self._box_pos, self._delivered, self._last_action, self._t,
+            self._n_left, acts, self.mode is Mode.CLOSE, self.potential, *self._scratch.step_args, self._reward,
+        )
+        terminated = self._n_left == 0
+        truncated = self._t >= self.max_steps
+        result = StepResult(
+            reward=self._reward.copy(),
+            terminated=terminated,
+            truncated=truncated,
+            success=terminated.copy(),
+            reach_rate=(1.0 - self._n_left / self.n_boxes).astype(np.float32),
+            steps=self._t.copy(),
+        )
+        if self.auto_reset:
+            done = np.flatnonzero(terminated | truncated)
+            if len(done):
+                self.reset(env_ids=done)
+        return result
+
+    def observe(self, out: Observation | None = None) -> Observation:
+        """Observation of the current state; written into ``out`` when given (no allocation)."""
+        e, n, x = self.n_envs, self.n_agents, self.obs_boxes
+        if out is None:
+            out = Observation(
+                grid=np.empty((e, n, self.n_channels, WINDOW, WINDOW), dtype=np.uint8),
+                box_mask=np.empty((e, n, x), dtype=np.bool_),
+            )
+        elif (
+            out.grid.shape != (e, n, self.n_channels, WINDOW, WINDOW) or out.grid.dtype != np.uint8
+            or out.box_mask.shape != (e, n, x) or out.box_mask.dtype != np.bool_
+            or not (out.grid.flags.c_contiguous and out.box_mask.flags.c_contiguous)
+        ):
+            raise BoxPushError(
+                f"observe(out=...) needs C-contiguous grid uint8 {(e, n, self.n_channels, WINDOW, WINDOW)} and "
+                f"box_mask bool {(e, n, x)}, got {out.grid.dtype} {out.grid.shape} and {out.box_mask.dtype} {out.box_mask.shape}"
+            )
+        observe_batch(self._occ, self._agent_pos, self._box_pos, self._goals_pad, self._best_dir, out.grid, out.box_mask)
+        return out
+
+    def state(self) -> GlobalState:
+        """Global state of every copy (copies of the live arrays)."""
+        pot = self.potential[self._box_pos[..., 0], self._box_pos[..., 1]]
+        return GlobalState(
+            agent_pos=self._agent_pos.copy(),
+            last_action=self._last_action.copy(),
+            box_pos=self._box_pos.copy(),
+            delivered=self._delivered.copy(),
+            potential=np.where(self._delivered, 0, pot).astype(np.int32),
+            height=self.layout.height,
+            width=self.layout.width,
+        )
+
+    # ------------------------------------------------------------------ snapshots and branches
+
+    def snapshot(self, e: int) -> EnvState:
+        """Copy of copy e's dynamic state."""
+        e = self._check_env(e)
+        return EnvState(
+            agent_pos=self._agent_pos[e].copy(),
+            box_pos=self._box_pos[e].copy(),
+            delivered=self._delivered[e].copy(),
+            last_action=self._last_action[e].copy(),
+            t=int(self._t[e]),
+        )
+
+    def restore(self, e: int, state: EnvState) -> None:
+        """Set copy e to ``state`` (validated: shapes, entities on free floor, no overlap)."""
+        e = self._check_env(e)
+        agents, boxes, delivered, last = self._check_state(state)
+        if not 0 <= state.t:
+            raise BoxPushError(f"state.t must be >= 0, got {state.t}")
+        previous = self.snapshot(e)
+        try:
+            self._put(e, agents, boxes, delivered, last, int(state.t))
+        except BoxPushError:
+            self._put(e, previous.agent_pos, previous.box_pos, previous.delivered, previous.last_action, previous.t)
+            raise
+
+    def _check_state(self, state: EnvState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        if not isinstance(state, EnvState):
+            raise BoxPushError(f"state must be an EnvState (from snapshot), got {type(state).__name__}")
+        n, m = self.n_agents, self.n_boxes
+        fields = (("agent_pos", (n, 2), np.int16), ("box_pos", (m, 2), np.int16),
+                  ("delivered", (m,), np.bool_), ("last_action", (n,), np.int8))
+        arrays = []
+        for name, shape, dtype in fields:
+            arr = np.asarray(getattr(state, name))
+            if arr.shape != shape:
+                raise BoxPushError(f"state.{name} must have shape {shape}, got {arr.shape}")
+            cast = np.ascontiguousarray(arr, dtype=dtype)
+            if not np.array_equal(cast, arr):
+                raise BoxPushError(f"state.{name} holds values that do not fit {np.dtype(dtype).name}")
+            arrays.append(cast)
+        return arrays[0], arrays[1], arrays[2], arrays[3]
+
+    def _on_branch_grid(self, state: EnvState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Validate ``state`` by writing it once on the scratch grid (the caller erases it)."""
+        agents, boxes, delivered, _ = self._check_state(state)
+        bad = kernels.write_entities(self._branch_grid, agents, boxes, delivered)
+        if bad >= 0:
+            raise BoxPushError(self._describe_bad_entity(bad, agents, boxes))
+        return agents, boxes, delivered
+
+    def branch(self, state: EnvState, joint_actions: np.ndarray) -> BranchResult:
+        """Step B branches of ``state``, branch b under joint_actions[b] (int [B, N]); live copies are untouched."""
+        acts = np.asarray(joint_actions)
+        if acts.ndim != 2:
+            raise BoxPushError(f"joint_actions must have shape (B, {self.n_agents}), got {acts.shape}")
+        acts = self._actions(acts, (acts.shape[0], self.n_agents))
+        agents, boxes, delivered = self._on_branch_grid(state)
+        kernels.erase_entities(self._branch_grid, agents, boxes, delivered)
+        b = acts.shape[0]
+        out = BranchResult(
+            agent_pos=np.empty((b, self.n_agents, 2), dtype=np.int16),
+            box_pos=np.empty((b, self.n_boxes, 2), dtype=np.int16),
+            delivered=np.empty((b, self.n_boxes), dtype=np.bool_),
+            reward=np.empty(b, dtype=np.float32),
+        )
+        s = self._scratch
+        kernels.branch_kernel(
+            self._branch_grid, agents, boxes, delivered, acts, self.mode is Mode.CLOSE, self.potential,
+            *s.step_args, out.agent_pos, out.box_pos, out.delivered, out.reward,
+        )
+        return out
+
+    def counterfactual(self, state: EnvState, joint_action: np.ndarray) -> np.ndarray:
+        """float32 [N, 5]: delta_i(u') = ||S_env'(u_i := u') - S_env'(U)||_2, computed locally (0 at u' = u_i)."""
+        single, _ = self._counterfactual(state, joint_action, np.zeros((0, 2), dtype=np.int64), True)
+        return single
+
+    def counterfactual_pairs(self, state: EnvState, joint_action: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+        """float32 [P, 5, 5]: the S_env distance for joint deviations (u_i', u_j') of each pair (i, j) in pairs int [P, 2]."""
+        p = np.asarray(pairs)
+        if p.ndim != 2 or p.shape[1] != 2 or (p.size and (p.dtype == np.bool_ or not np.issubdtype(p.dtype, np.integer))):
+            raise BoxPushError(f"pairs must be integers of shape (P, 2), got {p.dtype} {p.shape}")
+        p = p.astype(np.int64)
+        if p.size and (p.min() < 0 or p.max() >= self.n_agents):
+            raise BoxPushError(f"pairs hold agent indices outside 0..{self.n_agents - 1}")
+        if np.any(p[:, 0] == p[:, 1]):
+            raise BoxPushError("pairs must join two different agents")
+        _, joint = self._counterfactual(state, joint_action, np.ascontiguousarray(p), False)
+        return joint
+
+    def _counterfactual(
+        self, state: EnvState, joint_action: np.ndarray, pairs: np.ndarray, single: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        acts = self._actions(joint_action, (self.n_agents,))
+        agents, boxes, delivered = self._on_branch_grid(state)
+        out_single = np.zeros((self.n_agents if single else 0, NUM_ACTIONS), dtype=np.float32)
+        out_pairs = np.zeros((len(pairs), NUM_ACTIONS, NUM_ACTIONS), dtype=np.float32)
+        s = self._scratch
+        try:
+            counterfactual_kernel(
+                self._branch_grid, agents, boxes, acts, self.mode is Mode.CLOSE, self.potential,
+                s.push_cnt, s.able_dir, s.move_dir, s.touched, s.counts, pairs, out_single, out_pairs,
+            )
+        finally:
+            kernels.erase_entities(self._branch_grid, agents, boxes, delivered)
+        return out_single, out_pairs
+
+
+def occupancy_consistent(core: BoxPushCore) -> bool:
+    """True when every copy's grid holds exactly its agents and undelivered boxes (a test and debugging aid)."""
+    for e in range(core.n_envs):
+        expected = core._empty_grid.copy()
+        if kernels.write_entities(expected, core._agent_pos[e], core._box_pos[e], core._delivered[e]) >= 0:
+            return False
+        if not np.array_equal(expected, core._occ[e]):
+            return False
+    return True
+

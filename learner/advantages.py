@@ -1,0 +1,92 @@
+"""Advantages and bootstrapped return targets (pure functions, time-major [T, E]).
+
+Conventions of the return helpers: row t describes the transition s_t -> s_{t+1};
+``next_values[t]`` is the target network's value of s_{t+1} (for SOS-MARL:
+the target Q_tot at the greedy next joint action); ``terminated[t]`` stops
+bootstrapping at t (the episode ended by termination); ``episode_end[t]``
+(terminated or truncated) stops the recursion from reaching into the next
+episode, while a truncated step still bootstraps from ``next_values[t]``.
+The last row always bootstraps from ``next_values[T-1]``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of x over the entries where mask is True (0 when none)."""
+    weight = mask.to(x.dtype)
+    return (x * weight).sum() / weight.sum().clamp(min=1.0)
+
+
+def sequential_advantages(q_taken: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """A^m = Q^m - V^m, detached: q_taken [G, K] and values [G, K] -> [G, K]."""
+    return (q_taken - values).detach()
+
+
+def normalise_advantages(advantages: torch.Tensor, mask: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """Zero mean, unit (population) std over the valid entries; padded entries become 0."""
+    weight = mask.to(advantages.dtype)
+    count = weight.sum().clamp(min=1.0)
+    mean = (advantages * weight).sum() / count
+    var = (((advantages - mean) * weight) ** 2).sum() / count
+    return (advantages - mean) / (var.sqrt() + eps) * weight
+
+
+def lambda_returns(
+    rewards: torch.Tensor,
+    next_values: torch.Tensor,
+    terminated: torch.Tensor,
+    episode_end: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> torch.Tensor:
+    """TD(lambda) targets [T, E]:
+
+    G_t = r_t + gamma (1 - term_t) [ (1 - lam_t) V(s_{t+1}) + lam_t G_{t+1} ],
+    lam_t = 0 where the episode ends at t or t = T-1, else lam.
+    """
+    steps = rewards.shape[0]
+    returns = torch.empty_like(rewards, dtype=torch.float32)
+    cont = (~terminated.bool()).float()
+    chain = (~episode_end.bool()).float()
+    following = next_values.float()[-1]
+    for t in range(steps - 1, -1, -1):
+        lam_t = lam * chain[t] if t < steps - 1 else torch.zeros_like(chain[t])
+        blended = (1.0 - lam_t) * next_values[t].float() + lam_t * following
+        returns[t] = rewards[t].float() + gamma * cont[t] * blended
+        following = returns[t]
+    return returns
+
+
+def n_step_returns(
+    rewards: torch.Tensor,
+    next_values: torch.Tensor,
+    terminated: torch.Tensor,
+    episode_end: torch.Tensor,
+    gamma: float,
+    n: int,
+) -> torch.Tensor:
+    """n-step targets [T, E]: G_t = sum_{i<h} gamma^i r_{t+i} + gamma^h (1 - term_{t+h-1}) V(s_{t+h}),
+
+    h = min(n, steps to the end of t's episode inclusive, T - t).
+    """
+    steps = rewards.shape[0]
+    returns = torch.zeros_like(rewards, dtype=torch.float32)
+    alive = torch.ones_like(rewards, dtype=torch.bool)  # [T, E]: still accumulating the target of row t
+    discount = torch.ones_like(rewards, dtype=torch.float32)
+    for i in range(min(n, steps)):
+        rows = steps - i  # targets t = 0 .. rows-1 read step t + i
+        live = alive[:rows].float()
+        disc = discount[:rows]
+        returns[:rows] += live * disc * rewards[i:].float()
+        last = episode_end[i:].bool().clone()
+        last[-1] = True  # t + i = T - 1
+        if i == n - 1:
+            last[:] = True
+        stop = live * last.float()
+        returns[:rows] += stop * disc * gamma * (~terminated[i:].bool()).float() * next_values[i:].float()
+        alive[:rows] &= ~last
+        discount[:rows] = disc * gamma
+    return returns

@@ -1,0 +1,303 @@
+"""Self-organised grouping (DESIGN.md 3.2): neighbour candidates, capped components, decision order.
+
+Pure functions over numpy arrays; the loops run in numba kernels. Agents are
+addressed by their flat id ``b = e * N + i`` (environment copy e, agent i);
+candidate pairs never cross environment copies.
+
+The algorithm, step by step:
+
+1. **Candidates** (:func:`neighbour_pairs`): agents are put in square grid
+   buckets of side ``s = ceil(v)``; a pair at Euclidean distance < v lies in
+   the same or in adjacent buckets. Buckets are found through a spatial hash
+   table of ``2^ceil(log2(2n))`` slots (counting sort of agents by slot), and
+   each agent scans its 3x3 neighbouring buckets, keeping ``j > i`` whose
+   bucket matches exactly (hash collisions are skipped) and whose distance is
+   < v. Expected O(n + pairs) work, never the n^2 pairs.
+2. **Edges**: a candidate pair (i, j) is an edge when ``w_ij > tau``.
+3. **Capped components** (:func:`capped_components`), Kruskal-style union-find:
+   edges are taken in descending w (ties by (i, j) ascending); an edge whose
+   ends are already in one component is skipped, and so is an edge that would
+   join two components whose total size exceeds ``max_group_size``; otherwise
+   the two components merge (union by size). When no connected component of
+   the edge graph exceeds the cap this yields exactly its connected components
+   (Kruskal builds a spanning forest of each); otherwise the weakest edges
+   that would overflow a group are the ones cut.
+4. **Labels**: in each environment copy groups are numbered 0, 1, ... in the
+   order of their smallest agent id.
+5. **Decision order**: inside a group, by descending sigma, ties by agent id;
+   ``order`` 0 is the leader.
+
+Modes (:class:`learner.config.GroupingMode`): ``auto`` runs 1-5 with the
+scoring networks' sigma and w; ``random`` runs 1-5 with sigma and w drawn
+uniformly in [0, 1] (:func:`random_scores`); ``single`` puts all agents of a
+copy in one group ordered by sigma (no cap); ``none`` gives every agent its own
+group.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from learner.config import ConfigError, GroupingConfig, GroupingMode
+
+
+@dataclass(frozen=True)
+class GroupAssignment:
+    """The groups of one step for E environment copies of N agents."""
+
+    group_id: np.ndarray
+    """int64 [E, N]: group of each agent, numbered 0.. per copy in the order of their smallest agent id."""
+    order: np.ndarray
+    """int64 [E, N]: position of each agent in its group's decision order (0 = leader)."""
+    sigma: np.ndarray
+    """float32 [E, N]: affect score that set the order."""
+
+    @property
+    def n_groups(self) -> np.ndarray:
+        """int64 [E]: number of groups in each copy."""
+        if self.group_id.shape[1] == 0:
+            return np.zeros(self.group_id.shape[0], dtype=np.int64)
+        return self.group_id.max(axis=1) + 1
+
+
+@dataclass(frozen=True)
+class GroupIndex:
+    """Padded gather indices that turn a flat agent batch [B = E*N] into groups [G, K]."""
+
+    index: np.ndarray
+    """int64 [G, K]: flat agent id at each decision position; 0 where padded."""
+    mask: np.ndarray
+    """bool [G, K]: True where the position holds an agent."""
+    group_env: np.ndarray
+    """int64 [G]: environment copy of each group."""
+    agent_group: np.ndarray
+    """int64 [B]: global group (row of ``index``) of each flat agent."""
+    agent_order: np.ndarray
+    """int64 [B]: decision position (column of ``index``) of each flat agent."""
+
+    @property
+    def sizes(self) -> np.ndarray:
+        """int64 [G]: members per group."""
+        return self.mask.sum(axis=1)
+
+
+def _check_positions(agent_pos: np.ndarray) -> np.ndarray:
+    pos = np.asarray(agent_pos)
+    if pos.ndim != 3 or pos.shape[2] != 2:
+        raise ConfigError(f"agent_pos must have shape [E, N, 2], got {pos.shape}")
+    return pos.astype(np.int64, copy=False)
+
+
+@numba.njit(cache=True)
+def _hash_slot(br: int, bc: int, mask: int) -> int:
+    return ((br * 73856093) ^ (bc * 19349663)) & mask
+
+
+@numba.njit(cache=True)
+def _neighbour_kernel(pos: np.ndarray, side: int, v2: float, write: bool, out: np.ndarray) -> int:
+    # pos int64 [E, N, 2]; out int64 [P, 2] (filled only when write); returns P.
+    n_envs, n = pos.shape[0], pos.shape[1]
+    table = 1
+    while table < 2 * n:
+        table *= 2
+    hmask = table - 1
+    count = 0
+    br = np.empty(n, np.int64)
+    bc = np.empty(n, np.int64)
+    slot = np.empty(n, np.int64)
+    start = np.empty(table + 1, np.int64)
+    members = np.empty(n, np.int64)
+    for e in range(n_envs):
+        start[:] = 0
+        for i in range(n):
+            br[i] = pos[e, i, 0] // side
+            bc[i] = pos[e, i, 1] // side
+            slot[i] = _hash_slot(br[i], bc[i], hmask)
+            start[slot[i] + 1] += 1
+        for h in range(table):
+            start[h + 1] += start[h]
+        fill = start[:table].copy()
+        for i in range(n):
+            members[fill[slot[i]]] = i
+            fill[slot[i]] += 1
+        for i in range(n):
+            for dr in range(-1, 2):
+                for dc in range(-1, 2):
+                    nbr = br[i] + dr
+                    nbc = bc[i] + dc
+                    h = _hash_slot(nbr, nbc, hmask)
+                    for k in range(start[h], start[h + 1]):
+                        j = members[k]
+                        if j <= i or br[j] != nbr or bc[j] != nbc:
+                            continue
+                        drow = pos[e, i, 0] - pos[e, j, 0]
+                        dcol = pos[e, i, 1] - pos[e, j, 1]
+                        if drow * drow + dcol * dcol < v2:
+                            if write:
+                                out[count, 0] = e * n + i
+                                out[count, 1] = e * n + j
+                            count += 1
+    return count
+
+
+def neighbour_pairs(agent_pos: np.ndarray, distance: float) -> np.ndarray:
+    """Candidate pairs of agents closer than ``distance`` (Euclidean, in cells), by spatial hashing.
+
+    agent_pos int [E, N, 2] -> int64 [P, 2] flat ids (e*N + i, e*N + j), i < j,
+    sorted by (first, second).
+    """
+    pos = _check_positions(agent_pos)
+    if distance <= 0:
+        raise ConfigError(f"neighbour distance must be > 0, got {distance}")
+    side = max(1, math.ceil(distance))
+    v2 = float(distance) ** 2
+    empty = np.empty((0, 2), np.int64)
+    n_pairs = _neighbour_kernel(pos, side, v2, False, empty)
+    pairs = np.empty((n_pairs, 2), np.int64)
+    _neighbour_kernel(pos, side, v2, True, pairs)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+@numba.njit(cache=True)
+def _find(parent: np.ndarray, x: int) -> int:
+    root = x
+    while parent[root] != root:
+        root = parent[root]
+    while parent[x] != root:  # path compression
+        nxt = parent[x]
+        parent[x] = root
+        x = nxt
+    return root
+
+
+@numba.njit(cache=True)
+def _capped_union_kernel(n_total: int, pairs: np.ndarray, edge_order: np.ndarray, cap: int) -> np.ndarray:
+    parent = np.arange(n_total)
+    size = np.ones(n_total, np.int64)
+    for p in edge_order:
+        a = _find(parent, pairs[p, 0])
+        b = _find(parent, pairs[p, 1])
+        if a == b or size[a] + size[b] > cap:
+            continue
+        if size[a] < size[b] or (size[a] == size[b] and b < a):
+            a, b = b, a
+        parent[b] = a
+        size[a] += size[b]
+    roots = np.empty(n_total, np.int64)
+    for x in range(n_total):
+        roots[x] = _find(parent, x)
+    return roots
+
+
+def capped_components(n_total: int, pairs: np.ndarray, w: np.ndarray, tau: float, cap: int) -> np.ndarray:
+    """Union-find over edges w > tau, Kruskal-style with a size cap (module docstring, step 3).
+
+    pairs int64 [P, 2] flat ids, w float [P] -> int64 [n_total] root id of each flat agent.
+    """
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    w = np.asarray(w, dtype=np.float64).reshape(-1)
+    if w.shape[0] != pairs.shape[0]:
+        raise ConfigError(f"w has {w.shape[0]} scores for {pairs.shape[0]} pairs")
+    if cap < 1:
+        raise ConfigError(f"max group size must be >= 1, got {cap}")
+    edges = np.flatnonzero(w > tau)
+    # Descending w, ties by (i, j) ascending: lexsort sorts by its last key first.
+    edge_order = edges[np.lexsort((pairs[edges, 1], pairs[edges, 0], -w[edges]))]
+    return _capped_union_kernel(n_total, pairs, edge_order.astype(np.int64), cap)
+
+
+@numba.njit(cache=True)
+def _label_kernel(roots: np.ndarray, n_envs: int, n: int) -> np.ndarray:
+    label_of_root = np.full(n_envs * n, -1, np.int64)
+    labels = np.empty(n_envs * n, np.int64)
+    for e in range(n_envs):
+        next_label = 0
+        for i in range(n):
+            r = roots[e * n + i]
+            if label_of_root[r] < 0:
+                label_of_root[r] = next_label
+                next_label += 1
+            labels[e * n + i] = label_of_root[r]
+    return labels
+
+
+def _decision_order(group_id: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    # group_id int64 [E, N], sigma [E, N] -> order int64 [E, N]: rank by descending sigma, ties by id.
+    n_envs, n = group_id.shape
+    if n_envs * n == 0:
+        return np.zeros((n_envs, n), np.int64)
+    env = np.repeat(np.arange(n_envs, dtype=np.int64), n)
+    gid = group_id.reshape(-1)
+    agent = np.tile(np.arange(n, dtype=np.int64), n_envs)
+    ranked = np.lexsort((agent, -sigma.reshape(-1).astype(np.float64), gid, env))
+    key_sorted = env[ranked] * n + gid[ranked]
+    is_start = np.ones(ranked.shape[0], bool)
+    is_start[1:] = key_sorted[1:] != key_sorted[:-1]
+    start_pos = np.maximum.accumulate(np.where(is_start, np.arange(ranked.shape[0]), 0))
+    order = np.empty(n_envs * n, np.int64)
+    order[ranked] = np.arange(ranked.shape[0]) - start_pos
+    return order.reshape(n_envs, n)
+
+
+def random_scores(rng: np.random.Generator, n_envs: int, n_agents: int, n_pairs: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rand-group scores: sigma float32 [E, N] and w float32 [P], uniform in [0, 1]."""
+    sigma = rng.random((n_envs, n_agents), dtype=np.float32)
+    w = rng.random(n_pairs, dtype=np.float32)
+    return sigma, w
+
+
+def group_agents(
+    config: GroupingConfig,
+    agent_pos: np.ndarray,
+    sigma: np.ndarray,
+    pairs: np.ndarray | None = None,
+    w: np.ndarray | None = None,
+) -> GroupAssignment:
+    """Group E copies of N agents by ``config.mode`` (module docstring).
+
+    agent_pos int [E, N, 2]; sigma float [E, N]; pairs int64 [P, 2] flat ids
+    from :func:`neighbour_pairs` and w float [P] (required in auto and random
+    modes; in random mode pass the draws of :func:`random_scores`).
+    """
+    pos = _check_positions(agent_pos)
+    n_envs, n = pos.shape[:2]
+    sigma = np.asarray(sigma, dtype=np.float32)
+    if sigma.shape != (n_envs, n):
+        raise ConfigError(f"sigma must have shape {(n_envs, n)}, got {sigma.shape}")
+    if config.mode is GroupingMode.NONE:
+        group_id = np.tile(np.arange(n, dtype=np.int64), (n_envs, 1))
+        return GroupAssignment(group_id, np.zeros((n_envs, n), np.int64), sigma)
+    if config.mode is GroupingMode.SINGLE:
+        group_id = np.zeros((n_envs, n), np.int64)
+        return GroupAssignment(group_id, _decision_order(group_id, sigma), sigma)
+    if pairs is None or w is None:
+        raise ConfigError(f"grouping mode {config.mode.value!r} needs candidate pairs and their scores w")
+    roots = capped_components(n_envs * n, pairs, w, config.tau, config.max_group_size)
+    group_id = _label_kernel(roots, n_envs, n).reshape(n_envs, n)
+    return GroupAssignment(group_id, _decision_order(group_id, sigma), sigma)
+
+
+def build_group_index(groups: GroupAssignment) -> GroupIndex:
+    """Padded [G, K] gather indices (env-major, then group id) for the networks; K = largest group."""
+    group_id = np.asarray(groups.group_id, dtype=np.int64)
+    order = np.asarray(groups.order, dtype=np.int64)
+    n_envs, n = group_id.shape
+    offsets = np.zeros(n_envs, np.int64)
+    if n_envs > 1:
+        offsets[1:] = np.cumsum(groups.n_groups)[:-1]
+    agent_group = (group_id + offsets[:, None]).reshape(-1)
+    agent_order = order.reshape(-1)
+    n_total = int(groups.n_groups.sum())
+    k = int(agent_order.max()) + 1 if agent_order.size else 0
+    index = np.zeros((n_total, k), np.int64)
+    mask = np.zeros((n_total, k), bool)
+    index[agent_group, agent_order] = np.arange(n_envs * n, dtype=np.int64)
+    mask[agent_group, agent_order] = True
+    if int(mask.sum()) != n_envs * n:
+        raise ConfigError("group assignment is inconsistent: two agents share one (group, order) slot")
+    group_env = np.repeat(np.arange(n_envs, dtype=np.int64), groups.n_groups)
+    return GroupIndex(index, mask, group_env, agent_group, agent_order)

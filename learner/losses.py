@@ -1,0 +1,81 @@
+"""SOS-MARL losses (DESIGN.md 3.4) as pure functions of tensors; each returns a scalar to minimise.
+
+Shapes: per-agent terms come in group layout [G, K] with a bool mask (True =
+a real agent) or flattened [B]; the TD loss is time-major [T, E]. Every mean
+is over the valid entries only (paper eq. 2's 1/(Tn)).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from learner.advantages import masked_mean
+
+
+def ppo_clip_loss(
+    log_prob: torch.Tensor,
+    old_log_prob: torch.Tensor,
+    advantages: torch.Tensor,
+    mask: torch.Tensor,
+    clip_eps: float,
+) -> torch.Tensor:
+    """Paper eq. 2 with the per-agent ratio r^m = pi(a_m | o, a_{1:m-1}) / pi_old(a_m | o, a_{1:m-1}):
+
+    L = -mean_valid min(r^m A^m, clip(r^m, 1 - eps, 1 + eps) A^m), A^m detached.
+    """
+    ratio = torch.exp(log_prob - old_log_prob.detach())
+    adv = advantages.detach()
+    surrogate = torch.minimum(ratio * adv, ratio.clamp(1.0 - clip_eps, 1.0 + clip_eps) * adv)
+    return -masked_mean(surrogate, mask)
+
+
+def entropy_bonus(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean policy entropy -sum_a pi log pi over valid positions: logits [..., A], mask [...].
+
+    A bonus: the actor minimises ``ppo_clip_loss - entropy_coef * entropy_bonus``.
+    """
+    log_p = torch.log_softmax(logits, dim=-1)
+    entropy = -(log_p.exp() * log_p).sum(-1)
+    return masked_mean(entropy, mask)
+
+
+def td_loss(q_tot: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Paper eq. 3: mean (G - Q_tot)^2 with the target G detached; q_tot, target [T, E], mask [T, E]."""
+    error = (target.detach() - q_tot) ** 2
+    return error.mean() if mask is None else masked_mean(error, mask)
+
+
+def recursive_decomposition_loss(q_taken: torch.Tensor, values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Q^m(o, a_{1:m}) -> V^{m+1}(o, a_{1:m}) for m < k (DESIGN.md 3.1).
+
+    q_taken [G, K] = Q^m, values [G, K] = V^m (detached here), mask [G, K]:
+    mean over the pairs (m, m+1) of one group's valid positions of
+    (Q^m - V^{m+1})^2. The last member's Q^k = Q_g is trained by the TD loss
+    through the mixer instead.
+    """
+    pair_mask = mask[:, 1:] & mask[:, :-1]  # [G, K-1]
+    error = (q_taken[:, :-1] - values[:, 1:].detach()) ** 2
+    return masked_mean(error, pair_mask)
+
+
+def aux_state_loss(predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Paper eq. 1: squared error of the reconstructed state s'_i vs s_i, summed over features,
+
+    averaged over valid agents; predicted, target [G, K, F], mask [G, K].
+    """
+    error = ((predicted - target.detach()) ** 2).sum(-1)
+    return masked_mean(error, mask)
+
+
+def scoring_losses(
+    sigma: torch.Tensor,
+    sigma_label: torch.Tensor,
+    sigma_mask: torch.Tensor,
+    w: torch.Tensor,
+    w_label: torch.Tensor,
+    w_mask: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """MSE of the affect score (sigma [...] vs labels, mask) and the related score (w [P] vs labels, mask)."""
+    affect = masked_mean((sigma - sigma_label.detach()) ** 2, sigma_mask)
+    related = masked_mean((w - w_label.detach()) ** 2, w_mask)
+    return affect, related

@@ -1,0 +1,77 @@
+"""Sequential actor (DESIGN.md 3.1): position m outputs pi(a_m | o_g, a_{1:m-1}).
+
+A :class:`~learner.networks.decoder.CausalDecoder` and a linear policy head.
+Training: :meth:`SequentialActor.forward` gives the logits of every position
+in one teacher-forced pass. Acting: :meth:`SequentialActor.act` decodes the K
+positions of all G groups in lockstep with a KV cache, greedy or sampled;
+padded positions get action 0 and log-probability 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from learner.config import ModelConfig
+from learner.networks.decoder import CausalDecoder
+
+
+@dataclass(frozen=True)
+class ActorOutput:
+    """Result of autoregressive acting for G groups of up to K agents."""
+
+    actions: torch.Tensor
+    """int64 [G, K]: a_m (0 where padded)."""
+    log_prob: torch.Tensor
+    """float [G, K]: log pi(a_m | o_g, a_{1:m-1}) (0 where padded)."""
+    logits: torch.Tensor
+    """float [G, K, A]: the logits a_m was drawn from."""
+
+
+class SequentialActor(nn.Module):
+    """Causal decoder + policy head over the A actions."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.decoder = CausalDecoder(config)
+        self.head = nn.Linear(config.embed_dim, config.num_actions)
+
+    def forward(self, memory: torch.Tensor, mask: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Teacher-forced logits [G, K, A] from memory [G, K, d], mask [G, K], actions [G, K]."""
+        return self.head(self.decoder(memory, mask, actions))
+
+    def act(
+        self,
+        memory: torch.Tensor,
+        mask: torch.Tensor,
+        *,
+        greedy: bool,
+        generator: torch.Generator | None = None,
+    ) -> ActorOutput:
+        """Decode K positions of memory [G, K, d] autoregressively (O(m) decoder work at step m)."""
+        g, k, _ = memory.shape
+        cache = self.decoder.start(memory, mask)
+        actions = torch.zeros(g, k, dtype=torch.long, device=memory.device)
+        log_prob = memory.new_zeros(g, k)
+        logits_all = memory.new_zeros(g, k, self.head.out_features)
+        prev: torch.Tensor | None = None
+        for m in range(k):
+            logits = self.head(self.decoder.step(cache, m, prev))  # [G, A]
+            log_p = torch.log_softmax(logits, dim=-1)
+            if greedy:
+                choice = logits.argmax(dim=-1)
+            else:
+                choice = torch.multinomial(log_p.exp(), 1, generator=generator)[:, 0]
+            choice = choice.masked_fill(~mask[:, m], 0)
+            actions[:, m] = choice
+            log_prob[:, m] = log_p.gather(1, choice[:, None])[:, 0] * mask[:, m]
+            logits_all[:, m] = logits
+            prev = choice
+        return ActorOutput(actions=actions, log_prob=log_prob, logits=logits_all)
+
+
+def action_log_prob(logits: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """log pi(a_m) [G, K] from logits [G, K, A] and actions [G, K]."""
+    return torch.log_softmax(logits, dim=-1).gather(-1, actions.long()[..., None])[..., 0]

@@ -1,0 +1,313 @@
+"""The SOS-MARL policy: one object that owns every network and turns observations into a joint decision.
+
+Rollout workers, evaluation and the policy server all call :meth:`Policy.act`
+on a batch of E environment copies x N agents: encode each observation,
+score (sigma with the affect GRU, w for neighbour pairs), group, encode
+every group, decode every group's actions autoregressively and, if asked,
+read the group critic's values. The learner calls :meth:`Policy.evaluate`
+(teacher-forced) and :meth:`Policy.mix`.
+
+Weights travel as a safetensors state dict (no pickle) whose metadata holds
+the schema version, the policy version (the learner's update counter) and
+the model config; :meth:`Policy.from_bytes` rebuilds a policy from it alone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import safetensors.torch
+import torch
+from torch import nn
+
+from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig, from_dict, to_dict
+from learner.grouping import GroupAssignment, build_group_index, group_agents, neighbour_pairs, random_scores
+from learner.networks.actor import SequentialActor
+from learner.networks.critic import GroupCritic, expected_q, taken_q
+from learner.networks.group_encoder import GroupEncoder
+from learner.networks.mixer import GroupMixer, group_states
+from learner.networks.obs_encoder import ObsEncoder
+from learner.networks.scoring import AffectScorer, RelatedScorer
+from learner.networks.state_encoder import GlobalStateEncoder
+from learner.state_features import EntitySets
+
+SCHEMA_VERSION = 1
+"""Layout version of the saved weights; bumped whenever parameter names or shapes change."""
+WEIGHTS_FORMAT = "sosmarl-policy"
+"""``format`` metadata entry that marks a safetensors blob as policy weights."""
+
+
+@dataclass(frozen=True)
+class PolicyOutput:
+    """One joint decision for E copies x N agents."""
+
+    actions: np.ndarray
+    """int64 [E, N]: the joint action."""
+    log_prob: np.ndarray
+    """float32 [E, N]: log pi(a_m | o_g, a_{1:m-1}) of each agent's action."""
+    groups: GroupAssignment
+    """The groups, decision order and sigma of this step."""
+    values: np.ndarray | None
+    """float32 [E, N]: V^m of each agent (None unless asked for)."""
+    q_taken: np.ndarray | None
+    """float32 [E, N]: Q^m of each agent's action (None unless asked for)."""
+    hidden: np.ndarray
+    """float32 [E, N, H]: affect-GRU state to pass to the next call (zero it where an episode restarts)."""
+
+
+@dataclass(frozen=True)
+class GroupEvaluation:
+    """Teacher-forced outputs for G groups of up to K agents (training)."""
+
+    codes: torch.Tensor
+    """[B, d]: observation codes f of the flat agent batch."""
+    encoded: torch.Tensor
+    """[G, K, d]: group encodings f'."""
+    logits: torch.Tensor
+    """[G, K, A]: actor logits of pi(. | o_g, a_{1:m-1})."""
+    q: torch.Tensor
+    """[G, K, A]: critic Q(o_g, a_{1:m-1}, .)."""
+    aux: torch.Tensor
+    """[G, K, AUX_STATE_DIM]: reconstructed state features (eq. 1)."""
+
+
+def _as_tensor(x: np.ndarray | torch.Tensor, device: torch.device) -> torch.Tensor:
+    return torch.as_tensor(x, device=device)
+
+
+def _read_metadata(data: bytes) -> dict[str, str]:
+    # safetensors layout: little-endian u64 header length, then a JSON header with "__metadata__".
+    if len(data) < 8:
+        raise ConfigError("policy weights are truncated (shorter than a safetensors header)")
+    (length,) = struct.unpack("<Q", data[:8])
+    if length > len(data) - 8:
+        raise ConfigError("policy weights are truncated (header longer than the data)")
+    try:
+        header = json.loads(data[8 : 8 + length])
+    except ValueError:
+        raise ConfigError("policy weights are not a safetensors file (bad header)") from None
+    metadata = header.get("__metadata__") or {}
+    if metadata.get("format") != WEIGHTS_FORMAT:
+        raise ConfigError(f"safetensors data is not SOS-MARL policy weights (format {metadata.get('format')!r})")
+    return metadata
+
+
+class Policy(nn.Module):
+    """Every SOS-MARL network plus the grouping procedure; see the module docstring."""
+
+    def __init__(
+        self,
+        model: ModelConfig | None = None,
+        grouping: GroupingConfig | None = None,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.model_config = model or ModelConfig()
+        self.grouping_config = grouping or GroupingConfig()
+        cfg = self.model_config
+        self.obs_encoder = ObsEncoder(cfg)
+        self.group_encoder = GroupEncoder(cfg)
+        self.actor = SequentialActor(cfg)
+        self.critic = GroupCritic(cfg)
+        self.state_encoder = GlobalStateEncoder(cfg)
+        self.mixer = GroupMixer(cfg)
+        self.affect = AffectScorer(cfg)
+        self.related = RelatedScorer(cfg)
+        self._rng = np.random.default_rng(seed)
+        self._generator = torch.Generator().manual_seed(seed)
+
+    @property
+    def device(self) -> torch.device:
+        return self.obs_encoder.env_cnn.proj.weight.device
+
+    def initial_hidden(self, n_envs: int, n_agents: int) -> np.ndarray:
+        """Zero affect-GRU state float32 [E, N, H]."""
+        return np.zeros((n_envs, n_agents, self.affect.hidden_size), np.float32)
+
+    def _check_batch(self, grid: torch.Tensor, box_mask: torch.Tensor, agent_pos: np.ndarray) -> tuple[int, int]:
+        if grid.ndim != 5:
+            raise ConfigError(f"grid must have shape [E, N, C, 11, 11], got {tuple(grid.shape)}")
+        n_envs, n_agents = grid.shape[:2]
+        if box_mask.shape[:2] != (n_envs, n_agents) or agent_pos.shape != (n_envs, n_agents, 2):
+            raise ConfigError(
+                f"box_mask {tuple(box_mask.shape)} and agent_pos {agent_pos.shape} must lead with "
+                f"[E, N] = {(n_envs, n_agents)} of the grid (agent_pos [E, N, 2])"
+            )
+        return n_envs, n_agents
+
+    def _score(
+        self, codes: torch.Tensor, hidden: torch.Tensor, agent_pos: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, torch.Tensor]:
+        # codes [B, d], hidden [B, H], agent_pos [E, N, 2] -> sigma [E, N], pairs [P, 2], w [P], hidden [B, H].
+        n_envs, n_agents = agent_pos.shape[:2]
+        sigma, new_hidden = self.affect.step(codes, hidden)
+        mode = self.grouping_config.mode
+        pairs = w = None
+        sigma_np = sigma.float().cpu().numpy().reshape(n_envs, n_agents)
+        if mode in (GroupingMode.AUTO, GroupingMode.RANDOM):
+            pairs = neighbour_pairs(agent_pos, self.grouping_config.neighbour_distance)
+            if mode is GroupingMode.RANDOM:
+                sigma_np, w = random_scores(self._rng, n_envs, n_agents, pairs.shape[0])
+            else:
+                features = self.related.agent_features(codes, new_hidden)
+                positions = _as_tensor(agent_pos.reshape(-1, 2), self.device)
+                pair_t = _as_tensor(pairs, self.device)
+                w = self.related(features, positions, pair_t, self.grouping_config.neighbour_distance)
+                w = w.float().cpu().numpy()
+        return sigma_np, pairs, w, new_hidden
+
+    @torch.no_grad()
+    def act(
+        self,
+        grid: np.ndarray | torch.Tensor,
+        box_mask: np.ndarray | torch.Tensor,
+        agent_pos: np.ndarray,
+        hidden: np.ndarray | None = None,
+        *,
+        greedy: bool = False,
+        with_values: bool = True,
+    ) -> PolicyOutput:
+        """One joint decision.
+
+        grid uint8 [E, N, C, 11, 11], box_mask bool [E, N, x], agent_pos int
+        [E, N, 2], hidden float32 [E, N, H] (None: zeros, a fresh episode).
+        """
+        device = self.device
+        grid_t = _as_tensor(grid, device)
+        mask_t = _as_tensor(box_mask, device)
+        agent_pos = np.asarray(agent_pos)
+        n_envs, n_agents = self._check_batch(grid_t, mask_t, agent_pos)
+        batch = n_envs * n_agents
+        if hidden is None:
+            hidden = self.initial_hidden(n_envs, n_agents)
+        if hidden.shape != (n_envs, n_agents, self.affect.hidden_size):
+            raise ConfigError(
+                f"hidden must have shape {(n_envs, n_agents, self.affect.hidden_size)}, got {hidden.shape}"
+            )
+        codes = self.obs_encoder(grid_t.reshape(batch, *grid_t.shape[2:]), mask_t.reshape(batch, -1))  # [B, d]
+        hidden_t = _as_tensor(hidden, device).reshape(batch, -1)
+        sigma, pairs, w, new_hidden = self._score(codes, hidden_t, agent_pos)
+        groups = group_agents(self.grouping_config, agent_pos, sigma, pairs, w)
+        gi = build_group_index(groups)
+        index = _as_tensor(gi.index, device)  # [G, K]
+        member = _as_tensor(gi.mask, device)  # [G, K]
+        memory = self.group_encoder(codes[index], member)  # [G, K, d]
+        decision = self.actor.act(memory, member, greedy=greedy, generator=self._generator)
+        rows = _as_tensor(gi.agent_group, device)  # [B]
+        cols = _as_tensor(gi.agent_order, device)  # [B]
+        values = q_taken = None
+        if with_values:
+            q_all = self.critic(memory, member, decision.actions)  # [G, K, A]
+            probs = torch.softmax(decision.logits, dim=-1)
+            values = expected_q(q_all, probs)[rows, cols].float().cpu().numpy().reshape(n_envs, n_agents)
+            q_taken = taken_q(q_all, decision.actions)[rows, cols].float().cpu().numpy().reshape(n_envs, n_agents)
+        return PolicyOutput(
+            actions=decision.actions[rows, cols].cpu().numpy().reshape(n_envs, n_agents),
+            log_prob=decision.log_prob[rows, cols].float().cpu().numpy().reshape(n_envs, n_agents),
+            groups=groups,
+            values=values,
+            q_taken=q_taken,
+            hidden=new_hidden.float().cpu().numpy().reshape(n_envs, n_agents, -1),
+        )
+
+    def evaluate(
+        self,
+        grid: torch.Tensor,
+        box_mask: torch.Tensor,
+        index: torch.Tensor,
+        mask: torch.Tensor,
+        actions: torch.Tensor,
+    ) -> GroupEvaluation:
+        """Teacher-forced pass: grid [B, C, 11, 11], box_mask [B, x], index/mask [G, K], actions [G, K]."""
+        codes = self.obs_encoder(grid, box_mask)  # [B, d]
+        encoded = self.group_encoder(codes[index], mask)  # [G, K, d]
+        return GroupEvaluation(
+            codes=codes,
+            encoded=encoded,
+            logits=self.actor(encoded, mask, actions),
+            q=self.critic(encoded, mask, actions),
+            aux=self.group_encoder.reconstruct(encoded),
+        )
+
+    def mix(
+        self,
+        q_group: torch.Tensor,
+        encoded: torch.Tensor,
+        mask: torch.Tensor,
+        group_env: torch.Tensor,
+        entities: EntitySets,
+    ) -> torch.Tensor:
+        """Q_tot [Bs] of Bs states from Q_g [G], encodings [G, K, d], mask [G, K], group_env [G]."""
+        return self.mixer(q_group, group_states(encoded, mask), group_env, self.state_encoder(entities))
+
+    # ---- weights -------------------------------------------------------------------------------
+
+    def state_bytes(self, version: int) -> bytes:
+        """The weights as safetensors bytes, tagged with ``version`` and the model config."""
+        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        metadata = {
+            "format": WEIGHTS_FORMAT,
+            "schema_version": str(SCHEMA_VERSION),
+            "policy_version": str(int(version)),
+            "model_config": json.dumps(to_dict(self.model_config)),
+            "grouping_config": json.dumps(to_dict(self.grouping_config)),
+        }
+        return safetensors.torch.save(tensors, metadata=metadata)
+
+    def load_weights(self, data: bytes) -> int:
+        """Load weights saved by :meth:`state_bytes` into this policy; returns their policy version."""
+        metadata = _read_metadata(data)
+        if metadata.get("schema_version") != str(SCHEMA_VERSION):
+            raise ConfigError(
+                f"policy weights have schema version {metadata.get('schema_version')!r}; this code reads {SCHEMA_VERSION}"
+            )
+        saved = from_dict(ModelConfig, json.loads(metadata["model_config"]))
+        if saved != self.model_config:
+            raise ConfigError(f"policy weights were saved for {saved}, not for this policy's {self.model_config}")
+        try:
+            tensors = safetensors.torch.load(data)
+            self.load_state_dict({k: v.to(self.device) for k, v in tensors.items()})
+        except (RuntimeError, safetensors.SafetensorError) as err:
+            raise ConfigError(f"policy weights do not fit this policy: {err}") from None
+        return int(metadata["policy_version"])
+
+    @classmethod
+    def from_bytes(cls, data: bytes, grouping: GroupingConfig | None = None, seed: int = 0) -> tuple[Policy, int]:
+        """A policy built from the config stored with the weights (grouping overridable); and its version."""
+        metadata = _read_metadata(data)
+        try:
+            model = from_dict(ModelConfig, json.loads(metadata["model_config"]))
+            if grouping is None:
+                grouping = from_dict(GroupingConfig, json.loads(metadata["grouping_config"]))
+        except (KeyError, ValueError) as err:
+            raise ConfigError(f"policy weights carry a bad config: {err}") from None
+        policy = cls(model, grouping, seed)
+        return policy, policy.load_weights(data)
+
+    def save(self, path: str | Path, version: int) -> None:
+        """Write the weights atomically (temporary file + rename) to ``path``."""
+        target = Path(path)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(self.state_bytes(version))
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    @classmethod
+    def load(cls, path: str | Path, grouping: GroupingConfig | None = None, seed: int = 0) -> tuple[Policy, int]:
+        """Read weights written by :meth:`save`; returns the policy and its version."""
+        try:
+            data = Path(path).read_bytes()
+        except OSError as err:
+            raise ConfigError(f"cannot read policy weights {str(path)!r}: {err.strerror}") from None
+        return cls.from_bytes(data, grouping, seed)

@@ -1,0 +1,146 @@
+"""``sosmarl render``: draw a scenario acted by a policy (for now a seeded random one) to PNG or GIF.
+
+A PNG holds the last frame (the first when ``--steps 0``); a GIF holds one
+frame per state, the start state included, until ``--steps`` steps are taken
+or the episode ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from sosmarl.errors import UserError
+
+if TYPE_CHECKING:
+    from env_server.pz_env import BoxPushParallelEnv
+
+DEFAULT_STEPS = 50
+DEFAULT_FPS = 5.0
+SUFFIXES = (".png", ".gif")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What a policy decides in one state."""
+
+    actions: np.ndarray
+    """int [N] joint action, 0..4 per agent."""
+    groups: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    """(group_id [N], order [N], sigma [N]) drawn as the overlay of this state's frame; None draws none."""
+
+
+Policy = Callable[["BoxPushParallelEnv"], Decision]
+"""Looks at the env's current state (positions, ``observe_joint()``) and decides; a checkpoint's policy fits here."""
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> str:
+    parser = subparsers.add_parser(
+        "render",
+        help="draw a scenario acted by a random policy to a PNG or GIF",
+        description=__doc__.splitlines()[0],
+    )
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--scenario", metavar="NAME", help="registry name, e.g. close-2b4a-30 (see `sosmarl scenarios`)")
+    source.add_argument("--map", metavar="FILE.txt", type=Path, help="ASCII map file (# wall . floor A agent B box G goal)")
+    parser.add_argument("--out", required=True, type=Path, metavar="FILE.png|FILE.gif", help="output image")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help=f"steps to act (default {DEFAULT_STEPS})")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the map, the placements and the policy (default 0)")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", dest="settings", help="override a scenario field (repeatable)"
+    )
+    parser.add_argument("--mode", choices=["close", "normal"], help="cooperation mode (default: the scenario's; close for maps)")
+    parser.add_argument("--fps", type=float, default=DEFAULT_FPS, help=f"GIF frames per second (default {DEFAULT_FPS:g})")
+    parser.add_argument("--cell-size", type=int, default=None, help="pixels per cell (default: adaptive)")
+    return "render"
+
+
+def run(args: argparse.Namespace) -> int:
+    from env_server.factory import env_from_scenario, resolve_scenario
+    from env_server.render import save_gif, save_png
+    from env_server.scenarios import apply_overrides
+
+    out: Path = args.out
+    if out.suffix.lower() not in SUFFIXES:
+        raise UserError(f"--out must end in .png or .gif, got {str(out)!r}")
+    if args.steps < 0:
+        raise UserError(f"--steps must be >= 0, got {args.steps}")
+    if args.seed < 0:
+        raise UserError(f"--seed must be >= 0, got {args.seed}")
+    if args.cell_size is not None and args.cell_size < 1:
+        raise UserError(f"--cell-size must be >= 1, got {args.cell_size}")
+    scenario = resolve_scenario(args.scenario, ascii_map=args.map, mode=args.mode)
+    scenario = apply_overrides(scenario, args.settings)
+    env = env_from_scenario(scenario, seed=args.seed, render_mode="rgb_array")
+    policy = random_policy(len(env.possible_agents), args.seed)
+    frames = rollout_frames(env, policy, args.steps, seed=args.seed, cell_size=args.cell_size)
+    if out.suffix.lower() == ".gif":
+        save_gif(frames, out, fps=args.fps)
+    else:
+        save_png(frames[-1], out)
+    print(f"wrote {out}: {scenario.name}, {len(frames) - 1} steps, {len(frames) if out.suffix.lower() == '.gif' else 1} frame(s)")
+    return 0
+
+
+def random_policy(n_agents: int, seed: int) -> Policy:
+    """Uniform random actions from a generator seeded once: the same seed gives the same run."""
+    rng = np.random.default_rng(seed)
+
+    def decide(env: object) -> Decision:
+        return Decision(actions=rng.integers(0, 5, size=n_agents))
+
+    return decide
+
+
+def rollout_frames(
+    env: BoxPushParallelEnv,
+    policy: Policy,
+    steps: int,
+    *,
+    seed: int | None = None,
+    cell_size: int | None = None,
+) -> list[np.ndarray]:
+    """Reset ``env`` (with ``seed``), act ``policy`` for up to ``steps`` steps, and draw every state.
+
+    Returns steps_taken + 1 RGB frames (fewer steps when the episode ends
+    first). A state's frame shows the groups of the decision taken in it, and
+    a caption line (step, delivered boxes, return) that also keeps
+    consecutive GIF frames distinct.
+    """
+    from env_server.pz_env import check_joint_actions
+
+    env.begin_episode(seed)
+    n = len(env.possible_agents)
+    frames: list[np.ndarray] = []
+    total = 0.0
+    done = False
+    for t in range(steps + 1):
+        decision = None if done or t == steps else policy(env)
+        frames.append(_frame(env, t, total, decision, cell_size))
+        if decision is None:
+            break
+        reward, terminated, truncated, _ = env.step_joint(check_joint_actions(decision.actions, n))
+        total += reward
+        done = terminated or truncated
+    return frames
+
+
+def _frame(env: BoxPushParallelEnv, t: int, total: float, decision: Decision | None, cell_size: int | None) -> np.ndarray:
+    from env_server.render import render_state
+
+    delivered = env.boxes_delivered()
+    caption = f"{env.name}  step {t}/{env.max_steps}  delivered {int(delivered.sum())}/{len(delivered)}  return {total:+.1f}"
+    return render_state(
+        env.layout,
+        env.agent_positions(),
+        env.box_positions(),
+        delivered,
+        None if decision is None else decision.groups,
+        cell_size=cell_size,
+        caption=caption,
+    )
