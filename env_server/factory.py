@@ -7,7 +7,7 @@ from pathlib import Path
 from env_server.constants import Mode
 from env_server.errors import BoxPushError
 from env_server.pz_env import BoxPushParallelEnv
-from env_server.scenarios import SMALL_MAP_STEPS, Scenario, build_layout, get_scenario, scenario_from_ascii
+from env_server.scenarios import Scenario, build_layout, get_scenario, scenario_from_ascii
 
 DEFAULT_OBS_BOXES = 3
 """x: how many nearest boxes each agent observes (the paper's default)."""
@@ -29,8 +29,7 @@ def resolve_scenario(
     if (scenario is None) == (ascii_map is None):
         raise BoxPushError("give exactly one of a scenario name or ascii_map")
     if ascii_map is not None:
-        max_steps = overrides.pop("max_steps", SMALL_MAP_STEPS)
-        resolved = scenario_from_ascii(ascii_map, Mode.CLOSE if mode is None else mode, max_steps)  # type: ignore[arg-type]
+        resolved = scenario_from_ascii(ascii_map, Mode.CLOSE if mode is None else mode)
     elif isinstance(scenario, Scenario):
         resolved = scenario
     elif isinstance(scenario, str):

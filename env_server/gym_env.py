@@ -24,6 +24,7 @@ from gymnasium import spaces
 from env_server.constants import NUM_ACTIONS, Mode
 from env_server.factory import DEFAULT_OBS_BOXES, make_env
 from env_server.pz_env import StepInfo, check_joint_actions
+from env_server.scenarios import Scenario
 
 ENV_ID = "BoxPush-v0"
 
@@ -37,7 +38,7 @@ class BoxPushGymEnv(gymnasium.Env[JointObs, np.ndarray]):
 
     def __init__(
         self,
-        scenario: str | None = None,
+        scenario: str | Scenario | None = None,
         *,
         ascii_map: str | Path | None = None,
         mode: str | Mode | None = None,

@@ -49,6 +49,8 @@ class BoxPushParallelEnv(ParallelEnv[str, AgentObs, int]):
         render_mode: str | None = None,
         name: str = "boxpush",
     ) -> None:
+        if isinstance(obs_boxes, int) and obs_boxes < 1:  # other bad values are the core's to reject
+            raise BoxPushError(f"obs_boxes must be >= 1 for the PettingZoo env (box_mask is MultiBinary(x)), got {obs_boxes}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise BoxPushError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.layout = layout

@@ -6,14 +6,16 @@ a darker outline. The optional group overlay draws a red line between
 consecutive members of a group (in decision order), an arrowhead on each line
 pointing from member m to member m+1, and each agent's affect score sigma.
 
-The base picture is built with numpy alone: a colour-index grid of one entry
-per cell, expanded to pixels with ``np.repeat`` and outlined with ``np.kron``
-of per-cell masks and small per-cell pixel patterns. Pillow only draws the
-overlay (lines, arrowheads, text) and writes the files.
+The base picture is built with numpy alone: a tile-index grid of one entry per
+cell (floor, wall, goal, each of a box's four cells, agent) is expanded to
+pixels in one gather of small precomputed s x s tiles (a Kronecker product of
+the index grid with the tile set), about 10 ms for 1800 x 1800 pixels. Pillow
+only draws the overlay (lines, arrowheads, text) and writes the files.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 from collections.abc import Callable, Sequence
@@ -34,18 +36,11 @@ MAX_CELL_PX = 32
 MIN_SIGMA_CELL_PX = 14
 """Below this cell size the sigma labels would be unreadable clutter; they are left out by default."""
 
-# Colour indices of the cell grid; rows of PALETTE.
-FLOOR, WALL, GOAL, BOX, AGENT = range(5)
-PALETTE = np.array(
-    [
-        (255, 255, 255),  # floor: white
-        (64, 64, 64),  # wall: dark grey
-        (96, 190, 96),  # goal: green
-        (45, 95, 200),  # box: blue
-        (160, 205, 250),  # agent: light blue
-    ],
-    dtype=np.uint8,
-)
+PALETTE_FLOOR = (255, 255, 255)
+PALETTE_WALL = (64, 64, 64)
+PALETTE_GOAL = (96, 190, 96)
+PALETTE_BOX = (45, 95, 200)
+PALETTE_AGENT = (160, 205, 250)
 GRID_SHADE = 0.86
 """Floor and goal pixels on a cell's top/left edge are darkened by this factor: the faint grid."""
 BOX_OUTLINE = (20, 45, 120)
@@ -53,6 +48,17 @@ AGENT_OUTLINE = (30, 90, 170)
 GROUP_LINE = (220, 30, 30)
 TEXT = (0, 0, 0)
 TEXT_STROKE = (255, 255, 255)
+
+_BOX_ROWS = np.repeat(np.arange(BOX_SIZE), BOX_SIZE)
+"""Row offset of each of a box's cells from its anchor, cells in reading order."""
+_BOX_COLS = np.tile(np.arange(BOX_SIZE), BOX_SIZE)
+"""Column offset of each of a box's cells from its anchor."""
+
+# Tile indices of the cell grid: one s x s pixel tile each (``_tiles``). A box has one tile per cell
+# (BOX .. BOX + 3, its cells in reading order) since each shows a different part of the outline.
+FLOOR, WALL, GOAL = 0, 1, 2
+BOX = 3
+AGENT = BOX + BOX_SIZE * BOX_SIZE
 
 GroupTriple = tuple[np.ndarray, np.ndarray, np.ndarray]
 """(group_id int [N], order int [N], sigma float [N]): order 0 is the group's first decider."""
@@ -85,47 +91,12 @@ def render_state(
     caption: optional line of text in a white strip under the map.
     Returns uint8 [H*s, W*s, 3] (plus the caption strip's rows).
     """
-    h, w = layout.height, layout.width
     agent_pos, box_pos, delivered = _check_state(layout, agent_pos, box_pos, delivered)
-    s = default_cell_size(h, w) if cell_size is None else int(cell_size)
+    s = default_cell_size(layout.height, layout.width) if cell_size is None else int(cell_size)
     if s < 1:
         raise BoxPushError(f"cell_size must be at least 1 pixel, got {cell_size}")
 
-    index = np.full((h, w), FLOOR, dtype=np.uint8)
-    index[layout.goals[:, 0], layout.goals[:, 1]] = GOAL
-    index[layout.walls] = WALL
-    live = box_pos[~delivered]
-    offsets = np.array([(0, 0), (0, 1), (1, 0), (1, 1)], dtype=np.int64)
-    box_cells = (live[:, None, :] + offsets[None, :, :]).reshape(-1, 2)  # [4*M', 2]
-    index[box_cells[:, 0], box_cells[:, 1]] = BOX
-    index[agent_pos[:, 0], agent_pos[:, 1]] = AGENT
-
-    frame = PALETTE[np.repeat(np.repeat(index, s, axis=0), s, axis=1)]  # [H*s, W*s, 3]
-    if s >= 4:
-        edge = np.zeros((s, s), dtype=bool)
-        edge[0, :] = True
-        edge[:, 0] = True
-        grid_px = np.kron((index == FLOOR) | (index == GOAL), edge).astype(bool)
-        frame[grid_px] = (frame[grid_px] * GRID_SHADE).astype(np.uint8)
-
-    thick = max(1, s // 8)
-    top, bottom, left, right = _side_patterns(s, thick)
-    # A box's outline runs around its whole 2x2 footprint, not around each of its cells.
-    rows_in_box = np.repeat(np.arange(BOX_SIZE), BOX_SIZE)  # row offset of each of the 4 cells
-    cols_in_box = np.tile(np.arange(BOX_SIZE), BOX_SIZE)
-    box_edges = np.zeros((4, h, w), dtype=bool)  # top, bottom, left, right sides on the outline
-    cells = box_cells.reshape(-1, 4, 2)
-    for side, on_side in enumerate(
-        (rows_in_box == 0, rows_in_box == BOX_SIZE - 1, cols_in_box == 0, cols_in_box == BOX_SIZE - 1)
-    ):
-        picked = cells[:, on_side].reshape(-1, 2)
-        box_edges[side, picked[:, 0], picked[:, 1]] = True
-    box_px = _kron_or(box_edges, (top, bottom, left, right))
-    frame[box_px] = BOX_OUTLINE
-    agent_cells = index == AGENT
-    ring = top | bottom | left | right
-    frame[np.kron(agent_cells, ring).astype(bool)] = AGENT_OUTLINE
-
+    frame = _base_frame(layout, agent_pos, box_pos[~delivered], s)
     if groups is None and caption is None:
         return frame
     image = Image.fromarray(frame)
@@ -159,7 +130,7 @@ def save_gif(frames: Sequence[np.ndarray], path: str | Path, fps: float = 5.0) -
     images = [Image.fromarray(_check_frame(f, i)) for i, f in enumerate(frames)]
     if len({im.size for im in images}) != 1:
         raise BoxPushError("save_gif frames must all have the same size")
-    duration_ms = max(20, int(round(1000.0 / fps)))  # GIF timing is in 1/100 s; browsers clamp below 20 ms
+    duration_ms = 10 * max(2, round(100.0 / fps))  # GIF timing is in 1/100 s; browsers clamp below 20 ms
     return _atomic_save(
         Path(path),
         lambda fp: images[0].save(
@@ -184,11 +155,14 @@ def _check_state(
     agent_pos = agent_pos.astype(np.int64)
     box_pos = box_pos.astype(np.int64)
     delivered = delivered.astype(bool)
-    if ((agent_pos < 0) | (agent_pos >= (h, w))).any():
-        raise BoxPushError(f"an agent position lies outside the {h}x{w} map")
-    live = box_pos[~delivered]
-    if ((live < 0) | (live + BOX_SIZE > (h, w))).any():
-        raise BoxPushError(f"a box anchor lets its 2x2 footprint leave the {h}x{w} map")
+    outside = np.flatnonzero(((agent_pos < 0) | (agent_pos >= (h, w))).any(axis=1))
+    if len(outside):
+        i = int(outside[0])
+        raise BoxPushError(f"agent {i} at {tuple(agent_pos[i].tolist())} lies outside the {h}x{w} map")
+    outside = np.flatnonzero(((box_pos < 0) | (box_pos + BOX_SIZE > (h, w))).any(axis=1) & ~delivered)
+    if len(outside):
+        b = int(outside[0])
+        raise BoxPushError(f"box {b} at anchor {tuple(box_pos[b].tolist())} has its 2x2 footprint outside the {h}x{w} map")
     return agent_pos, box_pos, delivered
 
 
@@ -209,6 +183,44 @@ def _check_frame(frame: np.ndarray, index: int) -> np.ndarray:
     return frame
 
 
+def _base_frame(layout: Layout, agent_pos: np.ndarray, live_boxes: np.ndarray, s: int) -> np.ndarray:
+    """The picture without overlay: uint8 [H*s, W*s, 3]. live_boxes: int [M', 2] anchors of undelivered boxes."""
+    h, w = layout.height, layout.width
+    kind = np.full((h, w), FLOOR, dtype=np.uint8)  # tile index per cell, later layers on top
+    kind[layout.goals[:, 0], layout.goals[:, 1]] = GOAL
+    kind[layout.walls] = WALL
+    # each of a box's cells has its own tile: the outline runs around the footprint, not each cell
+    kind[live_boxes[:, :1] + _BOX_ROWS, live_boxes[:, 1:] + _BOX_COLS] = BOX + np.arange(BOX_SIZE * BOX_SIZE)
+    kind[agent_pos[:, 0], agent_pos[:, 1]] = AGENT
+    tiles = _tiles(s)  # [K, s, s, 3]
+    # [H, W, s, s, 3] -> [H, s, W, s, 3] -> pixels: cell (r, c) becomes the block at (r*s, c*s)
+    return np.take(tiles, kind, axis=0).transpose(0, 2, 1, 3, 4).reshape(h * s, w * s, 3)
+
+
+@functools.lru_cache(maxsize=8)
+def _tiles(s: int) -> np.ndarray:
+    """uint8 [K, s, s, 3]: the s x s pixel tile of every tile index (read-only, cached per size)."""
+    top, bottom, left, right = _side_patterns(s, max(1, s // 8))
+    tiles = np.empty((AGENT + 1, s, s, 3), dtype=np.uint8)
+    grid = np.zeros((s, s), dtype=bool)
+    if s >= 4:  # below 4 px a grid line would take a quarter of every cell
+        grid[0, :] = True
+        grid[:, 0] = True
+    tiles[WALL] = PALETTE_WALL
+    for index, colour in ((FLOOR, PALETTE_FLOOR), (GOAL, PALETTE_GOAL)):
+        tiles[index] = colour
+        tiles[index][grid] = (np.array(colour) * GRID_SHADE).astype(np.uint8)
+    for k in range(BOX_SIZE * BOX_SIZE):
+        dr, dc = _BOX_ROWS[k], _BOX_COLS[k]
+        band = (top & (dr == 0)) | (bottom & (dr == BOX_SIZE - 1)) | (left & (dc == 0)) | (right & (dc == BOX_SIZE - 1))
+        tiles[BOX + k] = PALETTE_BOX
+        tiles[BOX + k][band] = BOX_OUTLINE
+    tiles[AGENT] = PALETTE_AGENT
+    tiles[AGENT][top | bottom | left | right] = AGENT_OUTLINE
+    tiles.setflags(write=False)
+    return tiles
+
+
 def _side_patterns(s: int, thick: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """bool [s, s] pixel masks of a cell's top, bottom, left and right border bands."""
     patterns = np.zeros((4, s, s), dtype=bool)
@@ -217,14 +229,6 @@ def _side_patterns(s: int, thick: int) -> tuple[np.ndarray, np.ndarray, np.ndarr
     patterns[2, :, :thick] = True
     patterns[3, :, s - thick :] = True
     return patterns[0], patterns[1], patterns[2], patterns[3]
-
-
-def _kron_or(cell_masks: np.ndarray, patterns: Sequence[np.ndarray]) -> np.ndarray:
-    """OR over k of kron(cell_masks[k], patterns[k]): pixel mask [H*s, W*s]."""
-    out = np.kron(cell_masks[0], patterns[0]).astype(bool)
-    for mask, pattern in zip(cell_masks[1:], patterns[1:]):
-        out |= np.kron(mask, pattern).astype(bool)
-    return out
 
 
 def _draw_groups(

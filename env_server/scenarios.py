@@ -199,7 +199,22 @@ def _paper_scenarios() -> tuple[Scenario, ...]:
         ascii_map=str(Path(__file__).with_name("arenas") / "arena_35.txt"),
         paper_table="VI",
     )
-    return (*generated, arena)
+    # Not from the paper: the learning smoke test of the whole pipeline (docs/SERVICE.md),
+    # a 10x10 open room where one pair must learn to push one box together.
+    smoke = Scenario(
+        name="close-1b2a-10",
+        mode=Mode.CLOSE,
+        height=10,
+        width=10,
+        n_agents=2,
+        n_boxes=1,
+        n_goals=1,
+        max_steps=50,
+        map_kind=MapKind.OPEN,
+        obstacle_density=0.0,
+        paper_table="smoke",
+    )
+    return (*generated, arena, smoke)
 
 
 def list_scenarios() -> tuple[Scenario, ...]:

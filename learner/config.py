@@ -70,8 +70,10 @@ class ModelConfig:
     """Hidden width of every transformer MLP, as a multiple of embed_dim."""
     obs_boxes: int = 3
     """x: box maps per observation (the observation has 3 + 2x channels)."""
-    cnn_channels: tuple[int, int] = (16, 32)
-    """Channels of the two stride-2 convolutions of each map CNN (11x11 -> 6x6 -> 3x3)."""
+    env_cnn_channels: tuple[int, int] = (16, 32)
+    """Channels of the two 2x2 stride-2 convolutions of the environment-map CNN (12x12 -> 6x6 -> 3x3)."""
+    box_cnn_channels: tuple[int, int] = (8, 16)
+    """Channels of the box-map CNN (shared by the x box maps, which carry one 2x2 box each)."""
     mixer_hidden: int = 32
     """Hidden width of the QMIX mixing layer."""
     state_dim: int = 64
@@ -90,7 +92,8 @@ class ModelConfig:
             self.embed_dim % self.num_heads == 0,
             f"embed_dim ({self.embed_dim}) must be divisible by num_heads ({self.num_heads})",
         )
-        _require(all(c >= 1 for c in self.cnn_channels), f"cnn_channels must be positive, got {self.cnn_channels}")
+        for name in ("env_cnn_channels", "box_cnn_channels"):
+            _require(all(c >= 1 for c in getattr(self, name)), f"{name} must be positive, got {getattr(self, name)}")
 
     @property
     def obs_channels(self) -> int:

@@ -3,14 +3,15 @@
 An observation is 3 + 2x channels of an 11x11 window: the environment map
 (walls, other agents, goals) and x box maps of 2 channels each (footprint,
 best next anchor). The environment map has its own CNN; the x box maps share
-one CNN, run as a single batched convolution over all B*x maps. The x + 1 map
-vectors are the nodes of a complete graph (empty box slots masked out); one
-multi-head GAT layer fuses them, and the agent's code is read out from the
-environment node plus the mean of the valid nodes.
+one CNN, run as one batch over all B*x maps. The x + 1 map vectors are the
+nodes of a complete graph (empty box slots masked out); one multi-head GAT
+layer fuses them, and the agent's code is read out from the environment node
+plus the mean of the valid nodes.
 
-Cost: both convolutions have stride 2 (11x11 -> 6x6 -> 3x3), so one map costs
-about 60k multiply-adds with the default (16, 32) channels; the CNN is the
-largest part of one forward pass.
+Cost: the window is zero-padded to 12x12 and both convolutions are 2x2 with
+stride 2 (12x12 -> 6x6 -> 3x3), so an environment map costs about 30k and a
+box map about 9k multiply-adds with the default channels; the CNN is still
+the largest part of one forward pass, hence the lean layout below.
 """
 
 from __future__ import annotations
@@ -28,26 +29,54 @@ BOX_CHANNELS = 2
 """Channels of one box map: footprint, best next anchor."""
 
 
-def _conv_out(size: int) -> int:
-    # Side after a 3x3 convolution with stride 2 and padding 1.
-    return (size + 1) // 2
+PATCH_SIDE = 12
+"""The 11x11 window is zero-padded (bottom row, right column) to 12x12 = (2*2*3)^2 for two 2x2 stride-2 layers."""
+
+
+def patchify(maps: torch.Tensor) -> torch.Tensor:
+    """Reorder maps [..., c, 11, 11] into 2x2-of-2x2 patches [P, 3, 3, 2, 2, 4c] (any dtype; P = prod(...)).
+
+    Element [p, I, J, a, b', :] holds the 2x2 input patch (channel, then row,
+    column) of the first-layer cell (2I + a, 2J + b'), i.e. input rows
+    4I + 2a + {0, 1} and columns 4J + 2b' + {0, 1}: one copy (of uint8, before
+    the float conversion), after which both stride-2 layers are plain matmuls
+    over contiguous last axes and the reshape between them is free.
+    """
+    c = maps.shape[-3]
+    pad = PATCH_SIDE - WINDOW
+    padded = F.pad(maps.reshape(-1, c, WINDOW, WINDOW), (0, pad, 0, pad))  # [P, c, 12, 12]
+    x = padded.view(-1, c, 3, 2, 2, 3, 2, 2)  # [P, c, I, a, r, J, b', s]
+    x = x.permute(0, 2, 5, 3, 6, 1, 4, 7)  # [P, I, J, a, b', c, r, s]
+    return x.reshape(-1, 3, 3, 2, 2, 4 * c)
 
 
 class MapCNN(nn.Module):
-    """Two 3x3 stride-2 convolutions and a linear layer: [B, c, 11, 11] -> [B, d]."""
+    """Two 2x2 stride-2 convolutions and a linear layer over one map kind: [B, c, 11, 11] -> [B, d].
+
+    Exactly ``Conv2d(c, c1, 2, stride=2)`` on the zero-padded 12x12 map, ReLU,
+    ``Conv2d(c1, c2, 2, stride=2)``, ReLU, ``Linear(9 c2, d)``; the
+    convolutions run as matmuls on :func:`patchify`'d input because oneDNN's
+    convolutions are slow at these tiny channel counts and maps (measured:
+    about 2x faster forward + backward).
+    """
 
     def __init__(self, in_channels: int, channels: tuple[int, int], dim: int) -> None:
         super().__init__()
         c1, c2 = channels
-        side = _conv_out(_conv_out(WINDOW))
-        self.conv1 = nn.Conv2d(in_channels, c1, 3, stride=2, padding=1)
-        self.conv2 = nn.Conv2d(c1, c2, 3, stride=2, padding=1)
-        self.proj = nn.Linear(c2 * side * side, dim)
+        self.in_channels = in_channels
+        self.conv1 = nn.Linear(4 * in_channels, c1)  # weight [c1, (c, r, s)] = Conv2d weight flattened
+        self.conv2 = nn.Linear(4 * c1, c2)  # weight [c2, (a, b', c1)]
+        self.proj = nn.Linear(9 * c2, dim)
+
+    def forward_patches(self, patches: torch.Tensor) -> torch.Tensor:
+        """patches [B, 3, 3, 2, 2, 4c] (float) -> [B, d]."""
+        b = patches.shape[0]
+        x = F.relu(self.conv1(patches))  # [B, 3, 3, 2, 2, c1]
+        x = F.relu(self.conv2(x.reshape(b, 3, 3, -1)))  # [B, 3, 3, c2]
+        return self.proj(x.reshape(b, -1))
 
     def forward(self, maps: torch.Tensor) -> torch.Tensor:
-        x = F.relu(self.conv1(maps))
-        x = F.relu(self.conv2(x))
-        return self.proj(x.flatten(1))
+        return self.forward_patches(patchify(maps).to(self.proj.weight.dtype))
 
 
 class GATFusion(nn.Module):
@@ -90,8 +119,8 @@ class ObsEncoder(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.obs_boxes = config.obs_boxes
-        self.env_cnn = MapCNN(ENV_CHANNELS, config.cnn_channels, config.embed_dim)
-        self.box_cnn = MapCNN(BOX_CHANNELS, config.cnn_channels, config.embed_dim)
+        self.env_cnn = MapCNN(ENV_CHANNELS, config.env_cnn_channels, config.embed_dim)
+        self.box_cnn = MapCNN(BOX_CHANNELS, config.box_cnn_channels, config.embed_dim)
         self.fusion = GATFusion(config.embed_dim, config.num_heads)
 
     def forward(self, grid: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
@@ -104,10 +133,10 @@ class ObsEncoder(nn.Module):
             )
         if box_mask.shape != (b, x):
             raise ConfigError(f"box_mask has shape {tuple(box_mask.shape)}; expected {(b, x)}")
-        maps = grid.to(self.env_cnn.proj.weight.dtype)
-        env_code = self.env_cnn(maps[:, :ENV_CHANNELS])  # [B, d]
-        box_maps = maps[:, ENV_CHANNELS:].reshape(b * x, BOX_CHANNELS, WINDOW, WINDOW)
-        box_code = self.box_cnn(box_maps).view(b, x, -1)  # [B, x, d]
+        dtype = self.env_cnn.proj.weight.dtype
+        env_code = self.env_cnn.forward_patches(patchify(grid[:, :ENV_CHANNELS]).to(dtype))  # [B, d]
+        box_maps = grid[:, ENV_CHANNELS:].view(b, x, BOX_CHANNELS, WINDOW, WINDOW)
+        box_code = self.box_cnn.forward_patches(patchify(box_maps).to(dtype)).view(b, x, -1)  # [B, x, d]
         nodes = torch.cat([env_code[:, None], box_code], dim=1)  # [B, x+1, d]
         node_mask = torch.cat([torch.ones_like(box_mask[:, :1]), box_mask], dim=1).bool()  # [B, x+1]
         return self.fusion(nodes, node_mask)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from env_server.constants import NUM_ACTIONS
 from sosmarl.errors import UserError
 
 if TYPE_CHECKING:
@@ -74,6 +75,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--seed must be >= 0, got {args.seed}")
     if args.cell_size is not None and args.cell_size < 1:
         raise UserError(f"--cell-size must be >= 1, got {args.cell_size}")
+    if not args.fps > 0:
+        raise UserError(f"--fps must be positive, got {args.fps}")
+    if not out.parent.is_dir():  # checked before the rollout, not after it
+        raise UserError(f"cannot write {str(out)!r}: directory {str(out.parent)!r} does not exist")
     scenario = resolve_scenario(args.scenario, ascii_map=args.map, mode=args.mode)
     scenario = apply_overrides(scenario, args.settings)
     env = env_from_scenario(scenario, seed=args.seed, render_mode="rgb_array")
@@ -81,9 +86,11 @@ def run(args: argparse.Namespace) -> int:
     frames = rollout_frames(env, policy, args.steps, seed=args.seed, cell_size=args.cell_size)
     if out.suffix.lower() == ".gif":
         save_gif(frames, out, fps=args.fps)
+        written = len(frames)
     else:
         save_png(frames[-1], out)
-    print(f"wrote {out}: {scenario.name}, {len(frames) - 1} steps, {len(frames) if out.suffix.lower() == '.gif' else 1} frame(s)")
+        written = 1
+    print(f"wrote {out}: {scenario.name}, {len(frames) - 1} steps, {written} frame{'s' if written > 1 else ''}")
     return 0
 
 
@@ -91,8 +98,8 @@ def random_policy(n_agents: int, seed: int) -> Policy:
     """Uniform random actions from a generator seeded once: the same seed gives the same run."""
     rng = np.random.default_rng(seed)
 
-    def decide(env: object) -> Decision:
-        return Decision(actions=rng.integers(0, 5, size=n_agents))
+    def decide(env: BoxPushParallelEnv) -> Decision:
+        return Decision(actions=rng.integers(0, NUM_ACTIONS, size=n_agents))
 
     return decide
 

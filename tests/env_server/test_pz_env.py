@@ -228,6 +228,7 @@ def test_make_env_reads_map_files(tmp_path: Path) -> None:
         (("close-2b4a-30",), {"mode": "loose"}, "mode"),
         (("close-2b4a-30",), {"n_boxes": 10_000}, "more boxes than fit"),
         (("close-2b4a-30",), {"seed": -1}, "seed"),
+        (("close-2b4a-30",), {"obs_boxes": 0}, "obs_boxes"),
         ((), {"ascii_map": "#####\n#AX.#\n#####\n"}, "unknown character"),
         ((), {"ascii_map": "/no/such/map.txt"}, "cannot read"),
     ],

@@ -12,17 +12,16 @@ from env_server.ascii_map import parse_ascii
 from env_server.errors import BoxPushError
 from env_server.layout import Layout
 from env_server.render import (
-    AGENT,
     AGENT_OUTLINE,
-    BOX,
     BOX_OUTLINE,
-    FLOOR,
-    GOAL,
     GRID_SHADE,
     GROUP_LINE,
     MAX_SIDE_PX,
-    PALETTE,
-    WALL,
+    PALETTE_AGENT,
+    PALETTE_BOX,
+    PALETTE_FLOOR,
+    PALETTE_GOAL,
+    PALETTE_WALL,
     default_cell_size,
     render_state,
     save_gif,
@@ -69,7 +68,7 @@ def reference_render(layout: Layout, agents: np.ndarray, boxes: np.ndarray, deli
                 for x in range(s):
                     on_ring = y < thick or y >= s - thick or x < thick or x >= s - thick
                     if (r, c) in agent_cells:
-                        colour = np.array(AGENT_OUTLINE) if on_ring else PALETTE[AGENT]
+                        colour = np.array(AGENT_OUTLINE, dtype=np.uint8) if on_ring else np.array(PALETTE_AGENT, dtype=np.uint8)
                     elif (r, c) in box_cells:
                         dr, dc = box_cells[(r, c)]
                         outline = (
@@ -78,11 +77,11 @@ def reference_render(layout: Layout, agents: np.ndarray, boxes: np.ndarray, deli
                             or (dc == 0 and x < thick)
                             or (dc == 1 and x >= s - thick)
                         )
-                        colour = np.array(BOX_OUTLINE) if outline else PALETTE[BOX]
+                        colour = np.array(BOX_OUTLINE, dtype=np.uint8) if outline else np.array(PALETTE_BOX, dtype=np.uint8)
                     elif layout.walls[r, c]:
-                        colour = PALETTE[WALL]
+                        colour = np.array(PALETTE_WALL, dtype=np.uint8)
                     else:
-                        colour = PALETTE[GOAL if (r, c) in goal_cells else FLOOR]
+                        colour = np.array(PALETTE_GOAL if (r, c) in goal_cells else PALETTE_FLOOR, dtype=np.uint8)
                         if s >= 4 and (y == 0 or x == 0):
                             colour = (colour * GRID_SHADE).astype(np.uint8)
                     out[r * s + y, c * s + x] = colour
@@ -105,14 +104,14 @@ def test_cell_colours(layout: Layout) -> None:
     def centre(r: int, c: int) -> tuple[int, ...]:
         return tuple(int(v) for v in frame[r * s + s // 2, c * s + s // 2])
 
-    assert centre(0, 0) == tuple(PALETTE[WALL])
-    assert centre(1, 1) == tuple(PALETTE[FLOOR])
-    assert centre(8, 12) == tuple(PALETTE[GOAL])
-    assert centre(3, 3) == tuple(PALETTE[BOX])
-    assert centre(2, 3) == tuple(PALETTE[AGENT])
+    assert centre(0, 0) == PALETTE_WALL
+    assert centre(1, 1) == PALETTE_FLOOR
+    assert centre(8, 12) == PALETTE_GOAL
+    assert centre(3, 3) == PALETTE_BOX
+    assert centre(2, 3) == PALETTE_AGENT
     assert tuple(frame[2 * s, 3 * s]) == AGENT_OUTLINE
     # the outline runs around the 2x2 footprint only: the seam between a box's cells stays box blue
-    assert tuple(frame[3 * s + s // 2, 4 * s - 1]) == tuple(PALETTE[BOX])
+    assert tuple(frame[3 * s + s // 2, 4 * s - 1]) == PALETTE_BOX
     assert tuple(frame[3 * s + s // 2, 3 * s]) == BOX_OUTLINE
 
 
@@ -233,3 +232,9 @@ def test_file_errors(layout: Layout, tmp_path: Path) -> None:
         save_gif([frame, frame[:-4]], tmp_path / "a.gif")
     with pytest.raises(BoxPushError, match="uint8"):
         save_png(frame.astype(np.float32), tmp_path / "a.png")
+
+
+def test_all_boxes_delivered_draws_none(layout: Layout) -> None:
+    frame = render_state(layout, layout.agents, layout.boxes, np.ones(2, bool), cell_size=5)
+    np.testing.assert_array_equal(frame, reference_render(layout, layout.agents, layout.boxes, np.ones(2, bool), 5))
+    assert not np.all(frame == np.array(PALETTE_BOX, dtype=np.uint8), axis=-1).any()

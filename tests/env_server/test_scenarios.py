@@ -59,7 +59,8 @@ def test_names_follow_the_scheme_and_are_unique() -> None:
 
 def test_registry_holds_every_paper_setting_with_its_table() -> None:
     assert list_scenarios() == SCENARIOS
-    by_key = {_key(s): s for s in SCENARIOS}
+    paper = [s for s in SCENARIOS if s.paper_table != "smoke"]
+    by_key = {_key(s): s for s in paper}
     for table, settings in PAPER_SETTINGS.items():
         for setting in settings:
             assert setting in by_key, f"Table {table}: {setting} missing"
@@ -71,7 +72,8 @@ def test_step_limits() -> None:
     assert get_scenario("close-50b100a-100").max_steps == 2000
     assert get_scenario("close-300b600a-300").max_steps == 5000
     assert get_scenario("close-500b1000a-300").max_steps == 7000
-    assert {s.max_steps for s in SCENARIOS if s.height <= 35} == {300}
+    assert {s.max_steps for s in SCENARIOS if s.height <= 35 and s.paper_table != "smoke"} == {300}
+    assert get_scenario("close-1b2a-10").max_steps == 50
 
 
 @pytest.mark.parametrize("name", [s.name for s in SCENARIOS])

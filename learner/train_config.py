@@ -1,0 +1,67 @@
+"""Config of the learner's update step (optimiser, epochs, targets, staleness)."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from learner.config import ConfigError
+
+
+class StalePolicy(enum.Enum):
+    """What the learner does with a batch sampled by an older policy version."""
+
+    CORRECT = "correct"
+    """Learn from it with truncated importance weights (decoupled PPO, see docs/SERVICE.md)."""
+    DROP = "drop"
+    """Drop every batch whose lag exceeds max_policy_lag; learn from the rest uncorrected."""
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """One learner update: PPO epochs for the actor, TD for critic and mixer, scoring nets on labels."""
+
+    lr: float = 5e-4
+    """Adam learning rate of actor, critic, mixer and encoders."""
+    scoring_lr: float = 1e-3
+    """Adam learning rate of the affect and related scoring nets."""
+    epochs: int = 4
+    """Passes over each batch."""
+    minibatches: int = 2
+    """Minibatches per pass (split by environment states, each holding whole groups)."""
+    max_grad_norm: float = 10.0
+    """Gradient clipping (global L2 norm)."""
+    target_update_rate: float = 0.02
+    """Polyak rate of the target networks per update (1.0 = hard copy every update)."""
+    max_policy_lag: int = 4
+    """Largest policy lag (versions) a batch may have; beyond it the batch is dropped."""
+    stale_policy: StalePolicy = StalePolicy.CORRECT
+    """How batches with a lag of at most max_policy_lag are used."""
+    rho_bar: float = 1.0
+    """Truncation of the importance weights pi_prox / pi_behaviour (CORRECT)."""
+    scoring_steps: int = 2
+    """Scoring-net minibatch steps per update (when the label replay holds enough samples)."""
+    scoring_batch: int = 64
+    """Agent windows per scoring minibatch."""
+    label_replay_capacity: int = 4096
+    """Agent windows kept in the label replay."""
+    threads: int = 1
+    """torch intra-op threads of the learner process."""
+
+    def __post_init__(self) -> None:
+        checks = (
+            (self.lr > 0 and self.scoring_lr > 0, "learning rates must be > 0"),
+            (self.epochs >= 1, f"epochs must be >= 1, got {self.epochs}"),
+            (self.minibatches >= 1, f"minibatches must be >= 1, got {self.minibatches}"),
+            (self.max_grad_norm > 0, f"max_grad_norm must be > 0, got {self.max_grad_norm}"),
+            (0 < self.target_update_rate <= 1, f"target_update_rate must lie in (0, 1], got {self.target_update_rate}"),
+            (self.max_policy_lag >= 0, f"max_policy_lag must be >= 0, got {self.max_policy_lag}"),
+            (self.rho_bar > 0, f"rho_bar must be > 0, got {self.rho_bar}"),
+            (self.scoring_steps >= 0, f"scoring_steps must be >= 0, got {self.scoring_steps}"),
+            (self.scoring_batch >= 1, f"scoring_batch must be >= 1, got {self.scoring_batch}"),
+            (self.label_replay_capacity >= 1, f"label_replay_capacity must be >= 1, got {self.label_replay_capacity}"),
+            (self.threads >= 1, f"threads must be >= 1, got {self.threads}"),
+        )
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(message)

@@ -1,0 +1,340 @@
+"""The learner: one SOS-MARL update from a trajectory batch (plain PyTorch, no Ray inside).
+
+An update does, in order (docs/SERVICE.md, "The update"):
+
+1. targets, without gradients: the target networks evaluate every next state
+   s_{t+1} with the groups recorded there, decode the greedy joint action
+   group by group (the max of paper eq. 3 approximated by greedy sequential
+   decoding on the target critic), and mix Q_g into Q̄_tot(s_{t+1});
+   TD(lambda) or n-step returns G_t follow (learner.advantages);
+2. a pre-pass of the online networks at the sampled states: A^m = Q^m - V^m
+   per agent, and the proximal log-probabilities pi_prox of the taken actions;
+3. ``epochs`` passes of ``minibatches`` minibatches of environment states
+   (whole groups stay together), each minimising
+   PPO-clip + td_coef * TD + decomposition_coef * (Q^m -> V^{m+1})
+   + aux_coef * eq. 1 - entropy_coef * entropy;
+4. Polyak update of the targets, ``scoring_steps`` MSE steps of the scoring
+   nets from the label replay, and the version counter advances.
+
+Stale batches (policy lag = current version - batch version): beyond
+``max_policy_lag`` they are dropped; below it, with ``StalePolicy.CORRECT``,
+the actor loss is the decoupled PPO objective: the ratio is taken against
+pi_prox (the weights at the start of this update) and each term is weighted
+by the truncated importance weight min(rho_bar, pi_prox / pi_behaviour).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from learner.advantages import lambda_returns, n_step_returns, normalise_advantages, sequential_advantages
+from learner.batch import TrajectoryBatch
+from learner.config import LossConfig, ReturnTarget
+from learner.grouping import GroupAssignment, GroupIndex, build_group_index
+from learner.losses import (
+    aux_state_loss,
+    entropy_bonus,
+    ppo_clip_loss,
+    recursive_decomposition_loss,
+    td_loss,
+)
+from learner.networks.actor import action_log_prob
+from learner.networks.critic import expected_q, group_q, taken_q
+from learner.networks.mixer import make_target, update_target
+from learner.policy import Policy
+from learner.state_features import EntitySets, aux_state_targets, entity_sets, nearest_box_features
+from learner.train_config import LearnerConfig, StalePolicy
+
+
+@dataclass(frozen=True)
+class UpdateStats:
+    """What one call of :meth:`Learner.update` did."""
+
+    version: int
+    """Policy version after the update."""
+    lag: int
+    """Policy lag of the batch."""
+    dropped: bool
+    """The batch was too stale and was not learned from."""
+    seconds: float
+    """Wall time of the update."""
+    agent_steps: int
+    """Agent-steps in the batch."""
+    losses: dict[str, float] = field(default_factory=dict)
+    """Mean of each loss over the minibatches."""
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """Torch views of a batch with (t, e) flattened into state rows r = t * E + e (T + 1 rows)."""
+
+    grid: torch.Tensor  # uint8 [R, N, C, 11, 11]
+    box_mask: torch.Tensor  # bool [R, N, x]
+    agent_pos: torch.Tensor  # int64 [R, N, 2]
+    last_action: torch.Tensor  # int64 [R, N]
+    box_pos: torch.Tensor  # int64 [R, M, 2]
+    delivered: torch.Tensor  # bool [R, M]
+    potential: torch.Tensor  # int64 [R, M]
+    group_id: np.ndarray  # int64 [R, N]
+    order: np.ndarray  # int64 [R, N]
+    height: int
+    width: int
+
+    @staticmethod
+    def of(batch: TrajectoryBatch) -> _Rows:
+        def flat(x: np.ndarray) -> np.ndarray:
+            return x.reshape(x.shape[0] * x.shape[1], *x.shape[2:])
+
+        return _Rows(
+            grid=torch.from_numpy(flat(batch.grid)),
+            box_mask=torch.from_numpy(flat(batch.box_mask)),
+            agent_pos=torch.from_numpy(flat(batch.agent_pos).astype(np.int64)),
+            last_action=torch.from_numpy(flat(batch.last_action).astype(np.int64)),
+            box_pos=torch.from_numpy(flat(batch.box_pos).astype(np.int64)),
+            delivered=torch.from_numpy(flat(batch.delivered)),
+            potential=torch.from_numpy(flat(batch.potential).astype(np.int64)),
+            group_id=flat(batch.group_id),
+            order=flat(batch.order),
+            height=batch.height,
+            width=batch.width,
+        )
+
+    def groups(self, rows: np.ndarray) -> GroupIndex:
+        """Group index over the agents of ``rows`` (flat agent b = position in rows * N + i)."""
+        gid, order = self.group_id[rows], self.order[rows]
+        return build_group_index(GroupAssignment(gid, order, np.zeros(gid.shape, np.float32)))
+
+    def entities(self, rows: torch.Tensor) -> EntitySets:
+        return entity_sets(
+            self.agent_pos[rows], self.last_action[rows], self.box_pos[rows],
+            self.delivered[rows], self.potential[rows], self.height, self.width,
+        )
+
+    def box_features(self, rows: torch.Tensor) -> torch.Tensor:
+        """float [len(rows) * N, 4]: nearest-box features of each agent (aux targets)."""
+        feats = nearest_box_features(
+            self.agent_pos[rows], self.box_pos[rows], self.delivered[rows], self.potential[rows],
+            self.height, self.width,
+        )
+        return feats.reshape(-1, feats.shape[-1])
+
+
+@dataclass(frozen=True)
+class _Forward:
+    """Online outputs for the agents of some state rows, in group layout [G, K]."""
+
+    gi: GroupIndex
+    index: torch.Tensor  # int64 [G, K] flat agent ids within the rows
+    mask: torch.Tensor  # bool [G, K]
+    actions: torch.Tensor  # int64 [G, K]
+    logits: torch.Tensor  # [G, K, A]
+    q_taken: torch.Tensor  # [G, K] Q^m
+    values: torch.Tensor  # [G, K] V^m
+    q_tot: torch.Tensor  # [len(rows)]
+    aux: torch.Tensor  # [G, K, F]
+    encoded: torch.Tensor  # [G, K, d]
+
+
+def _forward(policy: Policy, data: _Rows, rows: np.ndarray, actions_flat: torch.Tensor) -> _Forward:
+    """Teacher-forced pass of ``policy`` over the agents of state ``rows`` with taken actions [len(rows)*N]."""
+    rows_t = torch.from_numpy(rows)
+    gi = data.groups(rows)
+    index = torch.from_numpy(gi.index)
+    mask = torch.from_numpy(gi.mask)
+    grid = data.grid[rows_t].flatten(0, 1)  # [B, C, 11, 11]
+    box_mask = data.box_mask[rows_t].flatten(0, 1)  # [B, x]
+    actions = actions_flat[index].masked_fill(~mask, 0)  # [G, K]
+    ev = policy.evaluate(grid, box_mask, index, mask, actions)
+    q_taken = taken_q(ev.q, actions)
+    values = expected_q(ev.q, torch.softmax(ev.logits, dim=-1))
+    q_group = group_q(q_taken, mask)  # [G]: Q_g = Q^k
+    q_tot = policy.mix(q_group, ev.encoded, mask, torch.from_numpy(gi.group_env), data.entities(rows_t))
+    return _Forward(gi, index, mask, actions, ev.logits, q_taken, values, q_tot, ev.aux, ev.encoded)
+
+
+@torch.no_grad()
+def greedy_next_q_tot(target: Policy, data: _Rows, rows: np.ndarray) -> torch.Tensor:
+    """Q̄_tot [len(rows)] at the greedy sequential joint action of the target networks."""
+    rows_t = torch.from_numpy(rows)
+    gi = data.groups(rows)
+    index = torch.from_numpy(gi.index)
+    mask = torch.from_numpy(gi.mask)
+    codes = target.obs_encoder(data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1))
+    encoded = target.group_encoder(codes[index], mask)  # [G, K, d]
+    actions, q_all = target.critic.greedy_decode(encoded, mask)
+    q_group = group_q(taken_q(q_all, actions), mask)
+    return target.mix(q_group, encoded, mask, torch.from_numpy(gi.group_env), data.entities(rows_t))
+
+
+class Learner:
+    """Owns the policy, its target copy and the optimisers; ``update`` learns from one batch."""
+
+    def __init__(self, policy: Policy, config: LearnerConfig, loss: LossConfig, seed: int = 0) -> None:
+        self.policy = policy
+        self.config = config
+        self.loss = loss
+        self.target = make_target(policy)
+        scoring = {id(p) for m in (policy.affect, policy.related) for p in m.parameters()}
+        main = [p for p in policy.parameters() if id(p) not in scoring]
+        self.optimizer = torch.optim.Adam(main, lr=config.lr)
+        self.scoring_optimizer = torch.optim.Adam(
+            [*policy.affect.parameters(), *policy.related.parameters()], lr=config.scoring_lr
+        )
+        self.version = 0
+        self.updates = 0
+        self.rng = np.random.default_rng(seed)
+
+    # ------------------------------------------------------------------ update
+
+    def update(self, batch: TrajectoryBatch) -> UpdateStats:
+        start = time.perf_counter()
+        lag = self.version - batch.policy_version
+        if lag > self.config.max_policy_lag:
+            return UpdateStats(self.version, lag, True, time.perf_counter() - start, batch.agent_steps)
+        steps, n_envs, n_agents = batch.actions.shape
+        data = _Rows.of(batch)
+        now_rows = np.arange(steps * n_envs)
+        actions_flat = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))  # [T*E*N]
+        behaviour = torch.from_numpy(batch.log_prob.reshape(-1))  # [T*E*N]
+
+        with torch.no_grad():
+            next_q = greedy_next_q_tot(self.target, data, now_rows + n_envs).reshape(steps, n_envs)
+            pre = _forward(self.policy, data, now_rows, actions_flat)
+            q_tot_now = pre.q_tot.reshape(steps, n_envs)
+            truncated = torch.from_numpy(batch.truncated)
+            terminated = torch.from_numpy(batch.terminated)
+            # After a truncation the next row already belongs to a new episode (auto-reset):
+            # bootstrap from the online estimate of the truncated state itself instead.
+            next_values = torch.where(truncated, q_tot_now, next_q)
+            returns = self._returns(torch.from_numpy(batch.reward), next_values, terminated, terminated | truncated)
+            adv_gk = sequential_advantages(pre.q_taken, pre.values)
+            prox_gk = action_log_prob(pre.logits, pre.actions)
+            advantages = _scatter_flat(adv_gk, pre, steps * n_envs * n_agents)  # [T*E*N]
+            prox = _scatter_flat(prox_gk, pre, steps * n_envs * n_agents)  # [T*E*N]
+            box_feats = data.box_features(torch.from_numpy(now_rows))  # [T*E*N, 4]
+        correct = self.config.stale_policy is StalePolicy.CORRECT
+        rho = torch.exp(prox - behaviour).clamp(max=self.config.rho_bar) if correct else torch.ones_like(prox)
+        old_log_prob = prox if correct else behaviour
+
+        totals: dict[str, float] = {}
+        count = 0
+        for _ in range(self.config.epochs):
+            order = self.rng.permutation(steps * n_envs)
+            for rows in np.array_split(order, self.config.minibatches):
+                rows = np.sort(rows)
+                parts = self._minibatch_loss(
+                    data, rows, n_agents, actions_flat, advantages, old_log_prob, rho, returns.reshape(-1), box_feats
+                )
+                self.optimizer.zero_grad(set_to_none=True)
+                parts["total"].backward()
+                torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], self.config.max_grad_norm)
+                self.optimizer.step()
+                for name, value in parts.items():
+                    totals[name] = totals.get(name, 0.0) + float(value.detach())
+                count += 1
+        update_target(self.target, self.policy, self.config.target_update_rate)
+        self.version += 1
+        self.updates += 1
+        losses = {name: value / count for name, value in totals.items()}
+        losses["q_tot_mean"] = float(q_tot_now.mean())
+        losses["return_target_mean"] = float(returns.mean())
+        return UpdateStats(self.version, lag, False, time.perf_counter() - start, batch.agent_steps, losses)
+
+    def _returns(
+        self, reward: torch.Tensor, next_values: torch.Tensor, terminated: torch.Tensor, episode_end: torch.Tensor
+    ) -> torch.Tensor:
+        cfg = self.loss
+        if cfg.target is ReturnTarget.LAMBDA:
+            return lambda_returns(reward, next_values, terminated, episode_end, cfg.gamma, cfg.td_lambda)
+        return n_step_returns(reward, next_values, terminated, episode_end, cfg.gamma, cfg.n_step)
+
+    def _minibatch_loss(
+        self,
+        data: _Rows,
+        rows: np.ndarray,
+        n_agents: int,
+        actions_flat: torch.Tensor,
+        advantages: torch.Tensor,
+        old_log_prob: torch.Tensor,
+        rho: torch.Tensor,
+        returns: torch.Tensor,
+        box_feats: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        cfg = self.loss
+        agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))  # flat ids in batch
+        fwd = _forward(self.policy, data, rows, actions_flat[agents])
+        global_ids = agents[fwd.index]  # [G, K] ids into the whole batch
+        mask = fwd.mask
+        adv = advantages[global_ids]
+        if cfg.normalise_advantages:
+            adv = normalise_advantages(adv, mask)
+        log_prob = action_log_prob(fwd.logits, fwd.actions)
+        weight = rho[global_ids]
+        actor = ppo_clip_loss(log_prob, old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
+        entropy = entropy_bonus(fwd.logits, mask)
+        td = td_loss(fwd.q_tot, returns[torch.from_numpy(rows)])
+        decomposition = recursive_decomposition_loss(fwd.q_taken, fwd.values, mask)
+        pos = data.agent_pos[torch.from_numpy(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
+        aux_target = aux_state_targets(pos, box_feats[global_ids], mask)
+        aux = aux_state_loss(fwd.aux, aux_target, mask)
+        total = (
+            actor
+            - cfg.entropy_coef * entropy
+            + cfg.td_coef * td
+            + cfg.decomposition_coef * decomposition
+            + cfg.aux_coef * aux
+        )
+        return {"total": total, "actor": actor, "entropy": entropy, "td": td, "decomposition": decomposition, "aux": aux}
+
+    # ------------------------------------------------------------------ weights and state
+
+    def weights(self) -> bytes:
+        """The current policy weights, tagged with the current version."""
+        return self.policy.state_bytes(self.version)
+
+    def state_dict(self) -> dict[str, object]:
+        """Everything a resumed learner needs; loadable with ``torch.load(weights_only=True)``."""
+        return {
+            "policy": self.policy.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scoring_optimizer": self.scoring_optimizer.state_dict(),
+            "version": self.version,
+            "updates": self.updates,
+            "rng": _rng_state(self.rng),
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.policy.load_state_dict(state["policy"])  # type: ignore[arg-type]
+        self.target.load_state_dict(state["target"])  # type: ignore[arg-type]
+        self.optimizer.load_state_dict(state["optimizer"])  # type: ignore[arg-type]
+        self.scoring_optimizer.load_state_dict(state["scoring_optimizer"])  # type: ignore[arg-type]
+        self.version = int(state["version"])  # type: ignore[arg-type]
+        self.updates = int(state["updates"])  # type: ignore[arg-type]
+        self.rng = _rng_from_state(state["rng"])  # type: ignore[arg-type]
+        torch.set_rng_state(state["torch_rng"])  # type: ignore[arg-type]
+
+
+def _scatter_flat(values_gk: torch.Tensor, fwd: _Forward, size: int) -> torch.Tensor:
+    """Group layout [G, K] back to the flat agent layout [size] (the rows of ``fwd`` are 0..R-1)."""
+    out = torch.zeros(size, dtype=values_gk.dtype)
+    out[fwd.index[fwd.mask]] = values_gk[fwd.mask]
+    return out
+
+
+def _rng_state(rng: np.random.Generator) -> dict[str, object]:
+    # numpy's PCG64 state is a dict of ints: safe for weights_only loading (no pickled objects).
+    state = rng.bit_generator.state
+    return {"bit_generator": state["bit_generator"], "state": dict(state["state"]),
+            "has_uint32": state["has_uint32"], "uinteger": state["uinteger"]}
+
+
+def _rng_from_state(state: dict[str, object]) -> np.random.Generator:
+    rng = np.random.default_rng()
+    rng.bit_generator.state = state
+    return rng
