@@ -89,6 +89,7 @@ class BoxPushCore:
         self._best_dir = best_push_directions(layout.walls, self.potential)  # int8 [H, W]
         self._empty_grid = np.full((h + 2 * _PAD, w + 2 * _PAD), kernels.WALL, dtype=np.int32)
         self._empty_grid[_PAD : _PAD + h, _PAD : _PAD + w][~layout.walls] = kernels.EMPTY
+        self._walls_pad = (self._empty_grid == kernels.WALL).astype(np.uint8)  # uint8 [Hp, Wp]
         self._goals_pad = np.zeros(self._empty_grid.shape, dtype=np.uint8)
         self._goals_pad[layout.goals[:, 0] + _PAD, layout.goals[:, 1] + _PAD] = 1
         if layout.boxes is not None:
@@ -107,7 +108,7 @@ class BoxPushCore:
         self._n_left = np.zeros(e, dtype=np.int32)
         self._reward = np.zeros(e, dtype=np.float32)
         self._scratch = _Scratch(n, m, self._empty_grid.shape)
-        self._branch_grid = self._empty_grid.copy()  # one entity-free grid for branch / counterfactual
+        self._branch_grid = self._empty_grid[None].copy()  # int32 [1, Hp, Wp] entity-free, for branch / counterfactual
         self._populated = np.zeros(e, dtype=np.bool_)  # whether entities are on copy e's grid
         self._seed = seed
         self._rngs = self._spawn_rngs(seed)
@@ -158,9 +159,9 @@ class BoxPushCore:
     def _put(self, e: int, agents: np.ndarray, boxes: np.ndarray, delivered: np.ndarray, last: np.ndarray, t: int) -> None:
         """Replace copy e's dynamic state, rebuilding its grid in O(N + M)."""
         if self._populated[e]:
-            kernels.erase_entities(self._occ[e], self._agent_pos[e], self._box_pos[e], self._delivered[e])
+            kernels.erase_entities(self._occ, e, self._agent_pos[e], self._box_pos[e], self._delivered[e])
             self._populated[e] = False
-        bad = kernels.write_entities(self._occ[e], agents, boxes, delivered)
+        bad = kernels.write_entities(self._occ, e, agents, boxes, delivered)
         if bad >= 0:
             raise BoxPushError(self._describe_bad_entity(bad, agents, boxes))
         self._populated[e] = True
@@ -247,7 +248,10 @@ class BoxPushCore:
                 f"observe(out=...) needs C-contiguous grid uint8 {(e, n, self.n_channels, WINDOW, WINDOW)} and "
                 f"box_mask bool {(e, n, x)}, got {out.grid.dtype} {out.grid.shape} and {out.box_mask.dtype} {out.box_mask.shape}"
             )
-        observe_batch(self._occ, self._agent_pos, self._box_pos, self._goals_pad, self._best_dir, out.grid, out.box_mask)
+        observe_batch(
+            self._occ, self._agent_pos, self._box_pos, self._walls_pad, self._goals_pad, self._best_dir,
+            out.grid, out.box_mask,
+        )
         return out
 
     def state(self) -> GlobalState:
@@ -309,7 +313,7 @@ class BoxPushCore:
     def _on_branch_grid(self, state: EnvState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Validate ``state`` by writing it once on the scratch grid (the caller erases it)."""
         agents, boxes, delivered, _ = self._check_state(state)
-        bad = kernels.write_entities(self._branch_grid, agents, boxes, delivered)
+        bad = kernels.write_entities(self._branch_grid, 0, agents, boxes, delivered)
         if bad >= 0:
             raise BoxPushError(self._describe_bad_entity(bad, agents, boxes))
         return agents, boxes, delivered
@@ -321,7 +325,7 @@ class BoxPushCore:
             raise BoxPushError(f"joint_actions must have shape (B, {self.n_agents}), got {acts.shape}")
         acts = self._actions(acts, (acts.shape[0], self.n_agents))
         agents, boxes, delivered = self._on_branch_grid(state)
-        kernels.erase_entities(self._branch_grid, agents, boxes, delivered)
+        kernels.erase_entities(self._branch_grid, 0, agents, boxes, delivered)
         b = acts.shape[0]
         out = BranchResult(
             agent_pos=np.empty((b, self.n_agents, 2), dtype=np.int16),
@@ -364,21 +368,21 @@ class BoxPushCore:
         s = self._scratch
         try:
             counterfactual_kernel(
-                self._branch_grid, agents, boxes, acts, self.mode is Mode.CLOSE, self.potential,
+                self._branch_grid, agents[None], boxes[None], acts[None], self.mode is Mode.CLOSE, self.potential,
                 s.push_cnt, s.able_dir, s.move_dir, s.touched, s.counts, pairs, out_single, out_pairs,
             )
         finally:
-            kernels.erase_entities(self._branch_grid, agents, boxes, delivered)
+            kernels.erase_entities(self._branch_grid, 0, agents, boxes, delivered)
         return out_single, out_pairs
 
 
 def occupancy_consistent(core: BoxPushCore) -> bool:
     """True when every copy's grid holds exactly its agents and undelivered boxes (a test and debugging aid)."""
     for e in range(core.n_envs):
-        expected = core._empty_grid.copy()
-        if kernels.write_entities(expected, core._agent_pos[e], core._box_pos[e], core._delivered[e]) >= 0:
+        expected = core._empty_grid[None].copy()
+        if kernels.write_entities(expected, 0, core._agent_pos[e], core._box_pos[e], core._delivered[e]) >= 0:
             return False
-        if not np.array_equal(expected, core._occ[e]):
+        if not np.array_equal(expected[0], core._occ[e]):
             return False
     return True
 

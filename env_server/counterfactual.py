@@ -43,18 +43,18 @@ WORK_SIZE = 2 * _MAX_TOUCHED + 2 * _MAX_CELLS + _MAX_AFFECTED
 """Length of the int64 scratch of ``joint_delta``."""
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _final_anchor(bpos: np.ndarray, b: int, k: int) -> tuple[int, int]:
     if k < 0:
-        return bpos[b, 0], bpos[b, 1]
-    return bpos[b, 0] + DR[k + 1], bpos[b, 1] + DC[k + 1]
+        return bpos[0, b, 0], bpos[0, b, 1]
+    return bpos[0, b, 0] + DR[k + 1], bpos[0, b, 1] + DC[k + 1]
 
 
 @numba.njit(cache=True)
 def _add_cells(
     cl_cell: np.ndarray, cl_delta: np.ndarray, ncl: int, wp: int, bpos: np.ndarray, b: int, k: int, delta: int
 ) -> int:
-    r1, c1, r2, c2 = entering_cells(bpos[b, 0] + PAD, bpos[b, 1] + PAD, k)
+    r1, c1, r2, c2 = entering_cells(bpos[0, b, 0] + PAD, bpos[0, b, 1] + PAD, k)
     cl_cell[ncl] = r1 * wp + c1
     cl_delta[ncl] = delta
     cl_cell[ncl + 1] = r2 * wp + c2
@@ -98,9 +98,10 @@ def joint_delta(
     work: np.ndarray,
     work_cnt: np.ndarray,
 ) -> float:
-    """S_env distance between the next state with ``acts[agents[j]] := new_acts[j]`` and the baseline.
+    """S_env distance between the next state with ``acts[0, agents[j]] := new_acts[j]`` and the baseline.
 
-    Needs the baseline ``box_phase`` of ``acts`` in push_cnt / able_dir /
+    One state: grid occ int32 [1, Hp, Wp], apos int16 [1, N, 2], bpos int16
+    [1, M, 2], acts int8 [1, N]. Needs the baseline ``box_phase`` of ``acts`` in push_cnt / able_dir /
     move_dir / claims. ``work`` int64 [WORK_SIZE] and ``work_cnt`` int8
     [_MAX_TOUCHED, 4] are scratch.
     """
@@ -109,15 +110,15 @@ def joint_delta(
     cl_cell = work[2 * _MAX_TOUCHED : 2 * _MAX_TOUCHED + _MAX_CELLS]  # flat cells whose claim count changes
     cl_delta = work[2 * _MAX_TOUCHED + _MAX_CELLS : 2 * _MAX_TOUCHED + 2 * _MAX_CELLS]
     affected = work[2 * _MAX_TOUCHED + 2 * _MAX_CELLS : WORK_SIZE]  # boxes whose move may change
-    wp = occ.shape[1]
+    wp = occ.shape[2]
     nb = 0
     for j in range(agents.shape[0]):
         i = agents[j]
-        if new_acts[j] == acts[i]:
+        if new_acts[j] == acts[0, i]:
             continue
         for step in range(2):
-            a = acts[i] if step == 0 else new_acts[j]
-            b = pushed_box(occ, apos[i], a)
+            a = acts[0, i] if step == 0 else new_acts[j]
+            b = pushed_box(occ, 0, apos[0, i, 0], apos[0, i, 1], a)
             if b < 0:
                 continue
             s = 0
@@ -133,7 +134,7 @@ def joint_delta(
     naf = 0
     for s in range(nb):
         b = tb[s]
-        k_new = able_direction(occ, bpos[b], work_cnt[s], close)
+        k_new = able_direction(occ, 0, bpos[0, b, 0], bpos[0, b, 1], work_cnt, s, close)
         tb_dir[s] = k_new
         k_old = able_dir[b]
         if k_new != k_old:
@@ -149,7 +150,7 @@ def joint_delta(
         r = cl_cell[s] // wp
         c = cl_cell[s] - r * wp
         for k in range(4):
-            v = occ[r - DR[k + 1], c - DC[k + 1]]
+            v = occ[0, r - DR[k + 1], c - DC[k + 1]]
             if v <= BOX_BASE:
                 naf = _add_unique(affected, naf, BOX_BASE - v)
     sq = 0.0
@@ -161,7 +162,7 @@ def joint_delta(
                 k_able = tb_dir[t]
         k_move = -1
         if k_able >= 0:
-            r1, c1, r2, c2 = entering_cells(bpos[b, 0] + PAD, bpos[b, 1] + PAD, k_able)
+            r1, c1, r2, c2 = entering_cells(bpos[0, b, 0] + PAD, bpos[0, b, 1] + PAD, k_able)
             if (
                 _claims_after(claims, cl_cell, cl_delta, ncl, r1, c1) == 1
                 and _claims_after(claims, cl_cell, cl_delta, ncl, r2, c2) == 1
@@ -195,12 +196,14 @@ def counterfactual_kernel(
     out_single: np.ndarray,
     out_pairs: np.ndarray,
 ) -> None:
-    """Counterfactual sweeps of one state written on ``occ`` under joint action acts int8 [N].
+    """Counterfactual sweeps of one state under one joint action.
 
-    out_single float32 [N, 5] (pass [0, 5] to skip): delta_i(u') for every agent.
-    out_pairs float32 [P, 5, 5] for pairs int64 [P, 2]: delta for (u_i', u_j').
+    The state is written on occ int32 [1, Hp, Wp]; apos int16 [1, N, 2], bpos
+    int16 [1, M, 2], acts int8 [1, N]. out_single float32 [N, 5] (pass [0, 5]
+    to skip): delta_i(u') for every agent. out_pairs float32 [P, 5, 5] for
+    pairs int64 [P, 2]: the distance for the joint change (u_i', u_j').
     """
-    nt, _ = box_phase(occ, apos, bpos, acts, close, push_cnt, able_dir, move_dir, touched, claims)
+    nt, _ = box_phase(occ, 0, apos, bpos, acts, 0, close, push_cnt, able_dir, move_dir, touched, claims)
     work = np.empty(WORK_SIZE, dtype=np.int64)
     work_cnt = np.empty((_MAX_TOUCHED, 4), dtype=np.int8)
     one = np.empty(1, dtype=np.int64)
@@ -224,5 +227,5 @@ def counterfactual_kernel(
                 out_pairs[p, u, w] = joint_delta(
                     occ, apos, bpos, acts, close, potential, push_cnt, able_dir, move_dir, claims, two, two_act, work, work_cnt
                 )
-    clear_claims(bpos, nt, touched, able_dir, claims)
+    clear_claims(bpos, 0, nt, touched, able_dir, claims)
     clear_box_phase(nt, touched, push_cnt, able_dir, move_dir)

@@ -1,10 +1,11 @@
 """Numba kernel writing every agent's 11x11 observation window (docs/INTERFACES.md, "Observation").
 
-Per agent the kernel reads the 121 cells of its window once from the padded
-occupancy grid (see ``env_server.kernels``): walls (padding reads as wall),
-other agents, and the ids of the boxes whose cells lie in the window, keeping
-the x nearest by (Chebyshev distance from the agent to the footprint, box id).
-The cost is O(1) per agent, whatever the number of boxes M.
+Per agent the kernel copies the window of the static layers (walls with
+padding that reads as wall, goals) and reads the 121 cells of the padded
+occupancy grid (see ``env_server.kernels``) once: other agents, and the ids
+of the boxes whose cells lie in the window, keeping the x nearest by
+(Chebyshev distance from the agent to the footprint, box id). The cost is
+O(1) per agent, whatever the number of boxes M.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numba
 import numpy as np
 
 from env_server.constants import UNREACHABLE, WINDOW
-from env_server.kernels import BOX_BASE, DC, DR, PAD, WALL
+from env_server.kernels import BOX_BASE, DC, DR, PAD
 from env_server.potential import _fits, _pushers_free
 
 
@@ -46,16 +47,17 @@ def best_push_directions(walls: np.ndarray, potential: np.ndarray) -> np.ndarray
     return best
 
 
-@numba.njit(cache=True)
-def _paint_footprint(channel: np.ndarray, r: int, c: int) -> None:
-    """Set the cells of a 2x2 footprint with top-left (r, c) in window coordinates, clipped."""
+@numba.njit(cache=True, inline="always")
+def _paint_footprint(flat: np.ndarray, k: int, base: int, r: int, c: int) -> None:
+    """Set the cells of a 2x2 footprint with top-left (r, c) in window coordinates, clipped,
+    in the channel starting at offset ``base`` of row k of the flat observations."""
     for dr in range(2):
         y = r + dr
         if 0 <= y < WINDOW:
             for dc in range(2):
                 x = c + dc
                 if 0 <= x < WINDOW:
-                    channel[y, x] = 1
+                    flat[k, base + y * WINDOW + x] = 1
 
 
 @numba.njit(cache=True)
@@ -63,6 +65,7 @@ def observe_batch(
     occ: np.ndarray,
     agent_pos: np.ndarray,
     box_pos: np.ndarray,
+    walls_pad: np.ndarray,
     goals_pad: np.ndarray,
     best_dir: np.ndarray,
     grid: np.ndarray,
@@ -71,54 +74,65 @@ def observe_batch(
     """Write the observation of every agent of every copy.
 
     occ int32 [E, Hp, Wp]; agent_pos int16 [E, N, 2]; box_pos int16 [E, M, 2];
-    goals_pad uint8 [Hp, Wp] (1 on goal cells, padded like occ); best_dir int8
-    [H, W] from ``best_push_directions``; outputs grid uint8 [E, N, 3 + 2x, 11, 11]
-    and box_mask bool [E, N, x].
+    walls_pad, goals_pad uint8 [Hp, Wp] (1 on walls and padding / on goal
+    cells); best_dir int8 [H, W] from ``best_push_directions``; outputs grid
+    uint8 [E, N, 3 + 2x, 11, 11] (C-contiguous) and box_mask bool [E, N, x].
     """
     n_envs, n = agent_pos.shape[0], agent_pos.shape[1]
     x = box_mask.shape[2]
+    area = WINDOW * WINDOW
+    flat = grid.reshape(n_envs * n, grid.shape[2] * area)  # one row of C * 121 bytes per agent
     sel_box = np.empty(x + 1, dtype=np.int64)
     sel_key = np.empty(x + 1, dtype=np.int64)
     for e in range(n_envs):
-        occ_e = occ[e]
         for i in range(n):
-            g = grid[e, i]
+            k = e * n + i
             ar = agent_pos[e, i, 0]
             ac = agent_pos[e, i, 1]
             # The window's top-left in padded coordinates is the agent's map cell.
             n_sel = 0
             for y in range(WINDOW):
+                rr = ar + y
+                row = y * WINDOW
+                lowest = 0
                 for xx in range(WINDOW):
-                    v = occ_e[ar + y, ac + xx]
-                    g[0, y, xx] = v == WALL
-                    g[1, y, xx] = v >= 0
-                    g[2, y, xx] = goals_pad[ar + y, ac + xx]
-                    if v <= BOX_BASE and x > 0:
-                        b = BOX_BASE - v
-                        seen = False
-                        for s in range(n_sel):
-                            if sel_box[s] == b:
-                                seen = True
-                        if seen:
-                            continue
-                        br = box_pos[e, b, 0]
-                        bc = box_pos[e, b, 1]
-                        dist = max(max(br - ar, ar - br - 1), max(bc - ac, ac - bc - 1), 0)
-                        key = (np.int64(dist) << 32) | b
-                        if n_sel == x and key >= sel_key[x - 1]:
-                            continue
-                        # insertion into the sorted top-x
-                        s = n_sel if n_sel < x else x - 1
-                        while s > 0 and sel_key[s - 1] > key:
-                            sel_key[s] = sel_key[s - 1]
-                            sel_box[s] = sel_box[s - 1]
-                            s -= 1
-                        sel_key[s] = key
-                        sel_box[s] = b
-                        if n_sel < x:
-                            n_sel += 1
-            g[1, PAD, PAD] = 0
-            g[3:] = 0
+                    v = occ[e, rr, ac + xx]
+                    flat[k, row + xx] = walls_pad[rr, ac + xx]
+                    flat[k, area + row + xx] = 1 if v >= 0 else 0
+                    flat[k, 2 * area + row + xx] = goals_pad[rr, ac + xx]
+                    lowest = min(lowest, v)
+                if lowest > BOX_BASE or x == 0:
+                    continue
+                for xx in range(WINDOW):
+                    v = occ[e, rr, ac + xx]
+                    if v > BOX_BASE:
+                        continue
+                    b = BOX_BASE - v
+                    seen = False
+                    for s in range(n_sel):
+                        if sel_box[s] == b:
+                            seen = True
+                    if seen:
+                        continue
+                    br = box_pos[e, b, 0]
+                    bc = box_pos[e, b, 1]
+                    dist = max(max(br - ar, ar - br - 1), max(bc - ac, ac - bc - 1), 0)
+                    key = (np.int64(dist) << 32) | b
+                    if n_sel == x and key >= sel_key[x - 1]:
+                        continue
+                    # insertion into the sorted top-x
+                    s = n_sel if n_sel < x else x - 1
+                    while s > 0 and sel_key[s - 1] > key:
+                        sel_key[s] = sel_key[s - 1]
+                        sel_box[s] = sel_box[s - 1]
+                        s -= 1
+                    sel_key[s] = key
+                    sel_box[s] = b
+                    if n_sel < x:
+                        n_sel += 1
+            flat[k, area + PAD * WINDOW + PAD] = 0  # the agent itself
+            for q in range(3 * area, flat.shape[1]):
+                flat[k, q] = 0
             for s in range(x):
                 box_mask[e, i, s] = s < n_sel
             for s in range(n_sel):
@@ -127,7 +141,7 @@ def observe_batch(
                 bc = box_pos[e, b, 1]
                 wr = br - ar + PAD
                 wc = bc - ac + PAD
-                _paint_footprint(g[3 + 2 * s], wr, wc)
-                k = best_dir[br, bc]
-                if k >= 0:
-                    _paint_footprint(g[4 + 2 * s], wr + DR[k + 1], wc + DC[k + 1])
+                _paint_footprint(flat, k, (3 + 2 * s) * area, wr, wc)
+                d = best_dir[br, bc]
+                if d >= 0:
+                    _paint_footprint(flat, k, (4 + 2 * s) * area, wr + DR[d + 1], wc + DC[d + 1])

@@ -11,18 +11,19 @@ import sys
 from collections.abc import Callable, Sequence
 
 from env_server.errors import BoxPushError
+from learner.config_io import ConfigError
 from sosmarl.errors import UserError
 
 
 def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, Callable[[argparse.Namespace], int]]]:
     # Command modules are imported here, not at module import, so that
     # ``sosmarl --help`` stays fast and pulls in neither torch nor ray.
-    from sosmarl.commands import render_cmd, scenarios_cmd
+    from sosmarl.commands import render_cmd, scenarios_cmd, train_cmd
 
     parser = argparse.ArgumentParser(prog="sosmarl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     handlers: dict[str, Callable[[argparse.Namespace], int]] = {}
-    for module in (scenarios_cmd, render_cmd):
+    for module in (scenarios_cmd, render_cmd, train_cmd):
         name = module.add_parser(sub)
         handlers[name] = module.run
     return parser, handlers
@@ -33,7 +34,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return handlers[args.command](args)
-    except (UserError, BoxPushError) as err:
+    except (UserError, BoxPushError, ConfigError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -20,6 +20,8 @@ from sosmarl.errors import UserError
 
 if TYPE_CHECKING:
     from env_server.pz_env import BoxPushParallelEnv
+    from env_server.scenarios import Scenario
+    from learner.policy import Policy as SosPolicy
 
 DEFAULT_STEPS = 50
 DEFAULT_FPS = 5.0
@@ -44,25 +46,31 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
     parser = subparsers.add_parser(
         "render",
         help="draw a scenario acted by a random policy to a PNG or GIF",
-        description=__doc__.splitlines()[0],
+        description="Draw a scenario acted by a seeded random policy to a PNG (the last frame) or a GIF (every state).",
     )
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--scenario", metavar="NAME", help="registry name, e.g. close-2b4a-30 (see `sosmarl scenarios`)")
     source.add_argument("--map", metavar="FILE.txt", type=Path, help="ASCII map file (# wall . floor A agent B box G goal)")
     parser.add_argument("--out", required=True, type=Path, metavar="FILE.png|FILE.gif", help="output image")
-    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help=f"steps to act (default {DEFAULT_STEPS})")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the map, the placements and the policy (default 0)")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, metavar="N", help=f"steps to act (default {DEFAULT_STEPS})")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the map, the placements and the policy (default 0)")
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", dest="settings", help="override a scenario field (repeatable)"
     )
     parser.add_argument("--mode", choices=["close", "normal"], help="cooperation mode (default: the scenario's; close for maps)")
-    parser.add_argument("--fps", type=float, default=DEFAULT_FPS, help=f"GIF frames per second (default {DEFAULT_FPS:g})")
-    parser.add_argument("--cell-size", type=int, default=None, help="pixels per cell (default: adaptive)")
+    parser.add_argument("--fps", type=float, default=DEFAULT_FPS, metavar="F", help=f"GIF frames per second (default {DEFAULT_FPS:g})")
+    parser.add_argument("--cell-size", type=int, default=None, metavar="PX", help="pixels per cell (default: adaptive)")
+    parser.add_argument(
+        "--checkpoint", type=Path, metavar="PATH",
+        help="act with a trained policy (greedy) instead of the random one: a policy.safetensors file or a run directory",
+    )
+    parser.add_argument("--map-seed", type=int, default=None, metavar="S",
+                        help="seed of the map when it must differ from --seed (a run's map_seed; default: --seed)")
     return "render"
 
 
 def run(args: argparse.Namespace) -> int:
-    from env_server.factory import env_from_scenario, resolve_scenario
+    from env_server.factory import resolve_scenario
     from env_server.render import save_gif, save_png
     from env_server.scenarios import apply_overrides
 
@@ -81,8 +89,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"cannot write {str(out)!r}: directory {str(out.parent)!r} does not exist")
     scenario = resolve_scenario(args.scenario, ascii_map=args.map, mode=args.mode)
     scenario = apply_overrides(scenario, args.settings)
-    env = env_from_scenario(scenario, seed=args.seed, render_mode="rgb_array")
-    policy = random_policy(len(env.possible_agents), args.seed)
+    env = _env(scenario, args.seed if args.map_seed is None else args.map_seed, args.seed)
+    if args.checkpoint is not None:
+        policy = trained_policy(load_policy(args.checkpoint), len(env.possible_agents))
+    else:
+        policy = random_policy(len(env.possible_agents), args.seed)
     frames = rollout_frames(env, policy, args.steps, seed=args.seed, cell_size=args.cell_size)
     if out.suffix.lower() == ".gif":
         save_gif(frames, out, fps=args.fps)
@@ -92,6 +103,60 @@ def run(args: argparse.Namespace) -> int:
         written = 1
     print(f"wrote {out}: {scenario.name}, {len(frames) - 1} steps, {written} frame{'s' if written > 1 else ''}")
     return 0
+
+
+def _env(scenario: Scenario, map_seed: int, seed: int) -> BoxPushParallelEnv:
+    from env_server.pz_env import BoxPushParallelEnv
+    from env_server.scenarios import build_layout
+
+    return BoxPushParallelEnv(
+        build_layout(scenario, map_seed), mode=scenario.mode, max_steps=scenario.max_steps,
+        seed=seed, render_mode="rgb_array", name=scenario.name,
+    )
+
+
+def load_policy(path: Path) -> SosPolicy:
+    """A trained policy from a weights file or a run directory (its ``policy.safetensors``)."""
+    from learner.config import ConfigError
+    from learner.policy import Policy as SosPolicy
+
+    weights = path / "policy.safetensors" if path.is_dir() else path
+    if not weights.is_file():
+        raise UserError(f"no policy weights at {str(weights)!r} (give a policy.safetensors file or a run directory)")
+    try:
+        policy, _version = SosPolicy.load(weights)
+    except ConfigError as err:
+        raise UserError(str(err)) from None
+    return policy
+
+
+def trained_policy(policy: SosPolicy, n_agents: int) -> Policy:
+    """Greedy decisions of a trained SOS-MARL policy, with its groups drawn as the overlay."""
+    hidden = policy.initial_hidden(1, n_agents)
+
+    def decide(env: BoxPushParallelEnv) -> Decision:
+        nonlocal hidden
+        grid, box_mask = env.observe_joint()
+        out = policy.act(grid[None], box_mask[None].astype(bool), env.agent_positions()[None], hidden,
+                         greedy=True, with_values=False)
+        hidden = out.hidden
+        groups = (out.groups.group_id[0], out.groups.order[0], out.groups.sigma[0])
+        return Decision(actions=out.actions[0], groups=groups)
+
+    return decide
+
+
+def render_checkpoint(path: Path, scenario: Scenario, map_seed: int, out: Path, steps: int | None = None) -> None:
+    """Render a trained policy on its run's map to ``out`` (GIF or PNG), one episode from seed 0."""
+    from env_server.render import save_gif, save_png
+
+    env = _env(scenario, map_seed, 0)
+    policy = trained_policy(load_policy(path), len(env.possible_agents))
+    frames = rollout_frames(env, policy, scenario.max_steps if steps is None else steps, seed=0)
+    if out.suffix.lower() == ".gif":
+        save_gif(frames, out, fps=DEFAULT_FPS)
+    else:
+        save_png(frames[-1], out)
 
 
 def random_policy(n_agents: int, seed: int) -> Policy:

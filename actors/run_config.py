@@ -1,0 +1,182 @@
+"""The config of a training run: one frozen dataclass tree, from YAML and ``--set`` overrides.
+
+``RunConfig`` composes the model-side configs of the learner (networks,
+grouping, losses, the update) with the service's own (rollout workers, probe
+pool, run limits). Every key is checked (a typo is an error naming the key);
+derived values are properties.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from learner.config import ConfigError, GroupingConfig, LossConfig, ModelConfig, load_yaml, to_dict
+from learner.train_config import LearnerConfig
+
+
+class Algorithm(enum.Enum):
+    """The learning algorithm of a run."""
+
+    SOS = "sos"
+    """SOS-MARL: self-organised groups (grouping.mode picks the ablation), sequential actor, group critic, mixer."""
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """Rollout workers: each steps ``envs_per_worker`` copies with a CPU policy replica."""
+
+    num_workers: int = 2
+    """Rollout worker actors."""
+    envs_per_worker: int = 32
+    """E: environment copies per worker."""
+    length: int = 32
+    """T: transitions per trajectory batch."""
+    num_cpus: float = 0.5
+    """Logical CPUs each rollout actor requests (fractional so the local mode fits on 2 cores)."""
+    max_queued_batches: int = 4
+    """Batches waiting for the learner; beyond it the oldest is dropped (counted)."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_workers", "envs_per_worker", "length", "max_queued_batches"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"rollout.{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_cpus < 0:
+            raise ConfigError(f"rollout.num_cpus must be >= 0, got {self.num_cpus}")
+
+    @property
+    def env_steps_per_batch(self) -> int:
+        return self.envs_per_worker * self.length
+
+
+@dataclass(frozen=True)
+class ProbeConfig:
+    """The counterfactual-probe pool that labels affect and related scores."""
+
+    num_workers: int = 1
+    """Probe actors (0 disables labelling: the scoring nets then stay untrained)."""
+    fraction: float = 0.01
+    """Fraction of (copy, step) pairs of each batch that end a probe window."""
+    window: int = 8
+    """W: steps per probe window (the carry-back horizon)."""
+    max_in_flight: int = 2
+    """Requests in flight per probe actor."""
+    max_queued: int = 64
+    """Requests waiting for a probe actor; beyond it the oldest is dropped (counted)."""
+    num_cpus: float = 0.25
+    """Logical CPUs each probe actor requests."""
+    affect_threshold: float = 0.5
+    """delta above which an agent's deviation counts as changing the environment."""
+    label_gamma: float = 0.9
+    """Discount of the carry-back of labels along a window."""
+    max_agents_per_request: int = 16
+    """Agents whose windows a probe reply carries."""
+
+    def __post_init__(self) -> None:
+        if self.num_workers < 0:
+            raise ConfigError(f"probe.num_workers must be >= 0, got {self.num_workers}")
+        if not 0.0 <= self.fraction <= 1.0:
+            raise ConfigError(f"probe.fraction must lie in [0, 1], got {self.fraction}")
+        for name in ("window", "max_in_flight", "max_queued", "max_agents_per_request"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"probe.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.label_gamma <= 1.0:
+            raise ConfigError(f"probe.label_gamma must lie in [0, 1], got {self.label_gamma}")
+
+
+@dataclass(frozen=True)
+class RunLimits:
+    """When a run stops and how often it reports, checkpoints and evaluates."""
+
+    env_steps: int = 2_000_000
+    """Stop after this many environment steps (all copies) consumed by the learner."""
+    minutes: float = 0.0
+    """Stop after this many minutes of training (0 = no time limit)."""
+    checkpoint_every: int = 50
+    """Learner updates between checkpoints (a final one is always written)."""
+    keep_checkpoints: int = 3
+    """Checkpoints kept in the run directory (older ones are deleted)."""
+    eval_every: int = 25
+    """Learner updates between greedy evaluations (0 = only at the end)."""
+    eval_episodes: int = 20
+    """Episodes per greedy evaluation."""
+
+    def __post_init__(self) -> None:
+        if self.env_steps < 1:
+            raise ConfigError(f"limits.env_steps must be >= 1, got {self.env_steps}")
+        if self.minutes < 0:
+            raise ConfigError(f"limits.minutes must be >= 0, got {self.minutes}")
+        for name in ("checkpoint_every", "keep_checkpoints", "eval_episodes"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"limits.{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_every < 0:
+            raise ConfigError(f"limits.eval_every must be >= 0, got {self.eval_every}")
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Where the Ray actors run."""
+
+    address: str = ""
+    """Ray cluster to join ("auto" or host:port); empty = start a single-node cluster here (the local mode)."""
+    num_cpus: int = 0
+    """Logical CPUs of the local cluster (0 = this machine's core count)."""
+    learner_num_cpus: float = 0.5
+    """Logical CPUs the learner actor requests."""
+    learner_num_gpus: float = 0.0
+    """GPUs the learner actor requests (the learner then trains on CUDA)."""
+    metrics_port: int = 0
+    """Serve Prometheus metrics on 127.0.0.1:PORT (0 = off)."""
+
+    def __post_init__(self) -> None:
+        if self.num_cpus < 0 or self.learner_num_cpus < 0 or self.learner_num_gpus < 0:
+            raise ConfigError("cluster CPU/GPU requests must be >= 0")
+        if not 0 <= self.metrics_port <= 65535:
+            raise ConfigError(f"cluster.metrics_port must be a port number, got {self.metrics_port}")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A whole training run."""
+
+    scenario: str = "close-2b4a-30"
+    """Registry name of the scenario (``sosmarl scenarios`` lists them)."""
+    scenario_set: tuple[str, ...] = ()
+    """Scenario overrides as ``key=value`` strings (e.g. ``max_steps=100``)."""
+    map_seed: int = 0
+    """Seed of the scenario's map: one map for the whole run."""
+    seed: int = 0
+    """Seed of the networks, the workers' episodes and the minibatch order."""
+    algorithm: Algorithm = Algorithm.SOS
+    """Learning algorithm."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Network sizes."""
+    grouping: GroupingConfig = field(default_factory=GroupingConfig)
+    """Self-organised grouping and its ablations."""
+    loss: LossConfig = field(default_factory=LossConfig)
+    """Loss coefficients and targets."""
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    """The update step."""
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    """Rollout workers."""
+    probe: ProbeConfig = field(default_factory=ProbeConfig)
+    """Counterfactual-probe pool."""
+    limits: RunLimits = field(default_factory=RunLimits)
+    """Stopping, checkpoints, evaluation."""
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    """Ray cluster and metrics endpoint."""
+
+    def __post_init__(self) -> None:
+        if self.map_seed < 0 or self.seed < 0:
+            raise ConfigError(f"seeds must be >= 0, got map_seed={self.map_seed}, seed={self.seed}")
+
+
+def load_run_config(path: str | Path | None, overrides: tuple[str, ...] | list[str] = ()) -> RunConfig:
+    """Defaults, then the YAML file (if any), then ``--set`` overrides; validated."""
+    return load_yaml(RunConfig, path, list(overrides))
+
+
+def run_config_dict(config: RunConfig) -> dict[str, object]:
+    """Plain-data form (for ``config.yaml`` in the run directory)."""
+    return to_dict(config)

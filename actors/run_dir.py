@@ -1,0 +1,82 @@
+"""The run directory: everything a run leaves behind, written so a crash never corrupts it.
+
+    RUN_DIR/config.yaml          the full RunConfig of the run (resume reads it)
+    RUN_DIR/checkpoints/         ckpt_<updates>.pt, atomic, weights-only loadable
+    RUN_DIR/policy.safetensors   newest policy weights (render, evaluation, policy server)
+    RUN_DIR/metrics.jsonl        one line per learner update (progress figures, losses)
+    RUN_DIR/eval.jsonl           one line per greedy evaluation
+    RUN_DIR/metrics.prom         final Prometheus exposition of the run's metrics
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from actors.evaluation import EvalResult
+from actors.run_config import RunConfig, load_run_config, run_config_dict
+from learner.checkpoint import atomic_write_bytes
+from learner.config import ConfigError
+
+
+@dataclass(frozen=True)
+class RunDirectory:
+    """Paths of one run and the writers of its files."""
+
+    root: Path
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.root / "checkpoints"
+
+    @property
+    def config_path(self) -> Path:
+        return self.root / "config.yaml"
+
+    @property
+    def policy_path(self) -> Path:
+        return self.root / "policy.safetensors"
+
+    def create(self, config: RunConfig) -> None:
+        self.checkpoints.mkdir(parents=True, exist_ok=True)
+        text = yaml.safe_dump(run_config_dict(config), sort_keys=False)
+        atomic_write_bytes(self.config_path, text.encode())
+
+    def load_config(self, overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
+        if not self.config_path.is_file():
+            raise ConfigError(f"{str(self.root)!r} is not a run directory (no config.yaml)")
+        return load_run_config(self.config_path, overrides)
+
+    def append_metrics(self, record: dict[str, Any]) -> None:
+        _append_line(self.root / "metrics.jsonl", record)
+
+    def append_eval(self, result: EvalResult, env_steps: int, wall_seconds: float) -> None:
+        _append_line(self.root / "eval.jsonl", {**result.__dict__, "env_steps": env_steps, "wall_seconds": wall_seconds})
+
+    def write_policy(self, weights: bytes) -> None:
+        atomic_write_bytes(self.policy_path, weights)
+
+    def write_metrics(self, exposition: bytes) -> None:
+        atomic_write_bytes(self.root / "metrics.prom", exposition)
+
+    def read_jsonl(self, name: str) -> list[dict[str, Any]]:
+        path = self.root / name
+        if not path.is_file():
+            return []
+        # A crash can leave a torn last line: keep every complete record.
+        records = []
+        for line in path.read_text().splitlines():
+            try:
+                records.append(json.loads(line))
+            except ValueError:
+                continue
+        return records
+
+
+def _append_line(path: Path, record: dict[str, Any]) -> None:
+    with path.open("a") as fh:
+        fh.write(json.dumps(record, default=float, sort_keys=True) + "\n")

@@ -1,0 +1,283 @@
+"""The one wiring function of a training run: the whole dataflow in one place.
+
+    rollout actors --batch refs--> bounded queue --> learner actor --weights ref--> weight store
+          ^                                                                              |
+          +---------------------------- pull newest version ----------------------------+
+    rollout actors --probe requests--> probe pool --label batches--> learner (scoring replay)
+
+The driver never touches trajectory data: it moves object references. Every
+queue is bounded (one rollout in flight per worker, ``max_queued_batches``
+batches waiting, one update in flight, the probe pool's own bounds), so the
+object store holds a constant number of batches and weight copies however
+long the run. A rollout actor that dies is recreated and the run goes on; a
+learner that dies ends the run (resume it from its last checkpoint).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import ray
+from ray.exceptions import RayActorError
+
+from actors.evaluation import EvalResult, evaluate_weights
+from actors.metrics import RunMetrics
+from actors.ray_actors import learner_actor, rollout_actor, weight_store_actor
+from actors.run_config import RunConfig
+from actors.run_dir import RunDirectory
+from env_server.scenarios import Scenario, apply_overrides, get_scenario
+from learner.batch import EpisodeStats
+from learner.checkpoint import checkpoint_path, latest_checkpoint, prune_checkpoints
+
+
+class LearnerDiedError(RuntimeError):
+    """The learner actor died; the run can be resumed from its last checkpoint."""
+
+
+@dataclass
+class Progress:
+    """What a user watches during a run (the progress line and ``metrics.jsonl``)."""
+
+    env_steps: int = 0
+    agent_steps: int = 0
+    updates: int = 0
+    episodes: int = 0
+    wall_seconds: float = 0.0
+    steps_per_second: float = 0.0
+    success_rate: float = 0.0
+    reach_rate: float = 0.0
+    mean_return: float = 0.0
+    policy_version: int = 0
+    policy_lag: float = 0.0
+    dropped_batches: int = 0
+    worker_restarts: int = 0
+    losses: dict[str, float] = field(default_factory=dict)
+    last_eval: EvalResult | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        data = {k: v for k, v in self.__dict__.items() if k != "last_eval"}
+        data["eval"] = None if self.last_eval is None else self.last_eval.__dict__
+        return data
+
+
+def resolve_scenario(config: RunConfig) -> Scenario:
+    return apply_overrides(get_scenario(config.scenario), config.scenario_set)
+
+
+class _RecentEpisodes:
+    """Success / reach / return over the last ``size`` finished episodes."""
+
+    def __init__(self, size: int = 100) -> None:
+        self.success: deque[float] = deque(maxlen=size)
+        self.reach: deque[float] = deque(maxlen=size)
+        self.returns: deque[float] = deque(maxlen=size)
+
+    def add(self, stats: EpisodeStats) -> None:
+        self.success.extend(stats.success.astype(float).tolist())
+        self.reach.extend(stats.reach_rate.tolist())
+        self.returns.extend(stats.returns.tolist())
+
+    def means(self) -> tuple[float, float, float]:
+        if not self.success:
+            return 0.0, 0.0, 0.0
+        return float(np.mean(self.success)), float(np.mean(self.reach)), float(np.mean(self.returns))
+
+
+def run_training(
+    config: RunConfig,
+    run_dir: RunDirectory,
+    *,
+    resume: bool = False,
+    on_progress: Callable[[Progress], None] | None = None,
+    stop: threading.Event | None = None,
+) -> Progress:
+    """Train until a limit is reached or ``stop`` is set; always ends with a checkpoint.
+
+    Ray must already be initialised (``actors.cluster.start_ray``).
+    """
+    stop = stop or threading.Event()
+    scenario = resolve_scenario(config)
+    metrics = RunMetrics()
+    if config.cluster.metrics_port:
+        metrics.serve(config.cluster.metrics_port)
+    ckpt = latest_checkpoint(run_dir.checkpoints) if resume else None
+
+    store = weight_store_actor().remote()
+    learner = learner_actor(config).remote(config, None if ckpt is None else str(ckpt))
+    counters = ray.get(learner.counters_at_start.remote())
+    version, weights = ray.get(learner.weights.remote())
+    weights_ref = ray.put(weights)
+    ray.get(store.publish.remote(version, [weights_ref]))
+
+    rollout_cls = rollout_actor(config)
+    workers = {i: rollout_cls.remote(i, scenario, config, store) for i in range(config.rollout.num_workers)}
+    in_flight: dict[Any, int] = {}  # info ref -> worker id
+    batch_of: dict[Any, Any] = {}  # info ref -> batch ref
+
+    def launch(i: int) -> None:
+        batch_ref, info_ref = workers[i].rollout_with_info.options(num_returns=2).remote()
+        in_flight[info_ref] = i
+        batch_of[info_ref] = batch_ref
+
+    for i in workers:
+        launch(i)
+
+    progress = Progress(
+        env_steps=int(counters.get("env_steps", 0)),
+        agent_steps=int(counters.get("agent_steps", 0)),
+        updates=int(counters.get("updates", 0)),
+        episodes=int(counters.get("episodes", 0)),
+        policy_version=version,
+    )
+    elapsed_before = float(counters.get("wall_seconds", 0.0))
+    recent = _RecentEpisodes()
+    queue: deque[Any] = deque()
+    update: tuple[Any, Any] | None = None  # (report ref, weights ref) of the update in flight
+    evaluation: Any = None  # ref of the evaluation task in flight
+    eval_task = ray.remote(num_cpus=0)(evaluate_weights)
+    start = time.monotonic()
+    window_start, window_steps = start, 0
+    lags: deque[int] = deque(maxlen=50)
+
+    def counters_now() -> dict[str, float]:
+        return {
+            "env_steps": progress.env_steps, "agent_steps": progress.agent_steps, "updates": progress.updates,
+            "episodes": progress.episodes, "wall_seconds": elapsed_before + time.monotonic() - start,
+        }
+
+    def checkpoint(block: bool) -> Any:
+        path = checkpoint_path(run_dir.checkpoints, progress.updates)
+        ref = learner.save.remote(str(path), counters_now())
+        if block:
+            ray.get(ref)
+            prune_checkpoints(run_dir.checkpoints, config.limits.keep_checkpoints)
+        return ref
+
+    pending_save: Any = None
+    try:
+        while not stop.is_set():
+            if progress.env_steps >= config.limits.env_steps:
+                break
+            if config.limits.minutes and time.monotonic() - start >= 60.0 * config.limits.minutes:
+                break
+            waitables = list(in_flight) + ([update[0]] if update else []) + ([evaluation] if evaluation else [])
+            ready, _ = ray.wait(waitables, num_returns=1, timeout=0.5)
+            for ref in ready:
+                if ref in in_flight:
+                    i = in_flight.pop(ref)
+                    batch_ref = batch_of.pop(ref)
+                    try:
+                        info = ray.get(ref)
+                    except RayActorError:
+                        workers[i] = rollout_cls.remote(i, scenario, config, store)
+                        metrics.worker_restarts.labels(role="rollout").inc()
+                        progress.worker_restarts += 1
+                        launch(i)
+                        continue
+                    launch(i)  # workers never wait for the learner
+                    queue.append(batch_ref)
+                    while len(queue) > config.rollout.max_queued_batches:
+                        queue.popleft()
+                        metrics.batches_dropped.inc()
+                        progress.dropped_batches += 1
+                    recent.add(info["episodes"])
+                    progress.episodes += info["episodes"].count
+                    metrics.episodes.inc(info["episodes"].count)
+                elif update is not None and ref == update[0]:
+                    try:
+                        report = ray.get(ref)
+                    except RayActorError as err:
+                        raise LearnerDiedError(str(err)) from None
+                    if not report["dropped"]:
+                        ray.get(store.publish.remote(report["version"], [update[1]]))
+                        weights_ref = update[1]
+                        progress.updates += 1
+                        progress.env_steps += report["env_steps"]
+                        progress.agent_steps += report["agent_steps"]
+                        window_steps += report["env_steps"]
+                        metrics.env_steps.inc(report["env_steps"])
+                        metrics.agent_steps.inc(report["agent_steps"])
+                        metrics.updates.inc()
+                        metrics.update_seconds.observe(report["seconds"])
+                        for name, value in report["losses"].items():
+                            metrics.loss.labels(name=name).set(value)
+                        progress.losses = report["losses"]
+                        if progress.updates % config.limits.checkpoint_every == 0:
+                            if pending_save is not None:
+                                ray.get(pending_save)
+                                prune_checkpoints(run_dir.checkpoints, config.limits.keep_checkpoints)
+                            pending_save = checkpoint(block=False)
+                        if config.limits.eval_every and progress.updates % config.limits.eval_every == 0 and evaluation is None:
+                            evaluation = eval_task.remote(weights_ref, scenario, config.map_seed,
+                                                          config.limits.eval_episodes, 10_000 + progress.updates)
+                    else:
+                        metrics.batches_dropped.inc()
+                        progress.dropped_batches += 1
+                    lags.append(report["lag"])
+                    metrics.policy_lag.observe(report["lag"])
+                    progress.policy_version = report["version"]
+                    metrics.policy_version.set(report["version"])
+                    update = None
+                    _report(progress, recent, metrics, lags, elapsed_before + time.monotonic() - start,
+                            window_steps / max(time.monotonic() - window_start, 1e-9), run_dir, on_progress)
+                    if time.monotonic() - window_start > 10.0:
+                        window_start, window_steps = time.monotonic(), 0
+                elif ref == evaluation:
+                    progress.last_eval = ray.get(ref)
+                    run_dir.append_eval(progress.last_eval, progress.env_steps, elapsed_before + time.monotonic() - start)
+                    evaluation = None
+            if update is None and queue:
+                batch_ref = queue.popleft()
+                report_ref, new_weights_ref = learner.update.options(num_returns=2).remote(batch_ref)
+                update = (report_ref, new_weights_ref)
+            metrics.queue_depth.labels(queue="batches").set(len(queue))
+            metrics.queue_depth.labels(queue="rollouts_in_flight").set(len(in_flight))
+        if update is not None:
+            ray.get(update[0])  # let the update in flight finish; its batch is not counted
+        if pending_save is not None:
+            ray.get(pending_save)
+        checkpoint(block=True)
+        final_version, final_weights = ray.get(learner.weights.remote())
+        run_dir.write_policy(final_weights)
+        final = eval_task.remote(ray.put(final_weights), scenario, config.map_seed, config.limits.eval_episodes, 99_999)
+        progress.last_eval = ray.get(final)
+        run_dir.append_eval(progress.last_eval, progress.env_steps, elapsed_before + time.monotonic() - start)
+        run_dir.write_metrics(metrics.exposition())
+        return progress
+    finally:
+        for handle in (*workers.values(), learner, store):
+            ray.kill(handle)
+
+
+def _report(
+    progress: Progress,
+    recent: _RecentEpisodes,
+    metrics: RunMetrics,
+    lags: deque[int],
+    wall: float,
+    steps_per_second: float,
+    run_dir: RunDirectory,
+    on_progress: Callable[[Progress], None] | None,
+) -> None:
+    progress.success_rate, progress.reach_rate, progress.mean_return = recent.means()
+    progress.wall_seconds = wall
+    progress.steps_per_second = steps_per_second
+    progress.policy_lag = float(np.mean(lags)) if lags else 0.0
+    metrics.success_rate.set(progress.success_rate)
+    metrics.reach_rate.set(progress.reach_rate)
+    metrics.episode_return.set(progress.mean_return)
+    run_dir.append_metrics(progress.as_dict())
+    if on_progress is not None:
+        on_progress(progress)
+
+
+def json_line(data: dict[str, Any]) -> str:
+    return json.dumps(data, default=float, sort_keys=True)

@@ -1,0 +1,116 @@
+"""``sosmarl train``: a training run on Ray (a local single-node cluster by default)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from sosmarl.errors import UserError
+
+if TYPE_CHECKING:
+    from actors.wiring import Progress
+
+NAME = "train"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> str:
+    parser = subparsers.add_parser(
+        NAME,
+        help="train SOS-MARL on a scenario (local Ray cluster, or --address to join one)",
+        description="Train on a scenario with rollout actors, a probe pool and a learner on Ray. Writes "
+        "checkpoints, metrics and the final policy under the run directory; Ctrl-C stops cleanly with a final checkpoint.",
+    )
+    parser.add_argument("--scenario", metavar="NAME", help="registry name (default: the config's, close-2b4a-30)")
+    parser.add_argument("--config", type=Path, metavar="FILE.yaml", help="YAML run config (see configs/)")
+    parser.add_argument("--set", action="append", default=[], dest="settings", metavar="KEY=VALUE",
+                        help="override a config key, e.g. --set learner.lr=3e-4 --set rollout.num_workers=4 (repeatable)")
+    parser.add_argument("--steps", type=int, metavar="N", help="stop after N environment steps (limits.env_steps)")
+    parser.add_argument("--minutes", type=float, metavar="M", help="stop after M minutes (limits.minutes)")
+    parser.add_argument("--run-dir", type=Path, metavar="DIR", help="run directory (default runs/<scenario>-<time>)")
+    parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
+    parser.add_argument("--address", metavar="ADDR", help="join this Ray cluster ('auto' or host:port; also RAY_ADDRESS)")
+    parser.add_argument("--gif", type=Path, metavar="FILE.gif", help="also render the trained policy to this GIF at the end")
+    return NAME
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    extra = list(args.settings)
+    if args.scenario:
+        extra.append(f"scenario={args.scenario}")
+    if args.steps is not None:
+        if args.steps < 1:
+            raise UserError(f"--steps must be >= 1, got {args.steps}")
+        extra.append(f"limits.env_steps={args.steps}")
+    if args.minutes is not None:
+        if args.minutes <= 0:
+            raise UserError(f"--minutes must be > 0, got {args.minutes}")
+        extra.append(f"limits.minutes={args.minutes}")
+    if args.address:
+        extra.append(f"cluster.address={args.address}")
+    return extra
+
+
+def _print_progress(progress: Progress) -> None:
+    ev = progress.last_eval
+    eval_text = f" eval {ev.success_rate:.0%}/{ev.reach_rate:.0%}" if ev is not None else ""
+    line = (
+        f"\r[{progress.wall_seconds:7.0f}s] steps {progress.env_steps:>10,d} ({progress.steps_per_second:7.0f}/s) "
+        f"upd {progress.updates:>5d} ep {progress.episodes:>6d} success {progress.success_rate:4.0%} "
+        f"reach {progress.reach_rate:4.0%} ret {progress.mean_return:6.2f} lag {progress.policy_lag:3.1f}"
+        f"{eval_text} td {progress.losses.get('td', 0.0):.3f} ent {progress.losses.get('entropy', 0.0):.2f}"
+    )
+    end = "" if sys.stderr.isatty() else "\n"
+    print(line, end=end, file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from actors.cluster import start_ray, stop_ray
+    from actors.run_config import load_run_config
+    from actors.run_dir import RunDirectory
+    from actors.wiring import LearnerDiedError, resolve_scenario, run_training
+
+    if args.resume is not None:
+        if args.config is not None or args.run_dir is not None:
+            raise UserError("--resume takes the config and run directory of the run; drop --config/--run-dir")
+        run_dir = RunDirectory(args.resume)
+        config = run_dir.load_config(_overrides(args))
+    else:
+        config = load_run_config(args.config, _overrides(args))
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        run_dir = RunDirectory(args.run_dir or Path("runs") / f"{config.scenario}-{stamp}")
+        if run_dir.config_path.exists():
+            raise UserError(f"{str(run_dir.root)!r} already holds a run; use --resume {run_dir.root} to continue it")
+    resolve_scenario(config)  # a bad scenario or override fails here, before Ray starts
+    run_dir.create(config)
+    print(f"run directory: {run_dir.root}", file=sys.stderr)
+
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        start_ray(config.cluster)
+        try:
+            progress = run_training(config, run_dir, resume=args.resume is not None, on_progress=_print_progress, stop=stop)
+        except LearnerDiedError as err:
+            print(f"\nerror: the learner died ({err.__class__.__name__}); continue with "
+                  f"`sosmarl train --resume {run_dir.root}`", file=sys.stderr)
+            return 1
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        stop_ray()
+    ev = progress.last_eval
+    print(file=sys.stderr)
+    if ev is not None:
+        print(f"final greedy evaluation over {ev.episodes} episodes: success {ev.success_rate:.0%}, "
+              f"reach {ev.reach_rate:.0%}, return {ev.mean_return:.2f}", file=sys.stderr)
+    print(f"checkpoints in {run_dir.checkpoints}, policy in {run_dir.policy_path}", file=sys.stderr)
+    if args.gif is not None:
+        from sosmarl.commands.render_cmd import render_checkpoint
+
+        render_checkpoint(run_dir.policy_path, resolve_scenario(config), config.map_seed, args.gif)
+        print(f"rendered the trained policy to {args.gif}", file=sys.stderr)
+    return 130 if stop.is_set() else 0

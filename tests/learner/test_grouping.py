@@ -1,0 +1,217 @@
+"""Self-organised grouping: neighbour candidates, capped union-find, labels, decision order, modes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from learner.config import ConfigError, GroupingConfig, GroupingMode
+from learner.grouping import (
+    GroupAssignment,
+    build_group_index,
+    capped_components,
+    group_agents,
+    neighbour_pairs,
+    random_scores,
+)
+
+
+def brute_force_pairs(pos: np.ndarray, v: float) -> list[tuple[int, int]]:
+    """All n^2 pairs of each env copy, by the full distance matrix."""
+    n_envs, n = pos.shape[:2]
+    out = []
+    for e in range(n_envs):
+        p = pos[e].astype(np.int64)
+        d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(-1)
+        i, j = np.nonzero(np.triu(d2 < v * v, k=1))
+        out.extend(zip((e * n + i).tolist(), (e * n + j).tolist()))
+    return sorted(out)
+
+
+def reference_capped_roots(n: int, pairs: np.ndarray, w: np.ndarray, tau: float, cap: int) -> list[frozenset[int]]:
+    """Slow Kruskal with a cap: plain sets, edges sorted by (-w, i, j)."""
+    groups = {i: frozenset([i]) for i in range(n)}
+    edges = sorted((-float(w[p]), int(pairs[p, 0]), int(pairs[p, 1])) for p in range(len(w)) if w[p] > tau)
+    for _, i, j in edges:
+        if groups[i] is groups[j] or groups[i] == groups[j]:
+            continue
+        merged = groups[i] | groups[j]
+        if len(merged) > cap:
+            continue
+        for member in merged:
+            groups[member] = merged
+    return sorted(set(groups.values()), key=min)
+
+
+def components_of(roots: np.ndarray) -> list[frozenset[int]]:
+    members: dict[int, set[int]] = {}
+    for agent, root in enumerate(roots):
+        members.setdefault(int(root), set()).add(agent)
+    return sorted((frozenset(m) for m in members.values()), key=min)
+
+
+@pytest.mark.parametrize("v", [1.0, 1.5, 3.0, 4.2])
+def test_neighbour_pairs_match_brute_force(v: float) -> None:
+    rng = np.random.default_rng(int(v * 10))
+    pos = rng.integers(0, 25, size=(3, 60, 2))
+    pairs = neighbour_pairs(pos, v)
+    assert [tuple(p) for p in pairs] == brute_force_pairs(pos, v)
+
+
+def test_neighbour_pairs_sparse_large_map_and_duplicates() -> None:
+    # Far-apart clusters on a big map stress the hash table (many buckets, collisions);
+    # stacked agents (same cell) are at distance 0.
+    rng = np.random.default_rng(1)
+    centres = rng.integers(0, 3000, size=(40, 2))
+    pos = (centres[rng.integers(0, 40, size=500)] + rng.integers(0, 4, size=(500, 2)))[None]
+    pos[0, 1] = pos[0, 0]
+    pairs = neighbour_pairs(pos, 2.5)
+    assert [tuple(p) for p in pairs] == brute_force_pairs(pos, 2.5)
+    assert (0, 1) in {tuple(p) for p in pairs}
+
+
+def test_neighbour_pairs_at_1000_agents_never_cross_envs() -> None:
+    rng = np.random.default_rng(2)
+    pos = rng.integers(0, 90, size=(2, 1000, 2))
+    pairs = neighbour_pairs(pos, 3.0)
+    assert np.all(pairs[:, 0] // 1000 == pairs[:, 1] // 1000)
+    assert np.all(pairs[:, 0] < pairs[:, 1])
+    assert [tuple(p) for p in pairs] == brute_force_pairs(pos, 3.0)
+
+
+def test_neighbour_pairs_bad_input() -> None:
+    with pytest.raises(ConfigError, match=r"\[E, N, 2\]"):
+        neighbour_pairs(np.zeros((4, 2)), 3.0)
+    with pytest.raises(ConfigError, match="distance"):
+        neighbour_pairs(np.zeros((1, 4, 2)), 0.0)
+
+
+def test_hand_made_scores_without_cap_give_connected_components() -> None:
+    # 0-1-2 chain, 3-4 pair, 5 alone (its only edge is below tau), 6-7 edge exactly at tau (not an edge).
+    pairs = np.array([[0, 1], [1, 2], [3, 4], [4, 5], [6, 7]])
+    w = np.array([0.9, 0.6, 0.7, 0.2, 0.5])
+    roots = capped_components(8, pairs, w, tau=0.5, cap=8)
+    groups = components_of(roots)
+    assert groups == [frozenset({0, 1, 2}), frozenset({3, 4}), frozenset({5}), frozenset({6}), frozenset({7})]
+
+
+def test_cap_cuts_the_weakest_edges() -> None:
+    # Path 0-1-2-3-4-5 with a weak middle edge: cap 3 keeps the two strong triples.
+    pairs = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [4, 5]])
+    w = np.array([0.9, 0.8, 0.55, 0.85, 0.95])
+    groups = components_of(capped_components(6, pairs, w, tau=0.5, cap=3))
+    assert groups == [frozenset({0, 1, 2}), frozenset({3, 4, 5})]
+    # Cap 4: the middle edge is weakest, so 2-3 is cut again (each side already has 3).
+    assert components_of(capped_components(6, pairs, w, tau=0.5, cap=4)) == groups
+    # A star whose hub has 5 leaves: the 3 strongest (4: 0.95, 2: 0.9, 5: 0.8) join under cap 4.
+    star = np.array([[0, 1], [0, 2], [0, 3], [0, 4], [0, 5]])
+    ws = np.array([0.6, 0.9, 0.7, 0.95, 0.8])
+    assert components_of(capped_components(6, star, ws, tau=0.5, cap=4))[0] == frozenset({0, 2, 4, 5})
+
+
+def test_cap_ties_break_by_pair_ids() -> None:
+    pairs = np.array([[1, 2], [0, 1]])
+    w = np.array([0.7, 0.7])
+    # Equal w: (0, 1) comes first, so with cap 2 the group is {0, 1}.
+    assert components_of(capped_components(3, pairs, w, tau=0.5, cap=2))[0] == frozenset({0, 1})
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_capped_components_match_slow_reference(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    pos = rng.integers(0, 12, size=(1, 80, 2))
+    pairs = neighbour_pairs(pos, 3.0)
+    w = rng.random(len(pairs)).round(2)  # many ties
+    cap = int(rng.integers(1, 6))
+    roots = capped_components(80, pairs, w, tau=0.3, cap=cap)
+    assert components_of(roots) == reference_capped_roots(80, pairs, w, 0.3, cap)
+    assert max(len(g) for g in components_of(roots)) <= cap
+
+
+def _single_env(pos: list[tuple[int, int]]) -> np.ndarray:
+    return np.array([pos], dtype=np.int16)
+
+
+def test_auto_mode_labels_and_decision_order() -> None:
+    pos = _single_env([(0, 0), (0, 1), (5, 5), (0, 2), (5, 6)])
+    pairs = neighbour_pairs(pos, 1.5)
+    assert [tuple(p) for p in pairs] == [(0, 1), (1, 3), (2, 4)]
+    w = np.array([0.9, 0.9, 0.9])
+    sigma = np.array([[0.2, 0.7, 0.4, 0.7, 0.1]], dtype=np.float32)
+    groups = group_agents(GroupingConfig(mode=GroupingMode.AUTO, tau=0.5), pos, sigma, pairs, w)
+    assert groups.group_id.tolist() == [[0, 0, 1, 0, 1]]  # numbered by smallest member id
+    # Group 0 = {0, 1, 3}: sigma 0.7 (agent 1) and 0.7 (agent 3) tie -> agent 1 leads; agent 0 last.
+    assert groups.order.tolist() == [[2, 0, 0, 1, 1]]
+    assert groups.n_groups.tolist() == [2]
+    np.testing.assert_array_equal(groups.sigma, sigma)
+
+
+def test_none_and_single_modes() -> None:
+    rng = np.random.default_rng(3)
+    pos = rng.integers(0, 10, size=(2, 7, 2))
+    sigma = rng.random((2, 7)).astype(np.float32)
+    none = group_agents(GroupingConfig(mode=GroupingMode.NONE), pos, sigma)
+    assert none.group_id.tolist() == [list(range(7))] * 2
+    assert np.all(none.order == 0)
+    single = group_agents(GroupingConfig(mode=GroupingMode.SINGLE, max_group_size=2), pos, sigma)
+    assert np.all(single.group_id == 0)  # single ignores the cap
+    for e in range(2):
+        expected = np.argsort(-sigma[e], kind="stable")
+        assert np.argsort(single.order[e]).tolist() == expected.tolist()
+
+
+def test_random_mode_uses_uniform_scores_and_respects_cap() -> None:
+    rng = np.random.default_rng(4)
+    pos = rng.integers(0, 8, size=(3, 40, 2))
+    pairs = neighbour_pairs(pos, 3.0)
+    sigma, w = random_scores(np.random.default_rng(0), 3, 40, len(pairs))
+    assert sigma.shape == (3, 40) and w.shape == (len(pairs),)
+    assert 0.0 <= w.min() and w.max() <= 1.0
+    config = GroupingConfig(mode=GroupingMode.RANDOM, tau=0.2, max_group_size=4)
+    groups = group_agents(config, pos, sigma, pairs, w)
+    again = group_agents(config, pos, *random_scores(np.random.default_rng(0), 3, 40, len(pairs))[:1], pairs, w)
+    np.testing.assert_array_equal(groups.group_id, again.group_id)
+    for e in range(3):
+        assert np.bincount(groups.group_id[e]).max() <= 4
+    assert build_group_index(groups).sizes.max() <= 4
+
+
+def test_grouping_errors() -> None:
+    pos = np.zeros((1, 3, 2), np.int64)
+    with pytest.raises(ConfigError, match="needs candidate pairs"):
+        group_agents(GroupingConfig(mode=GroupingMode.AUTO), pos, np.zeros((1, 3)))
+    with pytest.raises(ConfigError, match="sigma must have shape"):
+        group_agents(GroupingConfig(mode=GroupingMode.NONE), pos, np.zeros((3,)))
+    with pytest.raises(ConfigError, match="2 scores for 1 pairs"):
+        capped_components(3, np.array([[0, 1]]), np.array([0.9, 0.8]), 0.5, 4)
+
+
+def test_group_index_round_trip() -> None:
+    rng = np.random.default_rng(5)
+    n_envs, n = 4, 30
+    pos = rng.integers(0, 10, size=(n_envs, n, 2))
+    pairs = neighbour_pairs(pos, 2.0)
+    sigma, w = random_scores(rng, n_envs, n, len(pairs))
+    groups = group_agents(GroupingConfig(mode=GroupingMode.AUTO, tau=0.3), pos, sigma, pairs, w)
+    gi = build_group_index(groups)
+    g, k = gi.index.shape
+    assert g == groups.n_groups.sum() and k == gi.sizes.max()
+    # Every agent appears exactly once, at (its global group, its order).
+    np.testing.assert_array_equal(gi.index[gi.agent_group, gi.agent_order], np.arange(n_envs * n))
+    assert gi.mask.sum() == n_envs * n
+    # Masks are left-aligned (positions 0..size-1) and groups stay inside their env copy.
+    np.testing.assert_array_equal(gi.mask, np.arange(k)[None, :] < gi.sizes[:, None])
+    assert np.all(gi.index[gi.mask] // n == np.repeat(gi.group_env, gi.sizes))
+    # Inside each group, sigma is non-increasing along the decision order.
+    flat_sigma = sigma.reshape(-1)
+    for row, size in zip(gi.index, gi.sizes):
+        s = flat_sigma[row[:size]]
+        assert np.all(s[:-1] >= s[1:])
+
+
+def test_group_index_rejects_inconsistent_assignment() -> None:
+    bad = GroupAssignment(
+        group_id=np.zeros((1, 2), np.int64), order=np.zeros((1, 2), np.int64), sigma=np.zeros((1, 2), np.float32)
+    )
+    with pytest.raises(ConfigError, match="share one"):
+        build_group_index(bad)

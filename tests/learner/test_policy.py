@@ -1,0 +1,153 @@
+"""The Policy object: a joint decision on a batch, consistency with the training pass, weights round trip."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig
+from learner.grouping import build_group_index
+from learner.networks.actor import action_log_prob
+from learner.policy import SCHEMA_VERSION, Policy
+
+MODEL = ModelConfig(embed_dim=32, num_heads=4, state_dim=32, scoring_hidden=16)
+E, N, X = 3, 12, 3
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    yield
+    torch.set_num_threads(threads)
+
+
+def observations(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    grid = (rng.random((E, N, 3 + 2 * X, 11, 11)) < 0.15).astype(np.uint8)
+    box_mask = rng.random((E, N, X)) < 0.6
+    agent_pos = rng.integers(0, 6, size=(E, N, 2)).astype(np.int16)  # dense: many neighbour pairs
+    return grid, box_mask, agent_pos
+
+
+@pytest.mark.parametrize("mode", list(GroupingMode))
+def test_act_on_a_batch(mode: GroupingMode) -> None:
+    grouping = GroupingConfig(mode=mode, tau=0.0 if mode is GroupingMode.AUTO else 0.3, max_group_size=4)
+    policy = Policy(MODEL, grouping, seed=1)
+    grid, box_mask, agent_pos = observations()
+    out = policy.act(grid, box_mask, agent_pos)
+    assert out.actions.shape == (E, N) and out.actions.dtype == np.int64
+    assert out.actions.min() >= 0 and out.actions.max() < 5
+    assert out.log_prob.shape == (E, N) and np.all(out.log_prob <= 0)
+    assert out.values is not None and out.values.shape == (E, N) and np.isfinite(out.values).all()
+    assert out.q_taken is not None and np.isfinite(out.q_taken).all()
+    assert out.hidden.shape == (E, N, MODEL.scoring_hidden)
+    sizes = np.concatenate([np.bincount(g) for g in out.groups.group_id])
+    if mode is GroupingMode.NONE:
+        assert np.all(sizes == 1)
+    elif mode is GroupingMode.SINGLE:
+        assert out.groups.n_groups.tolist() == [1] * E
+    else:
+        assert sizes.max() <= 4
+    if mode is GroupingMode.AUTO:  # tau = 0: neighbours always join, up to the cap
+        assert sizes.max() == 4
+    if mode is not GroupingMode.RANDOM:
+        assert np.all((out.groups.sigma >= 0) & (out.groups.sigma <= 1))
+    # The affect GRU state moves on.
+    assert not np.allclose(out.hidden, 0)
+    assert policy.act(grid, box_mask, agent_pos, out.hidden, with_values=False).values is None
+
+
+def test_greedy_is_deterministic_and_sampling_uses_the_seed() -> None:
+    grid, box_mask, agent_pos = observations(1)
+    policy = Policy(MODEL, GroupingConfig(tau=0.0), seed=3)
+    first = policy.act(grid, box_mask, agent_pos, greedy=True)
+    again = policy.act(grid, box_mask, agent_pos, greedy=True)
+    np.testing.assert_array_equal(first.actions, again.actions)
+    a = Policy(MODEL, GroupingConfig(tau=0.0), seed=5)
+    b = Policy(MODEL, GroupingConfig(tau=0.0), seed=5)
+    b.load_state_dict(a.state_dict())
+    np.testing.assert_array_equal(a.act(grid, box_mask, agent_pos).actions, b.act(grid, box_mask, agent_pos).actions)
+
+
+def test_act_log_probs_match_the_teacher_forced_training_pass() -> None:
+    grid, box_mask, agent_pos = observations(2)
+    policy = Policy(MODEL, GroupingConfig(tau=0.0))
+    out = policy.act(grid, box_mask, agent_pos)
+    gi = build_group_index(out.groups)
+    index, mask = torch.from_numpy(gi.index), torch.from_numpy(gi.mask)
+    actions = torch.from_numpy(out.actions.reshape(-1))[index] * mask
+    ev = policy.evaluate(
+        torch.from_numpy(grid.reshape(E * N, *grid.shape[2:])),
+        torch.from_numpy(box_mask.reshape(E * N, X)),
+        index,
+        mask,
+        actions,
+    )
+    log_prob = action_log_prob(ev.logits, actions)[gi.agent_group, gi.agent_order].detach().numpy()
+    np.testing.assert_allclose(log_prob.reshape(E, N), out.log_prob, rtol=1e-4, atol=1e-5)
+    probs = torch.softmax(ev.logits, -1)
+    values = (ev.q * probs).sum(-1)[gi.agent_group, gi.agent_order].detach().numpy()
+    np.testing.assert_allclose(values.reshape(E, N), out.values, rtol=1e-4, atol=1e-5)
+    assert ev.codes.shape == (E * N, MODEL.embed_dim) and ev.aux.shape[:2] == mask.shape
+
+
+def test_act_rejects_bad_shapes() -> None:
+    grid, box_mask, agent_pos = observations()
+    policy = Policy(MODEL)
+    with pytest.raises(ConfigError, match=r"\[E, N, C, 11, 11\]"):
+        policy.act(grid[0], box_mask, agent_pos)
+    with pytest.raises(ConfigError, match="agent_pos"):
+        policy.act(grid, box_mask, agent_pos[:, :3])
+    with pytest.raises(ConfigError, match="hidden must have shape"):
+        policy.act(grid, box_mask, agent_pos, np.zeros((E, N, 2), np.float32))
+
+
+def test_weights_round_trip_bytes_and_file(tmp_path: Path) -> None:
+    grid, box_mask, agent_pos = observations(3)
+    policy = Policy(MODEL, GroupingConfig(mode=GroupingMode.RANDOM, tau=0.4))
+    data = policy.state_bytes(version=17)
+    clone, version = Policy.from_bytes(data)
+    assert version == 17
+    assert clone.model_config == MODEL and clone.grouping_config == policy.grouping_config
+    for key, value in policy.state_dict().items():
+        torch.testing.assert_close(clone.state_dict()[key], value, rtol=0, atol=0)
+    # Same weights and same grouping -> same greedy decision.
+    single = GroupingConfig(mode=GroupingMode.SINGLE)
+    a, _ = Policy.from_bytes(data, grouping=single)
+    b, _ = Policy.from_bytes(data, grouping=single)
+    np.testing.assert_array_equal(
+        a.act(grid, box_mask, agent_pos, greedy=True).actions, b.act(grid, box_mask, agent_pos, greedy=True).actions
+    )
+    path = tmp_path / "weights" / "policy.safetensors"
+    policy.save(path, version=18)
+    loaded, version = Policy.load(path)
+    assert version == 18 and list(path.parent.iterdir()) == [path]  # no temporary file left
+    fresh = Policy(MODEL)
+    assert fresh.load_weights(path.read_bytes()) == 18
+    torch.testing.assert_close(fresh.state_dict()["actor.head.weight"], policy.state_dict()["actor.head.weight"])
+
+
+def test_weights_errors(tmp_path: Path) -> None:
+    data = Policy(MODEL).state_bytes(version=1)
+    with pytest.raises(ConfigError, match="truncated"):
+        Policy.from_bytes(data[:4])
+    with pytest.raises(ConfigError, match="not a safetensors file"):
+        Policy.from_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00not json at all!")
+    with pytest.raises(ConfigError, match="saved for"):
+        Policy(ModelConfig(embed_dim=16, num_heads=4)).load_weights(data)
+    bumped = data.replace(f'"schema_version":"{SCHEMA_VERSION}"'.encode(), b'"schema_version":"9"')
+    assert bumped != data
+    with pytest.raises(ConfigError, match="schema version '9'"):
+        Policy.from_bytes(bumped)
+    import safetensors.torch
+
+    foreign = safetensors.torch.save({"x": torch.zeros(2)}, metadata={"format": "pt"})
+    with pytest.raises(ConfigError, match="not SOS-MARL policy weights"):
+        Policy.from_bytes(foreign)
+    with pytest.raises(ConfigError, match="cannot read policy weights"):
+        Policy.load(tmp_path / "missing.safetensors")
