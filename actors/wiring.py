@@ -56,6 +56,7 @@ class Progress:
     reach_rate: float = 0.0
     mean_return: float = 0.0
     policy_version: int = 0
+    worker_version: int = -1
     policy_lag: float = 0.0
     dropped_batches: int = 0
     worker_restarts: int = 0
@@ -66,6 +67,27 @@ class Progress:
         data = {k: v for k, v in self.__dict__.items() if k != "last_eval"}
         data["eval"] = None if self.last_eval is None else self.last_eval.__dict__
         return data
+
+
+@dataclass(frozen=True)
+class ActorNames:
+    """Ray names of a run's actors (unique per run directory), so tools and tests can find them."""
+
+    run: str
+
+    @property
+    def learner(self) -> str:
+        return f"{self.run}:learner"
+
+    @property
+    def store(self) -> str:
+        return f"{self.run}:weights"
+
+    def rollout(self, i: int, generation: int = 0) -> str:
+        return f"{self.run}:rollout:{i}" + (f"#{generation}" if generation else "")
+
+    def probe(self, i: int) -> str:
+        return f"{self.run}:probe:{i}"
 
 
 def resolve_scenario(config: RunConfig) -> Scenario:
@@ -110,15 +132,23 @@ def run_training(
         metrics.serve(config.cluster.metrics_port)
     ckpt = latest_checkpoint(run_dir.checkpoints) if resume else None
 
-    store = weight_store_actor().remote()
-    learner = learner_actor(config).remote(config, None if ckpt is None else str(ckpt))
+    names = ActorNames(run_dir.root.name)
+    store = weight_store_actor().options(name=names.store).remote()
+    learner = learner_actor(config).options(name=names.learner).remote(config, None if ckpt is None else str(ckpt))
     counters = ray.get(learner.counters_at_start.remote())
     version, weights = ray.get(learner.weights.remote())
     weights_ref = ray.put(weights)
     ray.get(store.publish.remote(version, [weights_ref]))
 
     rollout_cls = rollout_actor(config)
-    workers = {i: rollout_cls.remote(i, scenario, config, store) for i in range(config.rollout.num_workers)}
+    generation: dict[int, int] = {}
+
+    def new_worker(i: int) -> Any:
+        # A replacement gets a fresh name: the dead actor's name may not be released yet.
+        generation[i] = generation.get(i, -1) + 1
+        return rollout_cls.options(name=names.rollout(i, generation[i])).remote(i, scenario, config, store)
+
+    workers = {i: new_worker(i) for i in range(config.rollout.num_workers)}
     in_flight: dict[Any, int] = {}  # info ref -> worker id
     batch_of: dict[Any, Any] = {}  # info ref -> batch ref
 
@@ -177,7 +207,7 @@ def run_training(
                     try:
                         info = ray.get(ref)
                     except RayActorError:
-                        workers[i] = rollout_cls.remote(i, scenario, config, store)
+                        workers[i] = new_worker(i)
                         metrics.worker_restarts.labels(role="rollout").inc()
                         progress.worker_restarts += 1
                         launch(i)
@@ -188,6 +218,7 @@ def run_training(
                         queue.popleft()
                         metrics.batches_dropped.inc()
                         progress.dropped_batches += 1
+                    progress.worker_version = max(progress.worker_version, info["version"])
                     recent.add(info["episodes"])
                     progress.episodes += info["episodes"].count
                     metrics.episodes.inc(info["episodes"].count)

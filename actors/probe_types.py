@@ -1,0 +1,175 @@
+"""What flows into the probe workers: ``ProbeRequest`` (a window of one env copy) and ``ProbeConfig`` (docs/PROBE.md).
+
+A request is small on purpose: positions, flags and actions of W consecutive
+states, never observations (the probe worker renders those itself from its
+own core). The labels it produces come back as ``learner.label_batch.LabelBatch``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from env_server.constants import NUM_ACTIONS
+from env_server.state import EnvState
+from learner.config import ConfigError
+from learner.label_batch import SampleKey
+
+__all__ = ["ProbeConfig", "ProbeRequest"]
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ConfigError(message)
+
+
+@dataclass(frozen=True)
+class ProbeConfig:
+    """Label settings of the probe workers (DESIGN.md 3.3; exact definitions in docs/PROBE.md)."""
+
+    affect_threshold: float = 0.5
+    """affect_inst = 1 when max_u' delta_i(u') exceeds this (one box anchor moving one cell gives delta 1)."""
+    gamma_label: float = 0.9
+    """Discount of the carry-back along the window: label[k] = max(inst[k], gamma_label * label[k + 1])."""
+    neighbour_distance: float = 3.0
+    """v: candidate pairs are agents at Euclidean cell distance < v; keep equal to GroupingConfig.neighbour_distance."""
+    max_agents_per_request: int = 16
+    """Agent samples per request: every agent with a nonzero label is kept, then others are drawn up to this many."""
+    min_negative_pairs: int = 4
+    """Negative pairs drawn per request even when it has fewer positives (the design's 'as many negatives as
+    positives' alone would never show the related net a negative pair from a window without positives)."""
+    window: int = 8
+    """W: steps per request (the carry-back horizon); rollout workers cut windows of at most this length."""
+    request_fraction: float = 0.02
+    """Fraction of env steps (per environment copy) at which a rollout worker samples a request."""
+
+    def __post_init__(self) -> None:
+        _require(self.affect_threshold >= 0.0, f"affect_threshold must be >= 0, got {self.affect_threshold}")
+        _require(0.0 <= self.gamma_label <= 1.0, f"gamma_label must lie in [0, 1], got {self.gamma_label}")
+        _require(self.neighbour_distance > 0.0, f"neighbour_distance must be > 0, got {self.neighbour_distance}")
+        _require(self.max_agents_per_request >= 1, f"max_agents_per_request must be >= 1, got {self.max_agents_per_request}")
+        _require(self.min_negative_pairs >= 0, f"min_negative_pairs must be >= 0, got {self.min_negative_pairs}")
+        _require(self.window >= 1, f"window must be >= 1, got {self.window}")
+        _require(0.0 <= self.request_fraction <= 1.0, f"request_fraction must lie in [0, 1], got {self.request_fraction}")
+
+
+_FIELDS: tuple[tuple[str, type, str], ...] = (
+    # name, dtype, axes: W window steps, N agents, M boxes, H GRU width
+    ("agent_pos", np.int16, "WN2"),
+    ("box_pos", np.int16, "WM2"),
+    ("delivered", np.bool_, "WM"),
+    ("last_action", np.int8, "WN"),
+    ("t", np.int32, "W"),
+    ("joint_actions", np.int8, "WN"),
+    ("hidden0", np.float32, "NH"),
+)
+
+
+@dataclass(frozen=True)
+class ProbeRequest:
+    """W consecutive states of ONE environment copy, inside one episode, and the actions taken at them."""
+
+    key: SampleKey
+    """(worker_id, env_index, t_end): t_end is the rollout worker's global step counter at the last window step."""
+    agent_pos: np.ndarray
+    """int16 [W, N, 2]: agent cells at each step."""
+    box_pos: np.ndarray
+    """int16 [W, M, 2]: box anchors at each step."""
+    delivered: np.ndarray
+    """bool [W, M]: delivered flags at each step."""
+    last_action: np.ndarray
+    """int8 [W, N]: the previous step's actions at each step (part of the snapshot)."""
+    t: np.ndarray
+    """int32 [W]: episode step counter of each state (consecutive: one episode)."""
+    joint_actions: np.ndarray
+    """int8 [W, N]: the joint action taken at each state."""
+    hidden0: np.ndarray
+    """float32 [N, Hs]: every agent's affect-GRU state before the first window step."""
+    created_at: float
+    """time.time() when the request was made (the pool measures the label lag from it)."""
+
+    def __post_init__(self) -> None:
+        sizes: dict[str, int] = {"2": 2}
+        for name, dtype, pattern in _FIELDS:
+            arr = getattr(self, name)
+            if not isinstance(arr, np.ndarray) or arr.dtype != dtype:
+                got = arr.dtype if isinstance(arr, np.ndarray) else type(arr).__name__
+                raise ConfigError(f"ProbeRequest.{name} must be a numpy {np.dtype(dtype).name} array, got {got}")
+            if arr.ndim != len(pattern):
+                raise ConfigError(f"ProbeRequest.{name} must have axes [{', '.join(pattern)}], got shape {arr.shape}")
+            for axis, (letter, size) in enumerate(zip(pattern, arr.shape)):
+                if sizes.setdefault(letter, size) != size:
+                    raise ConfigError(
+                        f"ProbeRequest.{name} axis {axis} ({letter}) has size {size}, other fields give {sizes[letter]}"
+                    )
+        _require(sizes["W"] >= 1, "ProbeRequest needs at least one state")
+        _require(
+            len(self.key) == 3 and all(isinstance(k, (int, np.integer)) and k >= 0 for k in self.key),
+            f"ProbeRequest.key must be three non-negative ints (worker_id, env_index, t_end), got {self.key!r}",
+        )
+        _require(
+            bool(np.all(np.diff(self.t.astype(np.int64)) == 1)),
+            f"ProbeRequest.t must count consecutive steps of one episode, got {self.t.tolist()}",
+        )
+        _require(
+            bool(np.all((self.joint_actions >= 0) & (self.joint_actions < NUM_ACTIONS))),
+            f"ProbeRequest.joint_actions must lie in 0..{NUM_ACTIONS - 1}",
+        )
+        _require(
+            bool(np.array_equal(self.last_action[1:], self.joint_actions[:-1])),
+            "ProbeRequest.last_action[k + 1] must equal joint_actions[k] (consecutive states of one copy)",
+        )
+
+    @property
+    def window(self) -> int:
+        """W: states in the window."""
+        return int(self.t.shape[0])
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.agent_pos.shape[1])
+
+    @property
+    def n_boxes(self) -> int:
+        return int(self.box_pos.shape[1])
+
+    def state(self, k: int) -> EnvState:
+        """The snapshot of window step k (views of the request's arrays)."""
+        if not 0 <= k < self.window:
+            raise ConfigError(f"window step {k} is out of range 0..{self.window - 1}")
+        return EnvState(
+            agent_pos=self.agent_pos[k], box_pos=self.box_pos[k], delivered=self.delivered[k],
+            last_action=self.last_action[k], t=int(self.t[k]),
+        )
+
+    @classmethod
+    def from_states(
+        cls,
+        key: SampleKey,
+        states: Sequence[EnvState],
+        joint_actions: np.ndarray,
+        hidden0: np.ndarray,
+        created_at: float | None = None,
+    ) -> ProbeRequest:
+        """Stack W snapshots (``core.snapshot``), the actions int [W, N] taken at them and hidden0 [N, Hs]."""
+        _require(len(states) >= 1, "from_states needs at least one state")
+        acts = np.asarray(joint_actions)
+        _require(
+            np.issubdtype(acts.dtype, np.integer) and acts.dtype != np.bool_
+            and bool(np.all((acts >= 0) & (acts < NUM_ACTIONS))),
+            f"joint_actions must be integers in 0..{NUM_ACTIONS - 1}",
+        )
+        return cls(
+            key=(int(key[0]), int(key[1]), int(key[2])),
+            agent_pos=np.stack([s.agent_pos for s in states]).astype(np.int16),
+            box_pos=np.stack([s.box_pos for s in states]).astype(np.int16),
+            delivered=np.stack([s.delivered for s in states]).astype(np.bool_),
+            last_action=np.stack([s.last_action for s in states]).astype(np.int8),
+            t=np.array([s.t for s in states], dtype=np.int32),
+            joint_actions=acts.astype(np.int8),
+            hidden0=np.asarray(hidden0, dtype=np.float32),
+            created_at=time.time() if created_at is None else float(created_at),
+        )

@@ -1,0 +1,98 @@
+"""The training service end to end on the session's real single-node Ray cluster."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+import ray
+
+from actors.run_config import RunConfig, load_run_config
+from actors.run_dir import RunDirectory
+from actors.wiring import ActorNames, LearnerDiedError, Progress, run_training
+from learner.checkpoint import latest_checkpoint, load_checkpoint
+
+TINY = [
+    "scenario=close-1b2a-10",
+    "model.embed_dim=16", "model.num_heads=2", "model.env_cnn_channels=[4, 8]", "model.box_cnn_channels=[4, 8]",
+    "model.state_dim=16", "model.mixer_hidden=8", "model.scoring_hidden=8",
+    "rollout.num_workers=2", "rollout.envs_per_worker=4", "rollout.length=8",
+    "learner.epochs=1", "learner.minibatches=1",
+    "limits.checkpoint_every=2", "limits.eval_every=3", "limits.eval_episodes=2",
+]
+
+
+def _config(*extra: str) -> RunConfig:
+    return load_run_config(None, [*TINY, *extra])
+
+
+def _run(tmp_path: Path, name: str, config: RunConfig, **kwargs: object) -> tuple[Progress, RunDirectory, list[Progress]]:
+    run_dir = RunDirectory(tmp_path / name)
+    run_dir.create(config)
+    seen: list[Progress] = []
+
+    def record(p: Progress) -> None:
+        seen.append(Progress(**{**p.__dict__, "losses": dict(p.losses)}))
+        hook = kwargs.get("hook")
+        if callable(hook):
+            hook(p)
+
+    progress = run_training(config, run_dir, on_progress=record, resume=bool(kwargs.get("resume", False)))
+    return progress, run_dir, seen
+
+
+def test_short_run_moves_data_weights_and_metrics(ray_cluster: object, tmp_path: Path) -> None:
+    config = _config("limits.env_steps=320")
+    progress, run_dir, seen = _run(tmp_path, "short", config)
+    assert progress.env_steps >= 320 and progress.updates >= 10
+    assert progress.agent_steps == 2 * progress.env_steps  # two agents
+    # weights flowed back: workers sampled with versions published by the learner
+    assert progress.worker_version >= 1
+    assert [p.updates for p in seen] == sorted(p.updates for p in seen)
+    assert seen[-1].env_steps > seen[0].env_steps
+    assert all(p.policy_lag <= config.learner.max_policy_lag for p in seen)
+    records = run_dir.read_jsonl("metrics.jsonl")
+    assert len(records) == len(seen) and {"td", "actor"} <= set(records[-1]["losses"])
+    assert run_dir.read_jsonl("eval.jsonl")  # periodic and final greedy evaluations
+    assert (run_dir.root / "policy.safetensors").is_file()
+    prom = (run_dir.root / "metrics.prom").read_text()
+    assert "sosmarl_env_steps_total" in prom and "sosmarl_learner_update_seconds_bucket" in prom
+    ckpt = latest_checkpoint(run_dir.checkpoints)
+    assert ckpt is not None and load_checkpoint(ckpt)["counters"]["updates"] == progress.updates
+    assert len(list(run_dir.checkpoints.glob("ckpt_*.pt"))) <= config.limits.keep_checkpoints
+
+
+def test_killed_rollout_worker_is_replaced(ray_cluster: object, tmp_path: Path) -> None:
+    config = _config("limits.env_steps=480")
+    names = ActorNames("rollout-kill")
+    killed = threading.Event()
+
+    def kill_once(p: Progress) -> None:
+        if p.updates >= 3 and not killed.is_set():
+            ray.kill(ray.get_actor(names.rollout(0)))
+            killed.set()
+
+    progress, _, _ = _run(tmp_path, "rollout-kill", config, hook=kill_once)
+    assert killed.is_set() and progress.worker_restarts >= 1
+    assert progress.env_steps >= 480
+
+
+def test_killed_learner_resumes_from_its_checkpoint(ray_cluster: object, tmp_path: Path) -> None:
+    config = _config("limits.env_steps=640")
+    names = ActorNames("learner-kill")
+
+    def kill_learner(p: Progress) -> None:
+        if p.updates >= 5:
+            ray.kill(ray.get_actor(names.learner))
+
+    with pytest.raises(LearnerDiedError):
+        _run(tmp_path, "learner-kill", config, hook=kill_learner)
+    run_dir = RunDirectory(tmp_path / "learner-kill")
+    ckpt = latest_checkpoint(run_dir.checkpoints)
+    assert ckpt is not None  # the periodic checkpoint survived the crash, complete
+    saved_updates = load_checkpoint(ckpt)["counters"]["updates"]
+    assert saved_updates >= 2
+    progress, _, seen = _run(tmp_path, "learner-kill", run_dir.load_config(), resume=True)
+    assert seen[0].updates == saved_updates + 1  # counters continue from the checkpoint
+    assert progress.env_steps >= 640

@@ -1,0 +1,114 @@
+"""The learner update in-process on real batches from a rollout worker (no Ray)."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from actors.rollout import RolloutSettings, RolloutWorker
+from env_server.scenarios import get_scenario
+from learner.config import GroupingConfig, GroupingMode, LossConfig, ModelConfig, ReturnTarget
+from learner.policy import Policy
+from learner.train_config import LearnerConfig, StalePolicy
+from learner.update import Learner
+
+MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8, state_dim=16, scoring_hidden=8)
+GROUPING = GroupingConfig(mode=GroupingMode.SINGLE)
+
+
+def _worker(seed: int = 1, n_envs: int = 3, steps: int = 6) -> RolloutWorker:
+    settings = RolloutSettings(n_envs=n_envs, rollout_length=steps, seed=seed, map_seed=0)
+    return RolloutWorker(0, get_scenario("close-1b2a-10"), settings, MODEL, GROUPING)
+
+
+def _learner(**changes: object) -> Learner:
+    torch.manual_seed(0)
+    config = dataclasses.replace(LearnerConfig(epochs=2, minibatches=2), **changes)
+    return Learner(Policy(MODEL, GROUPING, seed=0), config, LossConfig(), seed=3)
+
+
+def test_rollout_batch_is_time_major_and_consistent() -> None:
+    worker = _worker()
+    batch = worker.rollout()
+    t, e, n, m = 6, 3, 2, 1
+    assert batch.grid.shape == (t + 1, e, n, 9, 11, 11) and batch.actions.shape == (t, e, n)
+    assert batch.reward.shape == (t, e) and batch.box_pos.shape == (t + 1, e, m, 2)
+    assert batch.env_steps == t * e and batch.agent_steps == t * e * n
+    # single mode: one group of both agents per copy, decision positions 0 and 1
+    assert (batch.group_id == 0).all() and (np.sort(batch.order, axis=-1) == [0, 1]).all()
+    assert np.isfinite(batch.log_prob).all() and (batch.log_prob <= 0).all()
+    # the next batch starts where this one ended (the last row is the next batch's first state)
+    nxt = worker.rollout()
+    assert np.array_equal(nxt.agent_pos[0], batch.agent_pos[-1])
+    assert np.array_equal(nxt.grid[0], batch.grid[-1])
+
+
+def test_update_learns_and_advances_version() -> None:
+    learner = _learner()
+    worker = _worker()
+    worker.set_weights(learner.weights())
+    batch = worker.rollout()
+    before = [p.detach().clone() for p in learner.policy.actor.parameters()]
+    stats = learner.update(batch)
+    assert not stats.dropped and stats.version == 1 and stats.lag == 0
+    assert set(stats.losses) >= {"actor", "td", "decomposition", "aux", "entropy", "total"}
+    assert all(np.isfinite(v) for v in stats.losses.values())
+    assert any(not torch.equal(a, b) for a, b in zip(before, learner.policy.actor.parameters()))
+    assert worker.set_weights(learner.weights()) == 1
+
+
+def test_td_loss_falls_on_a_fixed_batch() -> None:
+    learner = _learner(lr=3e-3)
+    worker = _worker(n_envs=4, steps=8)
+    worker.set_weights(learner.weights())
+    batch = worker.rollout()
+    first = learner.update(batch).losses["td"]
+    for _ in range(15):
+        last = learner.update(dataclasses.replace(batch, policy_version=learner.version)).losses["td"]
+    assert last < first
+
+
+def test_stale_batches_are_dropped_beyond_the_lag_bound() -> None:
+    learner = _learner(max_policy_lag=1)
+    worker = _worker()
+    worker.set_weights(learner.weights())
+    batch = worker.rollout()  # sampled with version 0
+    learner.update(batch)
+    assert learner.update(batch).lag == 1  # lag 1 is allowed
+    stats = learner.update(batch)  # lag 2 > 1
+    assert stats.dropped and stats.version == 2 and stats.lag == 2
+
+
+@pytest.mark.parametrize("stale", [StalePolicy.CORRECT, StalePolicy.DROP])
+def test_both_stale_policies_and_nstep_targets_run(stale: StalePolicy) -> None:
+    torch.manual_seed(0)
+    loss = LossConfig(target=ReturnTarget.NSTEP, n_step=2)
+    learner = Learner(Policy(MODEL, GROUPING, seed=0), LearnerConfig(epochs=1, stale_policy=stale), loss, seed=0)
+    worker = _worker()
+    worker.set_weights(learner.weights())
+    batch = worker.rollout()
+    learner.update(batch)
+    stats = learner.update(batch)  # lag 1: corrected (or used as is)
+    assert not stats.dropped and np.isfinite(stats.losses["actor"])
+
+
+def test_resumed_learner_makes_the_same_next_update() -> None:
+    worker = _worker()
+    a = _learner()
+    worker.set_weights(a.weights())
+    b1, b2 = worker.rollout(), worker.rollout()
+    a.update(b1)
+    buffer = io.BytesIO()
+    torch.save(a.state_dict(), buffer)
+    buffer.seek(0)
+    b = _learner()
+    b.load_state_dict(torch.load(buffer, weights_only=True))
+    sa, sb = a.update(b2), b.update(b2)
+    assert sa.version == sb.version == 2
+    assert sa.losses == sb.losses
+    for pa, pb in zip(a.policy.parameters(), b.policy.parameters()):
+        assert torch.equal(pa, pb)
