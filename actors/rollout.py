@@ -12,8 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import time
+
 import numpy as np
 import torch
+
+from actors.probe_types import ProbeRequest
 
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
@@ -36,6 +40,10 @@ class RolloutSettings:
     """Seed of the scenario's map (the same for every worker: one map per run)."""
     threads: int = 1
     """torch intra-op threads of this worker."""
+    probe_fraction: float = 0.0
+    """Fraction of (copy, step) pairs of a batch that end a probe window (0 = no probe requests)."""
+    probe_window: int = 8
+    """W: steps per probe window, at most (a window never crosses an episode start or the batch start)."""
 
 
 class RolloutWorker:
@@ -68,6 +76,7 @@ class RolloutWorker:
         e, n = settings.n_envs, layout.n_agents
         self._hidden = self.policy.initial_hidden(e, n)
         self._return = np.zeros(e, np.float32)
+        self._rng = np.random.default_rng(settings.seed)
         self._pending: PolicyOutput | None = None  # decision for the current state, made at the end of the last batch
         self.env_steps = 0
 
@@ -79,6 +88,10 @@ class RolloutWorker:
 
     def rollout(self) -> TrajectoryBatch:
         """Step every copy T times; one batch sampled entirely with weights ``self.version``."""
+        return self.rollout_with_probes()[0]
+
+    def rollout_with_probes(self) -> tuple[TrajectoryBatch, list[ProbeRequest]]:
+        """One batch and the probe windows sampled from it (``probe_fraction`` of its steps)."""
         steps, core = self.settings.rollout_length, self.core
         e, n, m = core.n_envs, core.n_agents, core.n_boxes
         c, x = core.n_channels, core.obs_boxes
@@ -98,6 +111,8 @@ class RolloutWorker:
         terminated = np.empty((steps, e), bool)
         truncated = np.empty((steps, e), bool)
         finished: list[EpisodeStats] = []
+        episode_t = np.empty((steps + 1, e), np.int32)  # each copy's episode step counter at each row
+        hidden_in = np.empty((steps + 1, e, n, self._hidden.shape[-1]), np.float32)  # affect-GRU state fed to act
 
         for t in range(steps + 1):
             state = core.state()
@@ -109,6 +124,7 @@ class RolloutWorker:
             agent_pos[t], last_action[t] = state.agent_pos, state.last_action
             box_pos[t], delivered[t], potential[t] = state.box_pos, state.delivered, state.potential
             group_id[t], order[t] = out.groups.group_id, out.groups.order
+            episode_t[t], hidden_in[t] = core.steps, self._hidden
             if t == steps:
                 self._pending = out  # the next batch starts from this very decision
                 break
@@ -129,11 +145,43 @@ class RolloutWorker:
                 )
                 self._return[idx] = 0.0
                 self._hidden[idx] = 0.0  # a new episode's affect history starts empty
+        first_step = self.env_steps
         self.env_steps += steps * e
-        return TrajectoryBatch(
+        batch = TrajectoryBatch(
             grid=grid, box_mask=box_mask, agent_pos=agent_pos, last_action=last_action, box_pos=box_pos,
             delivered=delivered, potential=potential, group_id=group_id, order=order, actions=actions,
             log_prob=log_prob, reward=reward, terminated=terminated, truncated=truncated,
             policy_version=self.version, worker_id=self.worker_id, height=core.layout.height,
             width=core.layout.width, episodes=EpisodeStats.concat(finished),
         )
+        return batch, self._probe_requests(batch, episode_t, hidden_in, first_step)
+
+    def _probe_requests(
+        self, batch: TrajectoryBatch, episode_t: np.ndarray, hidden_in: np.ndarray, first_step: int
+    ) -> list[ProbeRequest]:
+        """Sample windows ending at ``probe_fraction`` of the (row, copy) pairs of the batch."""
+        fraction, window = self.settings.probe_fraction, self.settings.probe_window
+        if fraction <= 0.0:
+            return []
+        steps, n_envs = batch.steps, batch.n_envs
+        ends = np.argwhere(self._rng.random((steps, n_envs)) < fraction)  # [R, 2] (row, copy)
+        now = time.time()
+        requests = []
+        for t_end, e in ends:
+            # Walk back while the episode counter stays consecutive: the window stays inside one episode.
+            start = int(t_end)
+            while start > 0 and t_end - start + 1 < window and episode_t[start - 1, e] == episode_t[start, e] - 1:
+                start -= 1
+            rows = slice(start, int(t_end) + 1)
+            requests.append(ProbeRequest(
+                key=(self.worker_id, int(e), first_step + int(t_end) * n_envs + int(e)),
+                agent_pos=batch.agent_pos[rows, e].copy(),
+                box_pos=batch.box_pos[rows, e].copy(),
+                delivered=batch.delivered[rows, e].copy(),
+                last_action=batch.last_action[rows, e].copy(),
+                t=episode_t[rows, e].copy(),
+                joint_actions=batch.actions[rows, e].astype(np.int8),
+                hidden0=hidden_in[start, e].copy(),
+                created_at=now,
+            ))
+        return requests
