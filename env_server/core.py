@@ -29,24 +29,34 @@ __all__ = ["BoxPushCore", "BranchResult", "EnvState", "GlobalState", "Observatio
 _PAD = kernels.PAD
 
 
-class _Scratch:
-    """Per-step working memory of the kernels, at rest between calls (zeros / -1)."""
+_BRANCH_GRID_BYTES = 8 << 20
+"""Memory for the entity-free grids on which ``branch`` steps its branches, K at a time."""
 
-    def __init__(self, n_agents: int, n_boxes: int, grid_shape: tuple[int, int]) -> None:
-        self.push_cnt = np.zeros((n_boxes, 4), dtype=np.int8)  # [M, 4] push attempts per direction
-        self.able_dir = np.full(n_boxes, -1, dtype=np.int8)  # [M]
-        self.move_dir = np.full(n_boxes, -1, dtype=np.int8)  # [M]
-        self.touched = np.zeros(n_agents, dtype=np.int32)  # [N] boxes with a push attempt
-        self.counts = np.zeros(grid_shape, dtype=np.uint8)  # [Hp, Wp] claims, then agent targets
+
+class _Scratch:
+    """Working memory of the kernels for K copies at once, at rest between calls (zeros / -1)."""
+
+    def __init__(self, n_copies: int, n_agents: int, n_boxes: int, grid_shape: tuple[int, int]) -> None:
+        k = n_copies
+        self.push_cnt = np.zeros((k, n_boxes, 4), dtype=np.int8)  # [K, M, 4] push attempts per direction
+        self.able_dir = np.full((k, n_boxes), -1, dtype=np.int8)  # [K, M]
+        self.move_dir = np.full((k, n_boxes), -1, dtype=np.int8)  # [K, M]
+        self.touched = np.zeros((k, n_agents), dtype=np.int32)  # [K, N] boxes with a push attempt
+        self.n_touched = np.zeros(k, dtype=np.int32)  # [K]
+        self.n_single = np.zeros(k, dtype=np.int32)  # [K]
+        self.counts = np.zeros(grid_shape, dtype=np.uint8)  # [Hp, Wp] box claims, then agent targets
         self.status = np.zeros(n_agents, dtype=np.int8)  # [N]
         self.follow = np.zeros(n_agents, dtype=np.int32)  # [N]
-        self.target = np.zeros(n_agents, dtype=np.int64)  # [N]
+        self.counted = np.zeros(n_agents, dtype=np.bool_)  # [N]
         self.stack = np.zeros(n_agents, dtype=np.int32)  # [N]
 
     @property
-    def step_args(self) -> tuple[np.ndarray, ...]:
-        return (self.push_cnt, self.able_dir, self.move_dir, self.touched, self.counts,
-                self.status, self.follow, self.target, self.stack)
+    def box_args(self) -> tuple[np.ndarray, ...]:
+        return (self.push_cnt, self.able_dir, self.move_dir, self.touched, self.n_touched, self.n_single, self.counts)
+
+    @property
+    def agent_args(self) -> tuple[np.ndarray, ...]:
+        return (*self.box_args, self.status, self.follow, self.counted, self.stack)
 
 
 def _check_int(name: str, value: object, minimum: int) -> int:
@@ -107,10 +117,12 @@ class BoxPushCore:
         self._t = np.zeros(e, dtype=np.int32)
         self._n_left = np.zeros(e, dtype=np.int32)
         self._reward = np.zeros(e, dtype=np.float32)
-        self._scratch = _Scratch(n, m, self._empty_grid.shape)
-        self._branch_grid = self._empty_grid[None].copy()  # int32 [1, Hp, Wp] entity-free, for branch / counterfactual
+        self._n_delivered = np.zeros(e, dtype=np.int32)
+        self._scratch = _Scratch(e, n, m, self._empty_grid.shape)
+        # entity-free grids int32 [K, Hp, Wp] and scratch for branch / counterfactual, made on first use
+        self._branch_grids: np.ndarray | None = None
+        self._branch_scratch: _Scratch | None = None
         self._populated = np.zeros(e, dtype=np.bool_)  # whether entities are on copy e's grid
-        self._seed = seed
         self._rngs = self._spawn_rngs(seed)
         self.reset()
 
@@ -211,10 +223,16 @@ class BoxPushCore:
     def step(self, actions: np.ndarray) -> StepResult:
         """Step every copy under actions int [E, N] in 0..4; finished copies auto-reset when enabled."""
         acts = self._actions(actions, (self.n_envs, self.n_agents))
-        kernels.step_batch(
-            self._occ, self._agent_pos, self._box_pos, self._delivered, self._last_action, self._t,
-            self._n_left, acts, self.mode is Mode.CLOSE, self.potential, *self._scratch.step_args, self._reward,
+        close = self.mode is Mode.CLOSE
+        s = self._scratch
+        kernels.box_phase(self._occ, self._agent_pos, self._box_pos, acts, 0, self.n_envs, close, *s.box_args)
+        kernels.agent_phase(
+            self._occ, self._agent_pos, self._box_pos, self._delivered, acts, 0, self.n_envs, self.potential,
+            *s.agent_args, self._reward, self._n_delivered,
         )
+        self._t += 1
+        self._n_left -= self._n_delivered
+        self._last_action[...] = acts
         terminated = self._n_left == 0
         truncated = self._t >= self.max_steps
         result = StepResult(
@@ -310,10 +328,18 @@ class BoxPushCore:
             arrays.append(cast)
         return arrays[0], arrays[1], arrays[2], arrays[3]
 
-    def _on_branch_grid(self, state: EnvState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Validate ``state`` by writing it once on the scratch grid (the caller erases it)."""
+    def _branch_memory(self) -> tuple[np.ndarray, _Scratch]:
+        if self._branch_grids is None or self._branch_scratch is None:
+            chunk = int(np.clip(_BRANCH_GRID_BYTES // self._empty_grid.nbytes, 1, 256))
+            self._branch_grids = np.broadcast_to(self._empty_grid, (chunk, *self._empty_grid.shape)).copy()
+            self._branch_scratch = _Scratch(chunk, self.n_agents, self.n_boxes, self._empty_grid.shape)
+        return self._branch_grids, self._branch_scratch
+
+    def _checked_on_grid(self, state: EnvState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Validate ``state`` by writing it on branch grid 0; the caller erases it."""
         agents, boxes, delivered, _ = self._check_state(state)
-        bad = kernels.write_entities(self._branch_grid, 0, agents, boxes, delivered)
+        grids, _ = self._branch_memory()
+        bad = kernels.write_entities(grids, 0, agents, boxes, delivered)
         if bad >= 0:
             raise BoxPushError(self._describe_bad_entity(bad, agents, boxes))
         return agents, boxes, delivered
@@ -324,8 +350,9 @@ class BoxPushCore:
         if acts.ndim != 2:
             raise BoxPushError(f"joint_actions must have shape (B, {self.n_agents}), got {acts.shape}")
         acts = self._actions(acts, (acts.shape[0], self.n_agents))
-        agents, boxes, delivered = self._on_branch_grid(state)
-        kernels.erase_entities(self._branch_grid, 0, agents, boxes, delivered)
+        agents, boxes, delivered = self._checked_on_grid(state)
+        grids, scratch = self._branch_memory()
+        kernels.erase_entities(grids, 0, agents, boxes, delivered)
         b = acts.shape[0]
         out = BranchResult(
             agent_pos=np.empty((b, self.n_agents, 2), dtype=np.int16),
@@ -333,17 +360,24 @@ class BoxPushCore:
             delivered=np.empty((b, self.n_boxes), dtype=np.bool_),
             reward=np.empty(b, dtype=np.float32),
         )
-        s = self._scratch
-        kernels.branch_kernel(
-            self._branch_grid, agents, boxes, delivered, acts, self.mode is Mode.CLOSE, self.potential,
-            *s.step_args, out.agent_pos, out.box_pos, out.delivered, out.reward,
-        )
+        n_delivered = np.empty(b, dtype=np.int32)
+        close = self.mode is Mode.CLOSE
+        chunk = grids.shape[0]
+        for e0 in range(0, b, chunk):
+            e1 = min(b, e0 + chunk)
+            kernels.load_branches(grids, agents, boxes, delivered, e0, e1, out.agent_pos, out.box_pos, out.delivered)
+            kernels.box_phase(grids, out.agent_pos, out.box_pos, acts, e0, e1, close, *scratch.box_args)
+            kernels.agent_phase(
+                grids, out.agent_pos, out.box_pos, out.delivered, acts, e0, e1, self.potential,
+                *scratch.agent_args, out.reward, n_delivered,
+            )
+            kernels.unload_branches(grids, e0, e1, out.agent_pos, out.box_pos, out.delivered)
         return out
 
     def counterfactual(self, state: EnvState, joint_action: np.ndarray) -> np.ndarray:
         """float32 [N, 5]: delta_i(u') = ||S_env'(u_i := u') - S_env'(U)||_2, computed locally (0 at u' = u_i)."""
-        single, _ = self._counterfactual(state, joint_action, np.zeros((0, 2), dtype=np.int64), True)
-        return single
+        out = self._counterfactual(state, joint_action, np.zeros((0, 2), dtype=np.int64), self.n_agents)
+        return out.reshape(self.n_agents, NUM_ACTIONS)
 
     def counterfactual_pairs(self, state: EnvState, joint_action: np.ndarray, pairs: np.ndarray) -> np.ndarray:
         """float32 [P, 5, 5]: the S_env distance for joint deviations (u_i', u_j') of each pair (i, j) in pairs int [P, 2]."""
@@ -355,25 +389,24 @@ class BoxPushCore:
             raise BoxPushError(f"pairs hold agent indices outside 0..{self.n_agents - 1}")
         if np.any(p[:, 0] == p[:, 1]):
             raise BoxPushError("pairs must join two different agents")
-        _, joint = self._counterfactual(state, joint_action, np.ascontiguousarray(p), False)
-        return joint
+        out = self._counterfactual(state, joint_action, np.ascontiguousarray(p), 0)
+        return out.reshape(len(p), NUM_ACTIONS, NUM_ACTIONS)
 
-    def _counterfactual(
-        self, state: EnvState, joint_action: np.ndarray, pairs: np.ndarray, single: bool
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _counterfactual(self, state: EnvState, joint_action: np.ndarray, pairs: np.ndarray, n_swept: int) -> np.ndarray:
         acts = self._actions(joint_action, (self.n_agents,))
-        agents, boxes, delivered = self._on_branch_grid(state)
-        out_single = np.zeros((self.n_agents if single else 0, NUM_ACTIONS), dtype=np.float32)
-        out_pairs = np.zeros((len(pairs), NUM_ACTIONS, NUM_ACTIONS), dtype=np.float32)
-        s = self._scratch
+        agents, boxes, delivered = self._checked_on_grid(state)
+        grids, scratch = self._branch_memory()
+        out = np.empty(NUM_ACTIONS * n_swept + NUM_ACTIONS**2 * len(pairs), dtype=np.float32)
+        s = scratch
         try:
+            kernels.box_phase(grids, agents[None], boxes[None], acts[None], 0, 1, self.mode is Mode.CLOSE, *s.box_args)
             counterfactual_kernel(
-                self._branch_grid, agents[None], boxes[None], acts[None], self.mode is Mode.CLOSE, self.potential,
-                s.push_cnt, s.able_dir, s.move_dir, s.touched, s.counts, pairs, out_single, out_pairs,
+                grids, agents[None], boxes[None], acts[None], self.mode is Mode.CLOSE, self.potential,
+                s.push_cnt, s.able_dir, s.move_dir, s.touched, s.n_touched, s.counts, n_swept, pairs, out,
             )
         finally:
-            kernels.erase_entities(self._branch_grid, 0, agents, boxes, delivered)
-        return out_single, out_pairs
+            kernels.erase_entities(grids, 0, agents, boxes, delivered)
+        return out
 
 
 def occupancy_consistent(core: BoxPushCore) -> bool:

@@ -10,12 +10,13 @@ last anchor. Only boxes enter S_env, and a box's move depends only on
 - box-vs-box conflicts with other able boxes entering a common cell (one pass,
   no cascade: a cancelled box frees nothing, as its target cells were free).
 
-Agent follow chains never change a box's move. So changing a_i changes at
-most the two boxes a_i and u' push, plus the able boxes that claim a cell
-whose claim count changed. This module re-resolves exactly those boxes
-against the baseline resolution of the whole step (``kernels.box_phase``),
-O(1) per (agent, alternative); the tests check it against stepping a full
-copy of the world for every alternative.
+Agent follow chains never change a box's move. So changing a_i (or a_i and
+a_j together) changes the push attempts of at most two (four) boxes; only
+those whose able direction changes alter any claim count, and only the able
+boxes claiming one of those cells can change their move. The kernel runs the
+box rules of the whole step once (``kernels.box_phase``), then re-resolves
+exactly those few boxes for every query: O(1) per (agent, alternative). The
+tests check it against stepping a full copy of the world for every query.
 """
 
 from __future__ import annotations
@@ -23,160 +24,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from env_server.kernels import (
-    BOX_BASE,
-    DC,
-    DR,
-    PAD,
-    able_direction,
-    box_phase,
-    clear_box_phase,
-    clear_claims,
-    entering_cells,
-    pushed_box,
-)
+from env_server.kernels import BOX_BASE, DC, DR, PAD, able_direction, entering_cells, pushed_box
 
-_MAX_TOUCHED = 4  # two changed agents, each with an old and a new pushed box
-_MAX_CELLS = 4 * _MAX_TOUCHED  # each touched box: two cells released, two claimed
-_MAX_AFFECTED = _MAX_TOUCHED + 4 * _MAX_CELLS  # each changed cell has at most one claimant per side
-WORK_SIZE = 2 * _MAX_TOUCHED + 2 * _MAX_CELLS + _MAX_AFFECTED
-"""Length of the int64 scratch of ``joint_delta``."""
-
-
-@numba.njit(cache=True, inline="always")
-def _final_anchor(bpos: np.ndarray, b: int, k: int) -> tuple[int, int]:
-    if k < 0:
-        return bpos[0, b, 0], bpos[0, b, 1]
-    return bpos[0, b, 0] + DR[k + 1], bpos[0, b, 1] + DC[k + 1]
-
-
-@numba.njit(cache=True)
-def _add_cells(
-    cl_cell: np.ndarray, cl_delta: np.ndarray, ncl: int, wp: int, bpos: np.ndarray, b: int, k: int, delta: int
-) -> int:
-    r1, c1, r2, c2 = entering_cells(bpos[0, b, 0] + PAD, bpos[0, b, 1] + PAD, k)
-    cl_cell[ncl] = r1 * wp + c1
-    cl_delta[ncl] = delta
-    cl_cell[ncl + 1] = r2 * wp + c2
-    cl_delta[ncl + 1] = delta
-    return ncl + 2
-
-
-@numba.njit(cache=True)
-def _claims_after(claims: np.ndarray, cl_cell: np.ndarray, cl_delta: np.ndarray, ncl: int, r: int, c: int) -> int:
-    count = np.int64(claims[r, c])
-    key = r * claims.shape[1] + c
-    for s in range(ncl):
-        if cl_cell[s] == key:
-            count += cl_delta[s]
-    return count
-
-
-@numba.njit(cache=True)
-def _add_unique(arr: np.ndarray, n: int, value: int) -> int:
-    for s in range(n):
-        if arr[s] == value:
-            return n
-    arr[n] = value
-    return n + 1
-
-
-@numba.njit(cache=True)
-def joint_delta(
-    occ: np.ndarray,
-    apos: np.ndarray,
-    bpos: np.ndarray,
-    acts: np.ndarray,
-    close: bool,
-    potential: np.ndarray,
-    push_cnt: np.ndarray,
-    able_dir: np.ndarray,
-    move_dir: np.ndarray,
-    claims: np.ndarray,
-    agents: np.ndarray,
-    new_acts: np.ndarray,
-    work: np.ndarray,
-    work_cnt: np.ndarray,
-) -> float:
-    """S_env distance between the next state with ``acts[0, agents[j]] := new_acts[j]`` and the baseline.
-
-    One state: grid occ int32 [1, Hp, Wp], apos int16 [1, N, 2], bpos int16
-    [1, M, 2], acts int8 [1, N]. Needs the baseline ``box_phase`` of ``acts`` in push_cnt / able_dir /
-    move_dir / claims. ``work`` int64 [WORK_SIZE] and ``work_cnt`` int8
-    [_MAX_TOUCHED, 4] are scratch.
-    """
-    tb = work[:_MAX_TOUCHED]  # boxes whose push attempts change
-    tb_dir = work[_MAX_TOUCHED : 2 * _MAX_TOUCHED]  # their able direction after the change
-    cl_cell = work[2 * _MAX_TOUCHED : 2 * _MAX_TOUCHED + _MAX_CELLS]  # flat cells whose claim count changes
-    cl_delta = work[2 * _MAX_TOUCHED + _MAX_CELLS : 2 * _MAX_TOUCHED + 2 * _MAX_CELLS]
-    affected = work[2 * _MAX_TOUCHED + 2 * _MAX_CELLS : WORK_SIZE]  # boxes whose move may change
-    wp = occ.shape[2]
-    nb = 0
-    for j in range(agents.shape[0]):
-        i = agents[j]
-        if new_acts[j] == acts[0, i]:
-            continue
-        for step in range(2):
-            a = acts[0, i] if step == 0 else new_acts[j]
-            b = pushed_box(occ, 0, apos[0, i, 0], apos[0, i, 1], a)
-            if b < 0:
-                continue
-            s = 0
-            while s < nb and tb[s] != b:
-                s += 1
-            if s == nb:
-                tb[nb] = b
-                for kk in range(4):
-                    work_cnt[nb, kk] = push_cnt[b, kk]
-                nb += 1
-            work_cnt[s, a - 1] += -1 if step == 0 else 1
-    ncl = 0
-    naf = 0
-    for s in range(nb):
-        b = tb[s]
-        k_new = able_direction(occ, 0, bpos[0, b, 0], bpos[0, b, 1], work_cnt, s, close)
-        tb_dir[s] = k_new
-        k_old = able_dir[b]
-        if k_new != k_old:
-            naf = _add_unique(affected, naf, b)
-            if k_old >= 0:
-                ncl = _add_cells(cl_cell, cl_delta, ncl, wp, bpos, b, k_old, -1)
-            if k_new >= 0:
-                ncl = _add_cells(cl_cell, cl_delta, ncl, wp, bpos, b, k_new, 1)
-    if naf == 0:
-        return 0.0
-    # The able boxes claiming a changed cell sit right behind it, one per side.
-    for s in range(ncl):
-        r = cl_cell[s] // wp
-        c = cl_cell[s] - r * wp
-        for k in range(4):
-            v = occ[0, r - DR[k + 1], c - DC[k + 1]]
-            if v <= BOX_BASE:
-                naf = _add_unique(affected, naf, BOX_BASE - v)
-    sq = 0.0
-    for s in range(naf):
-        b = affected[s]
-        k_able = able_dir[b]
-        for t in range(nb):
-            if tb[t] == b:
-                k_able = tb_dir[t]
-        k_move = -1
-        if k_able >= 0:
-            r1, c1, r2, c2 = entering_cells(bpos[0, b, 0] + PAD, bpos[0, b, 1] + PAD, k_able)
-            if (
-                _claims_after(claims, cl_cell, cl_delta, ncl, r1, c1) == 1
-                and _claims_after(claims, cl_cell, cl_delta, ncl, r2, c2) == 1
-            ):
-                k_move = k_able
-        k_base = move_dir[b]
-        if k_move == k_base:
-            continue
-        r_new, c_new = _final_anchor(bpos, b, k_move)
-        r_old, c_old = _final_anchor(bpos, b, k_base)
-        d_new = 1.0 if k_move >= 0 and potential[r_new, c_new] == 0 else 0.0
-        d_old = 1.0 if k_base >= 0 and potential[r_old, c_old] == 0 else 0.0
-        sq += (r_new - r_old) ** 2 + (c_new - c_old) ** 2 + (d_new - d_old) ** 2
-    return np.sqrt(sq)
+_MAX_TOUCHED = 4
+"""Boxes whose push attempts a query changes: two agents, each with an old and a new pushed box."""
+_MAX_CELLS = 4 * _MAX_TOUCHED
+"""Cells whose claim count a query changes: each touched box releases two and claims two."""
+_MAX_AFFECTED = _MAX_TOUCHED + 4 * _MAX_CELLS
+"""Boxes whose move a query may change: the touched ones and one claimant per side of each changed cell."""
 
 
 @numba.njit(cache=True)
@@ -191,41 +46,151 @@ def counterfactual_kernel(
     able_dir: np.ndarray,
     move_dir: np.ndarray,
     touched: np.ndarray,
+    n_touched: np.ndarray,
     claims: np.ndarray,
+    n_agents_swept: int,
     pairs: np.ndarray,
-    out_single: np.ndarray,
-    out_pairs: np.ndarray,
+    out: np.ndarray,
 ) -> None:
-    """Counterfactual sweeps of one state under one joint action.
+    """S_env distances of one state under one joint action, for many deviations.
 
-    The state is written on occ int32 [1, Hp, Wp]; apos int16 [1, N, 2], bpos
-    int16 [1, M, 2], acts int8 [1, N]. out_single float32 [N, 5] (pass [0, 5]
-    to skip): delta_i(u') for every agent. out_pairs float32 [P, 5, 5] for
-    pairs int64 [P, 2]: the distance for the joint change (u_i', u_j').
+    The state is written on grid occ[0] (occ int32 [K, Hp, Wp]); apos int16
+    [1, N, 2], bpos int16 [1, M, 2], acts int8 [1, N]; the box scratch at
+    index 0 holds ``kernels.box_phase`` of this state and is cleared here.
+    out float32 [Q],
+    Q = 5 * n_agents_swept + 25 * P: first query 5 i + u is the single
+    deviation u_i := u of agent i < n_agents_swept, then query
+    5 n_agents_swept + 25 p + 5 u + w is the joint deviation (u_i, u_j) := (u, w)
+    of pair p = (i, j) in pairs int64 [P, 2].
     """
-    nt, _ = box_phase(occ, 0, apos, bpos, acts, 0, close, push_cnt, able_dir, move_dir, touched, claims)
-    work = np.empty(WORK_SIZE, dtype=np.int64)
-    work_cnt = np.empty((_MAX_TOUCHED, 4), dtype=np.int8)
-    one = np.empty(1, dtype=np.int64)
-    one_act = np.empty(1, dtype=np.int8)
-    for i in range(out_single.shape[0]):
-        one[0] = i
-        for u in range(5):
-            one_act[0] = u
-            out_single[i, u] = joint_delta(
-                occ, apos, bpos, acts, close, potential, push_cnt, able_dir, move_dir, claims, one, one_act, work, work_cnt
-            )
-    two = np.empty(2, dtype=np.int64)
-    two_act = np.empty(2, dtype=np.int8)
-    for p in range(pairs.shape[0]):
-        two[0] = pairs[p, 0]
-        two[1] = pairs[p, 1]
-        for u in range(5):
-            two_act[0] = u
-            for w in range(5):
-                two_act[1] = w
-                out_pairs[p, u, w] = joint_delta(
-                    occ, apos, bpos, acts, close, potential, push_cnt, able_dir, move_dir, claims, two, two_act, work, work_cnt
-                )
-    clear_claims(bpos, 0, nt, touched, able_dir, claims)
-    clear_box_phase(nt, touched, push_cnt, able_dir, move_dir)
+    nt = n_touched[0]
+    wp = occ.shape[2]
+    for t in range(nt):  # box_phase leaves claims clean: rebuild the baseline counts
+        b = touched[0, t]
+        k = able_dir[0, b]
+        if k >= 0:
+            r1, c1, r2, c2 = entering_cells(bpos[0, b, 0] + PAD, bpos[0, b, 1] + PAD, k)
+            claims[r1, c1] += 1
+            claims[r2, c2] += 1
+    tb = np.empty(_MAX_TOUCHED, dtype=np.int64)  # boxes whose push attempts change
+    tb_dir = np.empty(_MAX_TOUCHED, dtype=np.int64)  # their able direction after the change
+    tcnt = np.zeros((1, _MAX_TOUCHED, 4), dtype=np.int8)  # their push attempts after the change
+    cl_cell = np.empty(_MAX_CELLS, dtype=np.int64)  # flat cells whose claim count changes, and by how much
+    cl_delta = np.empty(_MAX_CELLS, dtype=np.int64)
+    affected = np.empty(_MAX_AFFECTED, dtype=np.int64)  # boxes whose move may change
+    ch_agent = np.empty(2, dtype=np.int64)
+    ch_act = np.empty(2, dtype=np.int64)
+    n_single_q = 5 * n_agents_swept
+    for q in range(out.shape[0]):
+        if q < n_single_q:
+            n_ch = 1
+            ch_agent[0] = q // 5
+            ch_act[0] = q % 5
+        else:
+            n_ch = 2
+            p = (q - n_single_q) // 25
+            uw = (q - n_single_q) % 25
+            ch_agent[0] = pairs[p, 0]
+            ch_act[0] = uw // 5
+            ch_agent[1] = pairs[p, 1]
+            ch_act[1] = uw % 5
+        # push attempts after the change
+        nb = 0
+        for j in range(n_ch):
+            i = ch_agent[j]
+            if ch_act[j] == acts[0, i]:
+                continue
+            for side in range(2):
+                a = acts[0, i] if side == 0 else ch_act[j]
+                b = pushed_box(occ, 0, apos[0, i, 0], apos[0, i, 1], a)
+                if b < 0:
+                    continue
+                slot = 0
+                while slot < nb and tb[slot] != b:
+                    slot += 1
+                if slot == nb:
+                    tb[nb] = b
+                    for kk in range(4):
+                        tcnt[0, nb, kk] = push_cnt[0, b, kk]
+                    nb += 1
+                tcnt[0, slot, a - 1] += -1 if side == 0 else 1
+        # touched boxes whose able direction changes release and claim cells
+        ncl = 0
+        naf = 0
+        for slot in range(nb):
+            b = tb[slot]
+            k_new = able_direction(occ, 0, bpos[0, b, 0], bpos[0, b, 1], tcnt, 0, slot, close)
+            tb_dir[slot] = k_new
+            k_old = able_dir[0, b]
+            if k_new == k_old:
+                continue
+            affected[naf] = b
+            naf += 1
+            for side in range(2):
+                k = k_old if side == 0 else k_new
+                if k < 0:
+                    continue
+                r1, c1, r2, c2 = entering_cells(bpos[0, b, 0] + PAD, bpos[0, b, 1] + PAD, k)
+                cl_cell[ncl] = r1 * wp + c1
+                cl_cell[ncl + 1] = r2 * wp + c2
+                cl_delta[ncl] = cl_delta[ncl + 1] = -1 if side == 0 else 1
+                ncl += 2
+        if naf == 0:
+            out[q] = 0.0
+            continue
+        # an able box claiming a changed (free) cell has a footprint cell right behind it
+        for m in range(ncl):
+            r = cl_cell[m] // wp
+            c = cl_cell[m] - r * wp
+            for k in range(4):
+                v = occ[0, r - DR[k + 1], c - DC[k + 1]]
+                if v <= BOX_BASE:
+                    b = BOX_BASE - v
+                    known = False
+                    for f in range(naf):
+                        known = known or affected[f] == b
+                    if not known:
+                        affected[naf] = b
+                        naf += 1
+        sq = 0.0
+        for f in range(naf):
+            b = affected[f]
+            k_able = able_dir[0, b]
+            for slot in range(nb):
+                if tb[slot] == b:
+                    k_able = tb_dir[slot]
+            k_move = -1
+            if k_able >= 0:
+                r1, c1, r2, c2 = entering_cells(bpos[0, b, 0] + PAD, bpos[0, b, 1] + PAD, k_able)
+                n1 = np.int64(claims[r1, c1])
+                n2 = np.int64(claims[r2, c2])
+                for m in range(ncl):
+                    if cl_cell[m] == r1 * wp + c1:
+                        n1 += cl_delta[m]
+                    if cl_cell[m] == r2 * wp + c2:
+                        n2 += cl_delta[m]
+                if n1 == 1 and n2 == 1:
+                    k_move = k_able
+            k_base = move_dir[0, b]
+            if k_move == k_base:
+                continue
+            # DR[0] = DC[0] = 0, so direction -1 (stays) gives the anchor itself
+            r_new = bpos[0, b, 0] + DR[k_move + 1]
+            c_new = bpos[0, b, 1] + DC[k_move + 1]
+            r_old = bpos[0, b, 0] + DR[k_base + 1]
+            c_old = bpos[0, b, 1] + DC[k_base + 1]
+            d_new = 1.0 if k_move >= 0 and potential[r_new, c_new] == 0 else 0.0
+            d_old = 1.0 if k_base >= 0 and potential[r_old, c_old] == 0 else 0.0
+            sq += (r_new - r_old) ** 2 + (c_new - c_old) ** 2 + (d_new - d_old) ** 2
+        out[q] = np.sqrt(sq)
+    for t in range(nt):
+        b = touched[0, t]
+        k = able_dir[0, b]
+        if k >= 0:
+            r1, c1, r2, c2 = entering_cells(bpos[0, b, 0] + PAD, bpos[0, b, 1] + PAD, k)
+            claims[r1, c1] = 0
+            claims[r2, c2] = 0
+        for kk in range(4):
+            push_cnt[0, b, kk] = 0
+        able_dir[0, b] = -1
+        move_dir[0, b] = -1

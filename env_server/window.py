@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numba import uintp
 
 from env_server.constants import UNREACHABLE, WINDOW
 from env_server.kernels import BOX_BASE, DC, DR, PAD
@@ -47,19 +48,6 @@ def best_push_directions(walls: np.ndarray, potential: np.ndarray) -> np.ndarray
     return best
 
 
-@numba.njit(cache=True, inline="always")
-def _paint_footprint(flat: np.ndarray, k: int, base: int, r: int, c: int) -> None:
-    """Set the cells of a 2x2 footprint with top-left (r, c) in window coordinates, clipped,
-    in the channel starting at offset ``base`` of row k of the flat observations."""
-    for dr in range(2):
-        y = r + dr
-        if 0 <= y < WINDOW:
-            for dc in range(2):
-                x = c + dc
-                if 0 <= x < WINDOW:
-                    flat[k, base + y * WINDOW + x] = 1
-
-
 @numba.njit(cache=True)
 def observe_batch(
     occ: np.ndarray,
@@ -78,40 +66,57 @@ def observe_batch(
     cells); best_dir int8 [H, W] from ``best_push_directions``; outputs grid
     uint8 [E, N, 3 + 2x, 11, 11] (C-contiguous) and box_mask bool [E, N, x].
     """
+    # Flat views and unsigned offsets: numba skips the negative-index check
+    # for unsigned indices, which lets LLVM turn the row loops into plain
+    # copies. Every offset below is uintp: one signed operand would make numba
+    # widen the arithmetic and lose that.
     n_envs, n = agent_pos.shape[0], agent_pos.shape[1]
     x = box_mask.shape[2]
-    area = WINDOW * WINDOW
-    flat = grid.reshape(n_envs * n, grid.shape[2] * area)  # one row of C * 121 bytes per agent
+    w = uintp(WINDOW)
+    area = uintp(WINDOW * WINDOW)
+    area2 = uintp(2 * WINDOW * WINDOW)
+    area3 = uintp(3 * WINDOW * WINDOW)
+    centre = uintp(WINDOW * WINDOW + PAD * WINDOW + PAD)
+    per_agent = uintp(grid.shape[2]) * area
+    g = grid.reshape(-1)
+    occ_flat = occ.reshape(-1)
+    walls_flat = walls_pad.reshape(-1)
+    goals_flat = goals_pad.reshape(-1)
+    wp = uintp(occ.shape[2])
+    plane = uintp(occ.shape[1]) * wp
     sel_box = np.empty(x + 1, dtype=np.int64)
     sel_key = np.empty(x + 1, dtype=np.int64)
     for e in range(n_envs):
         for i in range(n):
-            k = e * n + i
+            base = (uintp(e) * uintp(n) + uintp(i)) * per_agent
             ar = agent_pos[e, i, 0]
             ac = agent_pos[e, i, 1]
             # The window's top-left in padded coordinates is the agent's map cell.
             n_sel = 0
-            for y in range(WINDOW):
-                rr = ar + y
-                row = y * WINDOW
+            for y in range(w):
+                src = (uintp(ar) + y) * wp + uintp(ac)
+                src_occ = uintp(e) * plane + src
+                dst = base + y * w
                 lowest = 0
-                for xx in range(WINDOW):
-                    v = occ[e, rr, ac + xx]
-                    flat[k, row + xx] = walls_pad[rr, ac + xx]
-                    flat[k, area + row + xx] = 1 if v >= 0 else 0
-                    flat[k, 2 * area + row + xx] = goals_pad[rr, ac + xx]
+                # three separate row loops: plain copies LLVM can widen, then the agents
+                for xx in range(w):
+                    g[dst + xx] = walls_flat[src + xx]
+                for xx in range(w):
+                    g[dst + area2 + xx] = goals_flat[src + xx]
+                for xx in range(w):
+                    v = occ_flat[src_occ + xx]
+                    g[dst + area + xx] = v >= 0
                     lowest = min(lowest, v)
                 if lowest > BOX_BASE or x == 0:
                     continue
-                for xx in range(WINDOW):
-                    v = occ[e, rr, ac + xx]
+                for xx in range(w):
+                    v = occ_flat[src_occ + xx]
                     if v > BOX_BASE:
                         continue
                     b = BOX_BASE - v
                     seen = False
                     for s in range(n_sel):
-                        if sel_box[s] == b:
-                            seen = True
+                        seen = seen or sel_box[s] == b
                     if seen:
                         continue
                     br = box_pos[e, b, 0]
@@ -130,18 +135,25 @@ def observe_batch(
                     sel_box[s] = b
                     if n_sel < x:
                         n_sel += 1
-            flat[k, area + PAD * WINDOW + PAD] = 0  # the agent itself
-            for q in range(3 * area, flat.shape[1]):
-                flat[k, q] = 0
+            g[base + centre] = 0  # the agent itself
+            for q in range(area3, per_agent):
+                g[base + q] = 0
             for s in range(x):
                 box_mask[e, i, s] = s < n_sel
             for s in range(n_sel):
                 b = sel_box[s]
                 br = box_pos[e, b, 0]
                 bc = box_pos[e, b, 1]
-                wr = br - ar + PAD
-                wc = bc - ac + PAD
-                _paint_footprint(flat, k, (3 + 2 * s) * area, wr, wc)
                 d = best_dir[br, bc]
-                if d >= 0:
-                    _paint_footprint(flat, k, (4 + 2 * s) * area, wr + DR[d + 1], wc + DC[d + 1])
+                for layer in range(2):  # the footprint, then the best next anchor's
+                    if layer == 1 and d < 0:
+                        break
+                    top = br - ar + PAD + (DR[d + 1] if layer == 1 else 0)
+                    left = bc - ac + PAD + (DC[d + 1] if layer == 1 else 0)
+                    channel = base + uintp(3 + 2 * s + layer) * area
+                    for dr in range(2):
+                        for dc in range(2):
+                            yy = top + dr
+                            xc = left + dc
+                            if 0 <= yy < WINDOW and 0 <= xc < WINDOW:
+                                g[channel + uintp(yy * WINDOW + xc)] = 1

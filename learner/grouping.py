@@ -98,19 +98,22 @@ def _hash_slot(br: int, bc: int, mask: int) -> int:
 
 
 @numba.njit(cache=True)
-def _neighbour_kernel(pos: np.ndarray, side: int, v2: float, write: bool, out: np.ndarray) -> int:
-    # pos int64 [E, N, 2]; out int64 [P, 2] (filled only when write); returns P.
+def _neighbour_kernel(pos: np.ndarray, side: int, v2: float) -> np.ndarray:
+    # pos int64 [E, N, 2] -> int64 [P, 2] flat-id pairs sorted by (i, j).
     n_envs, n = pos.shape[0], pos.shape[1]
     table = 1
     while table < 2 * n:
         table *= 2
     hmask = table - 1
+    out = np.empty((max(16, 8 * n_envs * n), 2), np.int64)
     count = 0
     br = np.empty(n, np.int64)
     bc = np.empty(n, np.int64)
     slot = np.empty(n, np.int64)
     start = np.empty(table + 1, np.int64)
+    fill = np.empty(table, np.int64)
     members = np.empty(n, np.int64)
+    found = np.empty(n, np.int64)
     for e in range(n_envs):
         start[:] = 0
         for i in range(n):
@@ -120,11 +123,12 @@ def _neighbour_kernel(pos: np.ndarray, side: int, v2: float, write: bool, out: n
             start[slot[i] + 1] += 1
         for h in range(table):
             start[h + 1] += start[h]
-        fill = start[:table].copy()
+            fill[h] = start[h]
         for i in range(n):
             members[fill[slot[i]]] = i
             fill[slot[i]] += 1
         for i in range(n):
+            n_found = 0
             for dr in range(-1, 2):
                 for dc in range(-1, 2):
                     nbr = br[i] + dr
@@ -137,11 +141,22 @@ def _neighbour_kernel(pos: np.ndarray, side: int, v2: float, write: bool, out: n
                         drow = pos[e, i, 0] - pos[e, j, 0]
                         dcol = pos[e, i, 1] - pos[e, j, 1]
                         if drow * drow + dcol * dcol < v2:
-                            if write:
-                                out[count, 0] = e * n + i
-                                out[count, 1] = e * n + j
-                            count += 1
-    return count
+                            # insertion into the sorted neighbour list of i
+                            q = n_found
+                            while q > 0 and found[q - 1] > j:
+                                found[q] = found[q - 1]
+                                q -= 1
+                            found[q] = j
+                            n_found += 1
+            if count + n_found > out.shape[0]:
+                grown = np.empty((2 * (count + n_found), 2), np.int64)
+                grown[:count] = out[:count]
+                out = grown
+            for q in range(n_found):
+                out[count, 0] = e * n + i
+                out[count, 1] = e * n + found[q]
+                count += 1
+    return out[:count].copy()
 
 
 def neighbour_pairs(agent_pos: np.ndarray, distance: float) -> np.ndarray:
@@ -153,13 +168,7 @@ def neighbour_pairs(agent_pos: np.ndarray, distance: float) -> np.ndarray:
     pos = _check_positions(agent_pos)
     if distance <= 0:
         raise ConfigError(f"neighbour distance must be > 0, got {distance}")
-    side = max(1, math.ceil(distance))
-    v2 = float(distance) ** 2
-    empty = np.empty((0, 2), np.int64)
-    n_pairs = _neighbour_kernel(pos, side, v2, False, empty)
-    pairs = np.empty((n_pairs, 2), np.int64)
-    _neighbour_kernel(pos, side, v2, True, pairs)
-    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    return _neighbour_kernel(pos, max(1, math.ceil(distance)), float(distance) ** 2)
 
 
 @numba.njit(cache=True)
@@ -193,25 +202,46 @@ def _capped_union_kernel(n_total: int, pairs: np.ndarray, edge_order: np.ndarray
     return roots
 
 
+@numba.njit(cache=True)
+def _edge_order_kernel(pairs: np.ndarray, w: np.ndarray, tau: float, n_total: int) -> np.ndarray:
+    # Indices of the pairs with w > tau, by descending w, ties by (i, j) ascending (two stable sorts).
+    key = pairs[:, 0] * n_total + pairs[:, 1]
+    by_id = np.argsort(key, kind="mergesort")
+    count = 0
+    for p in by_id:
+        if w[p] > tau:
+            count += 1
+    edges = np.empty(count, np.int64)
+    count = 0
+    for p in by_id:
+        if w[p] > tau:
+            edges[count] = p
+            count += 1
+    return edges[np.argsort(-w[edges], kind="mergesort")]
+
+
+def _check_scores(pairs: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
+    w = np.ascontiguousarray(w, dtype=np.float64).reshape(-1)
+    if w.shape[0] != pairs.shape[0]:
+        raise ConfigError(f"w has {w.shape[0]} scores for {pairs.shape[0]} pairs")
+    return pairs, w
+
+
 def capped_components(n_total: int, pairs: np.ndarray, w: np.ndarray, tau: float, cap: int) -> np.ndarray:
     """Union-find over edges w > tau, Kruskal-style with a size cap (module docstring, step 3).
 
     pairs int64 [P, 2] flat ids, w float [P] -> int64 [n_total] root id of each flat agent.
     """
-    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    w = np.asarray(w, dtype=np.float64).reshape(-1)
-    if w.shape[0] != pairs.shape[0]:
-        raise ConfigError(f"w has {w.shape[0]} scores for {pairs.shape[0]} pairs")
+    pairs, w = _check_scores(pairs, w)
     if cap < 1:
         raise ConfigError(f"max group size must be >= 1, got {cap}")
-    edges = np.flatnonzero(w > tau)
-    # Descending w, ties by (i, j) ascending: lexsort sorts by its last key first.
-    edge_order = edges[np.lexsort((pairs[edges, 1], pairs[edges, 0], -w[edges]))]
-    return _capped_union_kernel(n_total, pairs, edge_order.astype(np.int64), cap)
+    return _capped_union_kernel(n_total, pairs, _edge_order_kernel(pairs, w, tau, n_total), cap)
 
 
 @numba.njit(cache=True)
 def _label_kernel(roots: np.ndarray, n_envs: int, n: int) -> np.ndarray:
+    # Per copy, groups numbered in the order of their smallest agent id.
     label_of_root = np.full(n_envs * n, -1, np.int64)
     labels = np.empty(n_envs * n, np.int64)
     for e in range(n_envs):
@@ -225,22 +255,35 @@ def _label_kernel(roots: np.ndarray, n_envs: int, n: int) -> np.ndarray:
     return labels
 
 
-def _decision_order(group_id: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    # group_id int64 [E, N], sigma [E, N] -> order int64 [E, N]: rank by descending sigma, ties by id.
-    n_envs, n = group_id.shape
-    if n_envs * n == 0:
-        return np.zeros((n_envs, n), np.int64)
-    env = np.repeat(np.arange(n_envs, dtype=np.int64), n)
-    gid = group_id.reshape(-1)
-    agent = np.tile(np.arange(n, dtype=np.int64), n_envs)
-    ranked = np.lexsort((agent, -sigma.reshape(-1).astype(np.float64), gid, env))
-    key_sorted = env[ranked] * n + gid[ranked]
-    is_start = np.ones(ranked.shape[0], bool)
-    is_start[1:] = key_sorted[1:] != key_sorted[:-1]
-    start_pos = np.maximum.accumulate(np.where(is_start, np.arange(ranked.shape[0]), 0))
-    order = np.empty(n_envs * n, np.int64)
-    order[ranked] = np.arange(ranked.shape[0]) - start_pos
-    return order.reshape(n_envs, n)
+@numba.njit(cache=True)
+def _order_kernel(labels: np.ndarray, sigma: np.ndarray, n_envs: int, n: int) -> np.ndarray:
+    # Position of each flat agent in its group: descending sigma, ties by id
+    # (stable sort by -sigma, then a stable counting sort by global group).
+    n_total = n_envs * n
+    group = np.empty(n_total, np.int64)
+    offset = 0
+    for e in range(n_envs):
+        n_groups = 0
+        for i in range(n):
+            group[e * n + i] = offset + labels[e * n + i]
+            n_groups = max(n_groups, labels[e * n + i] + 1)
+        offset += n_groups
+    filled = np.zeros(offset, np.int64)
+    order = np.empty(n_total, np.int64)
+    for b in np.argsort(-sigma, kind="mergesort"):
+        order[b] = filled[group[b]]
+        filled[group[b]] += 1
+    return order
+
+
+@numba.njit(cache=True)
+def _group_kernel(
+    n_envs: int, n: int, pairs: np.ndarray, w: np.ndarray, tau: float, cap: int, sigma: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    n_total = n_envs * n
+    roots = _capped_union_kernel(n_total, pairs, _edge_order_kernel(pairs, w, tau, n_total), cap)
+    labels = _label_kernel(roots, n_envs, n)
+    return labels, _order_kernel(labels, sigma, n_envs, n)
 
 
 def random_scores(rng: np.random.Generator, n_envs: int, n_agents: int, n_pairs: int) -> tuple[np.ndarray, np.ndarray]:
@@ -268,36 +311,70 @@ def group_agents(
     sigma = np.asarray(sigma, dtype=np.float32)
     if sigma.shape != (n_envs, n):
         raise ConfigError(f"sigma must have shape {(n_envs, n)}, got {sigma.shape}")
+    flat_sigma = np.ascontiguousarray(sigma.reshape(-1))
     if config.mode is GroupingMode.NONE:
         group_id = np.tile(np.arange(n, dtype=np.int64), (n_envs, 1))
         return GroupAssignment(group_id, np.zeros((n_envs, n), np.int64), sigma)
     if config.mode is GroupingMode.SINGLE:
-        group_id = np.zeros((n_envs, n), np.int64)
-        return GroupAssignment(group_id, _decision_order(group_id, sigma), sigma)
+        labels = np.zeros(n_envs * n, np.int64)
+        order = _order_kernel(labels, flat_sigma, n_envs, n)
+        return GroupAssignment(labels.reshape(n_envs, n), order.reshape(n_envs, n), sigma)
     if pairs is None or w is None:
         raise ConfigError(f"grouping mode {config.mode.value!r} needs candidate pairs and their scores w")
-    roots = capped_components(n_envs * n, pairs, w, config.tau, config.max_group_size)
-    group_id = _label_kernel(roots, n_envs, n).reshape(n_envs, n)
-    return GroupAssignment(group_id, _decision_order(group_id, sigma), sigma)
+    pairs, w = _check_scores(pairs, w)
+    labels, order = _group_kernel(n_envs, n, pairs, w, config.tau, config.max_group_size, flat_sigma)
+    return GroupAssignment(labels.reshape(n_envs, n), order.reshape(n_envs, n), sigma)
+
+
+@numba.njit(cache=True)
+def _index_kernel(
+    group_id: np.ndarray, order: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    n_envs, n = group_id.shape
+    offsets = np.zeros(n_envs + 1, np.int64)
+    k = 0
+    for e in range(n_envs):
+        n_groups = 0
+        for i in range(n):
+            n_groups = max(n_groups, group_id[e, i] + 1)
+            k = max(k, order[e, i] + 1)
+        offsets[e + 1] = offsets[e] + n_groups
+    index = np.zeros((offsets[n_envs], k), np.int64)
+    mask = np.zeros((offsets[n_envs], k), np.bool_)
+    group_env = np.empty(offsets[n_envs], np.int64)
+    agent_group = np.empty(n_envs * n, np.int64)
+    consistent = True
+    for e in range(n_envs):
+        group_env[offsets[e] : offsets[e + 1]] = e
+        for i in range(n):
+            g = offsets[e] + group_id[e, i]
+            m = order[e, i]
+            if mask[g, m]:
+                consistent = False
+            index[g, m] = e * n + i
+            mask[g, m] = True
+            agent_group[e * n + i] = g
+    for g in range(offsets[n_envs]):  # every group non-empty, its members at positions 0..size-1
+        gap = k == 0 or not mask[g, 0]
+        for m in range(k):
+            if not mask[g, m]:
+                gap = True
+            elif gap:
+                consistent = False
+        if k > 0 and not mask[g, 0]:
+            consistent = False
+    return index, mask, group_env, agent_group, consistent
 
 
 def build_group_index(groups: GroupAssignment) -> GroupIndex:
     """Padded [G, K] gather indices (env-major, then group id) for the networks; K = largest group."""
-    group_id = np.asarray(groups.group_id, dtype=np.int64)
-    order = np.asarray(groups.order, dtype=np.int64)
-    n_envs, n = group_id.shape
-    offsets = np.zeros(n_envs, np.int64)
-    if n_envs > 1:
-        offsets[1:] = np.cumsum(groups.n_groups)[:-1]
-    agent_group = (group_id + offsets[:, None]).reshape(-1)
-    agent_order = order.reshape(-1)
-    n_total = int(groups.n_groups.sum())
-    k = int(agent_order.max()) + 1 if agent_order.size else 0
-    index = np.zeros((n_total, k), np.int64)
-    mask = np.zeros((n_total, k), bool)
-    index[agent_group, agent_order] = np.arange(n_envs * n, dtype=np.int64)
-    mask[agent_group, agent_order] = True
-    if int(mask.sum()) != n_envs * n:
-        raise ConfigError("group assignment is inconsistent: two agents share one (group, order) slot")
-    group_env = np.repeat(np.arange(n_envs, dtype=np.int64), groups.n_groups)
-    return GroupIndex(index, mask, group_env, agent_group, agent_order)
+    group_id = np.ascontiguousarray(groups.group_id, dtype=np.int64)
+    order = np.ascontiguousarray(groups.order, dtype=np.int64)
+    if group_id.ndim != 2 or order.shape != group_id.shape or (group_id.size and min(group_id.min(), order.min()) < 0):
+        raise ConfigError(f"group_id and order must be non-negative [E, N] arrays, got {group_id.shape}, {order.shape}")
+    index, mask, group_env, agent_group, consistent = _index_kernel(group_id, order)
+    if not consistent:
+        raise ConfigError(
+            "group assignment is inconsistent: each group's orders must be 0..size-1 once each, group ids 0..G-1"
+        )
+    return GroupIndex(index, mask, group_env, agent_group, order.reshape(-1))

@@ -223,15 +223,23 @@ class Policy(nn.Module):
         index: torch.Tensor,
         mask: torch.Tensor,
         actions: torch.Tensor,
+        *,
+        critic_trains_encoder: bool = True,
     ) -> GroupEvaluation:
-        """Teacher-forced pass: grid [B, C, 11, 11], box_mask [B, x], index/mask [G, K], actions [G, K]."""
+        """Teacher-forced pass: grid [B, C, 11, 11], box_mask [B, x], index/mask [G, K], actions [G, K].
+
+        With ``critic_trains_encoder=False`` the critic reads a detached copy of the group
+        encoding: its TD and decomposition gradients then do not reach the shared encoders,
+        which are shaped by the actor and the auxiliary loss alone.
+        """
         codes = self.obs_encoder(grid, box_mask)  # [B, d]
         encoded = self.group_encoder(codes[index], mask)  # [G, K, d]
+        critic_memory = encoded if critic_trains_encoder else encoded.detach()
         return GroupEvaluation(
             codes=codes,
             encoded=encoded,
             logits=self.actor(encoded, mask, actions),
-            q=self.critic(encoded, mask, actions),
+            q=self.critic(critic_memory, mask, actions),
             aux=self.group_encoder.reconstruct(encoded),
         )
 

@@ -17,6 +17,17 @@ class StalePolicy(enum.Enum):
     """Drop every batch whose lag exceeds max_policy_lag; learn from the rest uncorrected."""
 
 
+class DecompositionTarget(enum.Enum):
+    """What Q^m (m < k) is trained towards in the recursive decomposition."""
+
+    EXPECTED = "expected"
+    """V^{m+1} = sum_a pi(a | o, a_{1:m}) Q(o, a_{1:m}, a): the brief's (and the paper's) on-policy decomposition."""
+    GREEDY = "greedy"
+    """max_a Q(o, a_{1:m}, a): each agent assumes the later agents of its group answer its action optimally.
+    Beyond the paper: the optimistic backup that overcomes relative overgeneralisation in close cooperation
+    (a coordinated push looks bad under the partner's current, mostly-wrong policy)."""
+
+
 @dataclass(frozen=True)
 class LearnerConfig:
     """One learner update: PPO epochs for the actor, TD for critic and mixer, scoring nets on labels."""
@@ -47,6 +58,11 @@ class LearnerConfig:
     """Agent windows kept in the label replay."""
     threads: int = 1
     """torch intra-op threads of the learner process."""
+    decomposition_target: DecompositionTarget = DecompositionTarget.EXPECTED
+    """Target of Q^m for m < k (see DecompositionTarget)."""
+    critic_trains_encoder: bool = False
+    """Let the TD and decomposition gradients reach the shared observation and group encoders
+    (False: the encoders are shaped by the actor and the auxiliary loss; the critic reads detached codes)."""
 
     def __post_init__(self) -> None:
         checks = (

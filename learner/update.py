@@ -47,7 +47,7 @@ from learner.networks.critic import expected_q, group_q, taken_q
 from learner.networks.mixer import make_target, update_target
 from learner.policy import Policy
 from learner.state_features import EntitySets, aux_state_targets, entity_sets, nearest_box_features
-from learner.train_config import LearnerConfig, StalePolicy
+from learner.train_config import DecompositionTarget, LearnerConfig, StalePolicy
 
 
 @dataclass(frozen=True)
@@ -134,12 +134,15 @@ class _Forward:
     logits: torch.Tensor  # [G, K, A]
     q_taken: torch.Tensor  # [G, K] Q^m
     values: torch.Tensor  # [G, K] V^m
+    q_max: torch.Tensor  # [G, K] max_a Q(o, a_{1:m-1}, a)
     q_tot: torch.Tensor  # [len(rows)]
     aux: torch.Tensor  # [G, K, F]
     encoded: torch.Tensor  # [G, K, d]
 
 
-def _forward(policy: Policy, data: _Rows, rows: np.ndarray, actions_flat: torch.Tensor) -> _Forward:
+def _forward(
+    policy: Policy, data: _Rows, rows: np.ndarray, actions_flat: torch.Tensor, critic_trains_encoder: bool = False
+) -> _Forward:
     """Teacher-forced pass of ``policy`` over the agents of state ``rows`` with taken actions [len(rows)*N]."""
     rows_t = torch.from_numpy(rows)
     gi = data.groups(rows)
@@ -148,12 +151,14 @@ def _forward(policy: Policy, data: _Rows, rows: np.ndarray, actions_flat: torch.
     grid = data.grid[rows_t].flatten(0, 1)  # [B, C, 11, 11]
     box_mask = data.box_mask[rows_t].flatten(0, 1)  # [B, x]
     actions = actions_flat[index].masked_fill(~mask, 0)  # [G, K]
-    ev = policy.evaluate(grid, box_mask, index, mask, actions)
+    ev = policy.evaluate(grid, box_mask, index, mask, actions, critic_trains_encoder=critic_trains_encoder)
     q_taken = taken_q(ev.q, actions)
     values = expected_q(ev.q, torch.softmax(ev.logits, dim=-1))
     q_group = group_q(q_taken, mask)  # [G]: Q_g = Q^k
-    q_tot = policy.mix(q_group, ev.encoded, mask, torch.from_numpy(gi.group_env), data.entities(rows_t))
-    return _Forward(gi, index, mask, actions, ev.logits, q_taken, values, q_tot, ev.aux, ev.encoded)
+    critic_memory = ev.encoded if critic_trains_encoder else ev.encoded.detach()
+    q_tot = policy.mix(q_group, critic_memory, mask, torch.from_numpy(gi.group_env), data.entities(rows_t))
+    q_max = ev.q.max(dim=-1).values
+    return _Forward(gi, index, mask, actions, ev.logits, q_taken, values, q_max, q_tot, ev.aux, ev.encoded)
 
 
 @torch.no_grad()
@@ -203,7 +208,7 @@ class Learner:
 
         with torch.no_grad():
             next_q = greedy_next_q_tot(self.target, data, now_rows + n_envs).reshape(steps, n_envs)
-            pre = _forward(self.policy, data, now_rows, actions_flat)
+            pre = _forward(self.policy, data, now_rows, actions_flat, self.config.critic_trains_encoder)
             q_tot_now = pre.q_tot.reshape(steps, n_envs)
             truncated = torch.from_numpy(batch.truncated)
             terminated = torch.from_numpy(batch.terminated)
@@ -266,7 +271,7 @@ class Learner:
     ) -> dict[str, torch.Tensor]:
         cfg = self.loss
         agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))  # flat ids in batch
-        fwd = _forward(self.policy, data, rows, actions_flat[agents])
+        fwd = _forward(self.policy, data, rows, actions_flat[agents], self.config.critic_trains_encoder)
         global_ids = agents[fwd.index]  # [G, K] ids into the whole batch
         mask = fwd.mask
         adv = advantages[global_ids]
@@ -277,7 +282,8 @@ class Learner:
         actor = ppo_clip_loss(log_prob, old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
         entropy = entropy_bonus(fwd.logits, mask)
         td = td_loss(fwd.q_tot, returns[torch.from_numpy(rows)])
-        decomposition = recursive_decomposition_loss(fwd.q_taken, fwd.values, mask)
+        greedy = self.config.decomposition_target is DecompositionTarget.GREEDY
+        decomposition = recursive_decomposition_loss(fwd.q_taken, fwd.q_max if greedy else fwd.values, mask)
         pos = data.agent_pos[torch.from_numpy(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
         aux_target = aux_state_targets(pos, box_feats[global_ids], mask)
         aux = aux_state_loss(fwd.aux, aux_target, mask)

@@ -51,26 +51,23 @@ class SequentialActor(nn.Module):
         generator: torch.Generator | None = None,
     ) -> ActorOutput:
         """Decode K positions of memory [G, K, d] autoregressively (O(m) decoder work at step m)."""
-        g, k, _ = memory.shape
         cache = self.decoder.start(memory, mask)
-        actions = torch.zeros(g, k, dtype=torch.long, device=memory.device)
-        log_prob = memory.new_zeros(g, k)
-        logits_all = memory.new_zeros(g, k, self.head.out_features)
+        choices: list[torch.Tensor] = []
+        step_logits: list[torch.Tensor] = []
         prev: torch.Tensor | None = None
-        for m in range(k):
+        for m in range(memory.shape[1]):
             logits = self.head(self.decoder.step(cache, m, prev))  # [G, A]
-            log_p = torch.log_softmax(logits, dim=-1)
             if greedy:
-                choice = logits.argmax(dim=-1)
+                prev = logits.argmax(dim=-1)
             else:
-                choice = torch.multinomial(log_p.exp(), 1, generator=generator)[:, 0]
-            choice = choice.masked_fill(~mask[:, m], 0)
-            actions[:, m] = choice
-            log_prob[:, m] = log_p.gather(1, choice[:, None])[:, 0] * mask[:, m]
-            logits_all[:, m] = logits
-            prev = choice
+                prev = torch.multinomial(torch.softmax(logits, dim=-1), 1, generator=generator)[:, 0]
+            # A padded position's draw feeds only later padded positions; it is zeroed below.
+            choices.append(prev)
+            step_logits.append(logits)
+        logits_all = torch.stack(step_logits, dim=1)  # [G, K, A]
+        actions = torch.stack(choices, dim=1) * mask  # [G, K]
+        log_prob = action_log_prob(logits_all, actions) * mask
         return ActorOutput(actions=actions, log_prob=log_prob, logits=logits_all)
-
 
 def action_log_prob(logits: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """log pi(a_m) [G, K] from logits [G, K, A] and actions [G, K]."""

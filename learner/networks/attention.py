@@ -1,8 +1,11 @@
 """Multi-head attention and the transformer MLP shared by the group encoder and the decoders.
 
-Attention runs through ``F.scaled_dot_product_attention``; masks are boolean
-with True = "may attend". Keys and values can be projected once and reused
-(cross-attention to a group's encoding, or a decoder's KV cache).
+One fused input projection W_in = [W_q; W_k; W_v] (as in ``nn.MultiheadAttention``):
+self-attention projects q, k and v in one matmul; cross-attention projects q
+from the queries and k, v from the source with row slices of the same weight.
+Keys and values can be projected once and reused (cross-attention to a
+group's encoding, a decoder's KV cache). Attention runs through
+``F.scaled_dot_product_attention``; masks are boolean, True = "may attend".
 """
 
 from __future__ import annotations
@@ -19,10 +22,10 @@ class MultiHeadAttention(nn.Module):
         super().__init__()
         if dim % heads:
             raise ValueError(f"dim {dim} is not divisible by heads {heads}")
+        self.dim = dim
         self.heads = heads
         self.head_dim = dim // heads
-        self.q_proj = nn.Linear(dim, dim)
-        self.kv_proj = nn.Linear(dim, 2 * dim)
+        self.in_proj = nn.Linear(dim, 3 * dim)
         self.out_proj = nn.Linear(dim, dim)
 
     def split(self, x: torch.Tensor) -> torch.Tensor:
@@ -30,28 +33,45 @@ class MultiHeadAttention(nn.Module):
         g, length, _ = x.shape
         return x.view(g, length, self.heads, self.head_dim).transpose(1, 2)
 
+    def project_qkv(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Self-attention q, k, v of x [G, L, d] in one matmul -> three [G, h, L, d/h]."""
+        q, k, v = self.in_proj(x).chunk(3, dim=-1)
+        return self.split(q), self.split(k), self.split(v)
+
+    def project_q(self, x: torch.Tensor) -> torch.Tensor:
+        """Queries of x [G, L, d] -> [G, h, L, d/h]."""
+        d = self.dim
+        return self.split(F.linear(x, self.in_proj.weight[:d], self.in_proj.bias[:d]))
+
     def project_kv(self, source: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Keys and values of ``source`` [G, S, d] -> two [G, h, S, d/h]."""
-        k, v = self.kv_proj(source).chunk(2, dim=-1)
+        """Keys and values of source [G, S, d] -> two [G, h, S, d/h]."""
+        d = self.dim
+        k, v = F.linear(source, self.in_proj.weight[d:], self.in_proj.bias[d:]).chunk(2, dim=-1)
         return self.split(k), self.split(v)
 
     def attend(
         self,
-        query_source: torch.Tensor,
+        q: torch.Tensor,
         k: torch.Tensor,
         v: torch.Tensor,
         mask: torch.Tensor | None = None,
+        causal: bool = False,
     ) -> torch.Tensor:
-        """query_source [G, L, d] attends over k, v [G, h, S, d/h]; mask bool broadcastable to [G, h, L, S]."""
-        q = self.split(self.q_proj(query_source))
-        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
-        g, _, length, _ = out.shape
-        return self.out_proj(out.transpose(1, 2).reshape(g, length, self.heads * self.head_dim))
+        """Projected q [G, h, L, d/h] over k, v [G, h, S, d/h] -> [G, L, d].
 
-    def forward(self, x: torch.Tensor, source: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        mask: bool broadcastable to [G, h, L, S]; causal: query m sees keys <= m (L = S).
+        """
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal)
+        g, _, length, _ = out.shape
+        return self.out_proj(out.transpose(1, 2).reshape(g, length, self.dim))
+
+    def self_attention(self, x: torch.Tensor, mask: torch.Tensor | None = None, causal: bool = False) -> torch.Tensor:
+        """x [G, L, d] attends over itself (masked, or causally) -> [G, L, d]."""
+        return self.attend(*self.project_qkv(x), mask, causal)
+
+    def cross_attention(self, x: torch.Tensor, source: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """x [G, L, d] attends over source [G, S, d] -> [G, L, d]."""
-        k, v = self.project_kv(source)
-        return self.attend(x, k, v, mask)
+        return self.attend(self.project_q(x), *self.project_kv(source), mask)
 
 
 class FeedForward(nn.Module):
@@ -59,17 +79,13 @@ class FeedForward(nn.Module):
 
     def __init__(self, dim: int, ratio: int) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(dim, ratio * dim), nn.GELU(), nn.Linear(ratio * dim, dim))
+        self.fc1 = nn.Linear(dim, ratio * dim)
+        self.fc2 = nn.Linear(ratio * dim, dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        return self.fc2(F.gelu(self.fc1(x)))
 
 
 def key_padding_mask(mask: torch.Tensor) -> torch.Tensor:
     """bool [G, S] (True = real key) -> bool [G, 1, 1, S] for scaled_dot_product_attention."""
     return mask[:, None, None, :]
-
-
-def causal_mask(length: int, device: torch.device) -> torch.Tensor:
-    """bool [L, L]: position m may attend to positions <= m."""
-    return torch.ones(length, length, dtype=torch.bool, device=device).tril()

@@ -35,19 +35,16 @@ class GroupCritic(nn.Module):
 
     def greedy_decode(self, memory: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Greedy sequential decoding: actions int64 [G, K] (0 where padded) and their Q [G, K, A]."""
-        g, k, _ = memory.shape
         cache = self.decoder.start(memory, mask)
-        actions = torch.zeros(g, k, dtype=torch.long, device=memory.device)
-        q_all = memory.new_zeros(g, k, self.head.out_features)
+        choices: list[torch.Tensor] = []
+        step_q: list[torch.Tensor] = []
         prev: torch.Tensor | None = None
-        for m in range(k):
+        for m in range(memory.shape[1]):
             q = self.head(self.decoder.step(cache, m, prev))  # [G, A]
-            choice = q.argmax(dim=-1).masked_fill(~mask[:, m], 0)
-            actions[:, m] = choice
-            q_all[:, m] = q
-            prev = choice
-        return actions, q_all
-
+            prev = q.argmax(dim=-1)
+            choices.append(prev)
+            step_q.append(q)
+        return torch.stack(choices, dim=1) * mask, torch.stack(step_q, dim=1)
 
 def taken_q(q_all: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """Q^m [G, K] read at the taken actions from Q [G, K, A] and actions [G, K]."""

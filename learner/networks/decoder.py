@@ -5,18 +5,22 @@ Token m (0-based decision position) of a group is
     x_m = E[a_{m-1}] + P f'_{m-1} + S f'_m,    with E[start] and f'_{-1} = 0 for the leader,
 
 so it carries the previous agent's action bound to that agent's encoding and
-its own agent's encoding. Each pre-LN block applies causal self-attention
-over tokens 0..m, cross-attention to the whole group encoding f'_1..f'_K
-(key padding mask: the group's joint observation o_g), then an MLP. The
-hidden state h_m therefore depends on o_g and a_{1:m-1} only.
+its own agent's encoding. Each pre-LN block applies one masked attention
+whose keys are the whole group encoding f'_1..f'_K (valid members only: the
+group's joint observation o_g) together with the tokens 0..m (causal), then
+an MLP. This is the decoder's masked self-attention over the shifted action
+embeddings and its attention to the encoder output, fused into one softmax:
+one attention call per block instead of two. The hidden state h_m therefore
+depends on o_g and a_{1:m-1} only.
 
-Training runs all K positions in one pass with a causal mask
-(:meth:`CausalDecoder.forward`). Acting runs K steps (:meth:`start`,
-:meth:`step`): each step appends its keys/values to a per-layer cache and
-attends over the cached ones, so step m costs O(m) attention plus O(1)
-projections instead of a full pass over m tokens. Padded positions sit at
-the end of each row, so the causal mask alone keeps them from every valid
-position's self-attention.
+Training runs all K positions in one pass (:meth:`CausalDecoder.forward`).
+Acting runs K steps (:meth:`start`, :meth:`step`): :meth:`start` projects the
+action-free part of every token and the encoding's keys/values once into a
+per-layer cache [G, h, 2K, d/h] (encoding in slots 0..K-1, tokens in
+K..2K-1); step m writes its token's key/value into slot K+m and attends over
+the cache, so it costs O(K) attention plus O(1) projections instead of a
+full pass over m tokens. Padded positions sit at the end of each row, and
+the mask keeps them out of every valid position's keys.
 """
 
 from __future__ import annotations
@@ -27,36 +31,47 @@ import torch
 from torch import nn
 
 from learner.config import ModelConfig
-from learner.networks.attention import FeedForward, MultiHeadAttention, causal_mask, key_padding_mask
+from learner.networks.attention import FeedForward, MultiHeadAttention
+
+
+def joint_mask(mask: torch.Tensor) -> torch.Tensor:
+    """Keys each query may attend to: mask bool [G, K] -> bool [G, K (query), 2K (keys)].
+
+    Keys 0..K-1 are the group encoding (valid members), keys K..2K-1 the tokens (causal).
+    """
+    g, k = mask.shape
+    causal = torch.ones(k, k, dtype=torch.bool, device=mask.device).tril()
+    return torch.cat([mask[:, None, :].expand(g, k, k), causal[None].expand(g, k, k)], dim=2)
 
 
 class DecoderBlock(nn.Module):
-    """Causal self-attention, cross-attention to the group encoding, MLP (pre-LN, residual)."""
+    """Joint masked attention over (group encoding, causal tokens), then an MLP (pre-LN, residual)."""
 
     def __init__(self, dim: int, heads: int, mlp_ratio: int) -> None:
         super().__init__()
         self.norm1 = nn.LayerNorm(dim)
-        self.self_attn = MultiHeadAttention(dim, heads)
+        self.attn = MultiHeadAttention(dim, heads)
+        self.memory_kv = nn.Linear(dim, 2 * dim)
         self.norm2 = nn.LayerNorm(dim)
-        self.cross_attn = MultiHeadAttention(dim, heads)
-        self.norm3 = nn.LayerNorm(dim)
         self.mlp = FeedForward(dim, mlp_ratio)
+
+    def memory_keys(self, memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keys and values of the group encoding [G, K, d] -> two [G, h, K, d/h]."""
+        k, v = self.memory_kv(memory).chunk(2, dim=-1)
+        return self.attn.split(k), self.attn.split(v)
 
 
 @dataclass
 class DecoderCache:
     """Per-layer state of autoregressive decoding for G groups of up to K positions."""
 
-    memory: torch.Tensor
-    """[G, K, d]: the group encoding f'."""
-    memory_mask: torch.Tensor
-    """bool [G, 1, 1, K]: key padding mask of the cross-attention."""
-    cross_kv: list[tuple[torch.Tensor, torch.Tensor]]
-    """Per layer: cross-attention keys and values of the memory, [G, h, K, d/h] each."""
-    self_k: list[torch.Tensor]
-    """Per layer: self-attention keys of positions decoded so far, [G, h, K, d/h] (filled up to step)."""
-    self_v: list[torch.Tensor]
-    """Per layer: self-attention values, as self_k."""
+    base: torch.Tensor
+    """[G, K, d]: P f'_{m-1} + S f'_m of every position (the action-free part of each token)."""
+    step_mask: torch.Tensor
+    """bool [G, K, 2K]: keys of each step (:func:`joint_mask`)."""
+    kv: list[torch.Tensor]
+    """Per layer [G, 2, h, 2K, d/h]: keys (index 0) and values (1) of the encoding, then of the
+    tokens decoded so far (zeros after)."""
 
 
 class CausalDecoder(nn.Module):
@@ -74,62 +89,54 @@ class CausalDecoder(nn.Module):
         )
         self.norm = nn.LayerNorm(d)
 
+    def base_tokens(self, memory: torch.Tensor) -> torch.Tensor:
+        """P f'_{m-1} + S f'_m [G, K, d] (f'_{-1} = 0): every token's part that needs no action."""
+        prev = self.prev_proj(memory[:, :-1])  # [G, K-1, d]
+        return self.self_proj(memory) + torch.cat([torch.zeros_like(memory[:, :1]), prev], dim=1)
+
     def tokens(self, memory: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Shifted inputs x [G, K, d] of teacher forcing from memory [G, K, d] and actions [G, K]."""
         g = actions.shape[0]
         start = torch.full((g, 1), self.start_index, dtype=torch.long, device=actions.device)
         shifted = torch.cat([start, actions[:, :-1].long()], dim=1)  # [G, K]: start, a_1 .. a_{K-1}
-        prev = torch.cat([torch.zeros_like(memory[:, :1]), memory[:, :-1]], dim=1)  # f'_{m-1}
-        return self.action_embed(shifted) + self.prev_proj(prev) + self.self_proj(memory)
+        return self.action_embed(shifted) + self.base_tokens(memory)
 
     def forward(self, memory: torch.Tensor, mask: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         x = self.tokens(memory, actions)
-        k = memory.shape[1]
-        causal = causal_mask(k, memory.device)  # [K, K]
-        cross = key_padding_mask(mask)  # [G, 1, 1, K]
+        attn_mask = joint_mask(mask)[:, None]  # [G, 1, K, 2K]
         for block in self.blocks:
-            h = block.norm1(x)
-            x = x + block.self_attn(h, h, causal)
-            x = x + block.cross_attn(block.norm2(x), memory, cross)
-            x = x + block.mlp(block.norm3(x))
+            mem_k, mem_v = block.memory_keys(memory)
+            q, k, v = block.attn.project_qkv(block.norm1(x))
+            keys, values = torch.cat([mem_k, k], dim=2), torch.cat([mem_v, v], dim=2)  # [G, h, 2K, d/h]
+            x = x + block.attn.attend(q, keys, values, attn_mask)
+            x = x + block.mlp(block.norm2(x))
         return self.norm(x)
 
     def start(self, memory: torch.Tensor, mask: torch.Tensor) -> DecoderCache:
         """Prepare cached decoding of memory [G, K, d] with mask [G, K]."""
-        g, k, _ = memory.shape
-        cross_kv = [block.cross_attn.project_kv(memory) for block in self.blocks]
-        heads = self.blocks[0].self_attn.heads
-        head_dim = self.blocks[0].self_attn.head_dim
-        shape = (g, heads, k, head_dim)
-        return DecoderCache(
-            memory=memory,
-            memory_mask=key_padding_mask(mask),
-            cross_kv=cross_kv,
-            self_k=[memory.new_empty(shape) for _ in self.blocks],
-            self_v=[memory.new_empty(shape) for _ in self.blocks],
-        )
+        kv = []
+        for block in self.blocks:
+            mem_kv = torch.stack(block.memory_keys(memory), dim=1)  # [G, 2, h, K, d/h]
+            kv.append(torch.cat([mem_kv, torch.zeros_like(mem_kv)], dim=3))
+        return DecoderCache(base=self.base_tokens(memory), step_mask=joint_mask(mask), kv=kv)
 
     def step(self, cache: DecoderCache, position: int, prev_action: torch.Tensor | None) -> torch.Tensor:
         """Hidden state h_m [G, d] of position m given a_{m-1} [G] (None at m = 0)."""
-        memory = cache.memory
-        own = memory[:, position : position + 1]  # [G, 1, d]
+        base = cache.base[:, position]  # [G, d]
         if position == 0:
-            start = torch.full((memory.shape[0], 1), self.start_index, dtype=torch.long, device=memory.device)
-            x = self.action_embed(start) + self.self_proj(own)
+            x = base + self.action_embed.weight[self.start_index]
+        elif prev_action is None:
+            raise ValueError(f"decoder step {position} needs the previous agent's action")
         else:
-            if prev_action is None:
-                raise ValueError(f"decoder step {position} needs the previous agent's action")
-            prev = memory[:, position - 1 : position]
-            x = self.action_embed(prev_action.long()[:, None]) + self.prev_proj(prev) + self.self_proj(own)
+            x = base + self.action_embed(prev_action)
+        slot = cache.base.shape[1] + position
+        step_mask = cache.step_mask[:, position, None, None, :]  # [G, 1, 1, 2K]
+        g = x.shape[0]
         for layer, block in enumerate(self.blocks):
-            h = block.norm1(x)  # [G, 1, d]
-            k_new, v_new = block.self_attn.project_kv(h)  # [G, h, 1, d/h]
-            cache.self_k[layer][:, :, position : position + 1] = k_new
-            cache.self_v[layer][:, :, position : position + 1] = v_new
-            keys = cache.self_k[layer][:, :, : position + 1]
-            values = cache.self_v[layer][:, :, : position + 1]
-            x = x + block.self_attn.attend(h, keys, values)
-            ck, cv = cache.cross_kv[layer]
-            x = x + block.cross_attn.attend(block.norm2(x), ck, cv, cache.memory_mask)
-            x = x + block.mlp(block.norm3(x))
-        return self.norm(x)[:, 0]
+            attn = block.attn
+            qkv = attn.in_proj(block.norm1(x)).view(g, 3, attn.heads, 1, attn.head_dim)  # [G, 3, h, 1, d/h]
+            kv = cache.kv[layer]
+            kv[:, :, :, slot : slot + 1] = qkv[:, 1:]
+            x = x + attn.attend(qkv[:, 0], kv[:, 0], kv[:, 1], step_mask)[:, 0]
+            x = x + block.mlp(block.norm2(x))
+        return self.norm(x)

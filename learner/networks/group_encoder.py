@@ -32,8 +32,7 @@ class EncoderBlock(nn.Module):
         self.mlp = FeedForward(dim, mlp_ratio)
 
     def forward(self, x: torch.Tensor, attn_mask: torch.Tensor) -> torch.Tensor:
-        h = self.norm1(x)
-        x = x + self.attn(h, h, attn_mask)
+        x = x + self.attn.self_attention(self.norm1(x), attn_mask)
         return x + self.mlp(self.norm2(x))
 
 

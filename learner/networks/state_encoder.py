@@ -50,7 +50,7 @@ class SetPool(nn.Module):
             return torch.cat([mean, torch.nan_to_num(peak, neginf=0.0)], dim=-1)
         items = torch.cat([self.null.expand(b, -1, -1), x], dim=1)  # [B, S+1, D]
         valid = torch.cat([torch.ones_like(mask[:, :1]), mask], dim=1)
-        return self.attn(self.query.expand(b, -1, -1), items, key_padding_mask(valid))[:, 0]
+        return self.attn.cross_attention(self.query.expand(b, -1, -1), items, key_padding_mask(valid))[:, 0]
 
 
 class GlobalStateEncoder(nn.Module):

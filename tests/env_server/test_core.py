@@ -334,7 +334,7 @@ def test_branch_equals_stepping_restored_copies_one_by_one() -> None:
         np.testing.assert_array_equal(live_before.agent_pos, live_after.agent_pos)
         np.testing.assert_array_equal(live_before.box_pos, live_after.box_pos)
         assert occupancy_consistent(core)
-        np.testing.assert_array_equal(core._branch_grid[0], core._empty_grid)
+        assert core._branch_grids is not None and (core._branch_grids == core._empty_grid).all()
 
 
 # ---------------------------------------------------------------------- counterfactual

@@ -128,6 +128,26 @@ def test_capped_components_match_slow_reference(seed: int) -> None:
     assert max(len(g) for g in components_of(roots)) <= cap
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_group_agents_matches_slow_reference(seed: int) -> None:
+    rng = np.random.default_rng(10 + seed)
+    n_envs, n = 3, 25
+    pos = rng.integers(0, 9, size=(n_envs, n, 2))
+    pairs = neighbour_pairs(pos, 2.5)
+    w = rng.random(len(pairs)).round(1)
+    sigma = rng.random((n_envs, n)).round(1).astype(np.float32)  # ties in sigma too
+    config = GroupingConfig(mode=GroupingMode.AUTO, tau=0.4, max_group_size=3)
+    groups = group_agents(config, pos, sigma, pairs, w)
+    components = reference_capped_roots(n_envs * n, pairs, w, 0.4, 3)
+    for e in range(n_envs):
+        mine = [g for g in components if min(g) // n == e]  # sorted by smallest member
+        for label, members in enumerate(mine):
+            ids = sorted(b - e * n for b in members)
+            assert all(groups.group_id[e, i] == label for i in ids)
+            ranked = sorted(ids, key=lambda i: (-float(sigma[e, i]), i))
+            assert [int(groups.order[e, i]) for i in ranked] == list(range(len(ids)))
+
+
 def _single_env(pos: list[tuple[int, int]]) -> np.ndarray:
     return np.array([pos], dtype=np.int16)
 
@@ -213,5 +233,15 @@ def test_group_index_rejects_inconsistent_assignment() -> None:
     bad = GroupAssignment(
         group_id=np.zeros((1, 2), np.int64), order=np.zeros((1, 2), np.int64), sigma=np.zeros((1, 2), np.float32)
     )
-    with pytest.raises(ConfigError, match="share one"):
+    with pytest.raises(ConfigError, match="inconsistent"):
         build_group_index(bad)
+    gap = GroupAssignment(  # group 1 has orders {0, 2}: not left-aligned
+        group_id=np.array([[0, 1, 1]]), order=np.array([[0, 0, 2]]), sigma=np.zeros((1, 3), np.float32)
+    )
+    with pytest.raises(ConfigError, match="inconsistent"):
+        build_group_index(gap)
+    missing = GroupAssignment(  # no group 1
+        group_id=np.array([[0, 2]]), order=np.array([[0, 0]]), sigma=np.zeros((1, 2), np.float32)
+    )
+    with pytest.raises(ConfigError, match="inconsistent"):
+        build_group_index(missing)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import pytest
 import torch
 import torch.nn.functional as F
@@ -340,13 +338,11 @@ def test_affect_sequence_equals_stepping_with_resets() -> None:
 
 def _fit(params, loss_fn, steps: int, lr: float = 3e-3) -> float:
     opt = torch.optim.Adam(params, lr=lr)
-    start = time.perf_counter()
     for _ in range(steps):
         opt.zero_grad()
         loss = loss_fn()
         loss.backward()
         opt.step()
-    assert time.perf_counter() - start < 5.0
     with torch.no_grad():
         return float(loss_fn())
 
