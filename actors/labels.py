@@ -105,7 +105,9 @@ def joint_coupling(joint: np.ndarray, single_a: np.ndarray, single_b: np.ndarray
     return new.reshape(new.shape[0], -1).any(axis=1)
 
 
-def adjacent_boxes(agent_pos: np.ndarray, box_pos: np.ndarray, delivered: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def adjacent_boxes(
+    agent_pos: np.ndarray, box_pos: np.ndarray, delivered: np.ndarray, shape: tuple[int, int]
+) -> np.ndarray:
     """int64 [N, 8]: for each agent, the undelivered box (or -1) covering each of its 8 neighbour cells.
 
     An agent is adjacent to a box (Chebyshev distance 1 from its footprint)

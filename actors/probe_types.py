@@ -50,10 +50,14 @@ class ProbeConfig:
         _require(self.affect_threshold >= 0.0, f"affect_threshold must be >= 0, got {self.affect_threshold}")
         _require(0.0 <= self.gamma_label <= 1.0, f"gamma_label must lie in [0, 1], got {self.gamma_label}")
         _require(self.neighbour_distance > 0.0, f"neighbour_distance must be > 0, got {self.neighbour_distance}")
-        _require(self.max_agents_per_request >= 1, f"max_agents_per_request must be >= 1, got {self.max_agents_per_request}")
+        _require(
+            self.max_agents_per_request >= 1, f"max_agents_per_request must be >= 1, got {self.max_agents_per_request}"
+        )
         _require(self.min_negative_pairs >= 0, f"min_negative_pairs must be >= 0, got {self.min_negative_pairs}")
         _require(self.window >= 1, f"window must be >= 1, got {self.window}")
-        _require(0.0 <= self.request_fraction <= 1.0, f"request_fraction must lie in [0, 1], got {self.request_fraction}")
+        _require(
+            0.0 <= self.request_fraction <= 1.0, f"request_fraction must lie in [0, 1], got {self.request_fraction}"
+        )
 
 
 _FIELDS: tuple[tuple[str, type, str], ...] = (

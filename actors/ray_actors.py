@@ -10,15 +10,19 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import numpy as np
 import ray
 import torch
 
+from actors.probe import probe_actor_class
 from actors.rollout import RolloutSettings, RolloutWorker
 from actors.run_config import RunConfig
 from actors.weights import WeightStore
 from env_server.scenarios import Scenario
 from learner.batch import TrajectoryBatch
 from learner.checkpoint import load_checkpoint, save_checkpoint
+from learner.label_batch import LabelBatch
+from learner.scoring_update import ScoringReplay, scoring_step
 from learner.policy import Policy
 from learner.update import Learner
 
@@ -32,6 +36,8 @@ class RolloutActor:
             rollout_length=config.rollout.length,
             seed=config.seed * 1000 + worker_id + 1,
             map_seed=config.map_seed,
+            probe_fraction=config.probe.request_fraction,
+            probe_window=config.probe.labels.window,
         )
         self.worker = RolloutWorker(worker_id, scenario, settings, config.model, config.grouping)
         self.store = store
@@ -47,9 +53,11 @@ class RolloutActor:
         return self.worker.rollout()
 
     def rollout_with_info(self) -> tuple[TrajectoryBatch, dict[str, Any]]:
-        """The batch (for the learner, by reference) and a small summary (for the driver)."""
-        batch = self.rollout()
-        info = {"episodes": batch.episodes, "version": batch.policy_version, "env_steps": batch.env_steps}
+        """The batch (for the learner, by reference) and a small summary with the probe requests (for the driver)."""
+        self._pull()
+        batch, requests = self.worker.rollout_with_probes()
+        info = {"episodes": batch.episodes, "version": batch.policy_version, "env_steps": batch.env_steps,
+                "probe_requests": requests}
         return batch, info
 
     def version(self) -> int:
@@ -65,14 +73,38 @@ class LearnerActor:
         device = "cuda" if config.cluster.learner_num_gpus > 0 and torch.cuda.is_available() else "cpu"
         policy = Policy(config.model, config.grouping, seed=config.seed).to(device)
         self.learner = Learner(policy, config.learner, config.loss, seed=config.seed)
+        self.replay = ScoringReplay(
+            config.learner.label_replay_capacity, config.learner.label_replay_capacity, config.probe.labels.window
+        )
+        self.scoring_rng = np.random.default_rng(config.seed + 17)
+        self.loss_config = config.loss
         self.counters: dict[str, float] = {}
         if checkpoint is not None:
             payload = load_checkpoint(checkpoint)
             self.learner.load_state_dict(payload["learner"])
             self.counters = dict(payload["counters"])
 
+    def add_labels(self, batches: list[LabelBatch]) -> int:
+        """Labelled samples from the probe pool (late ones too) into the scoring replay; returns its size."""
+        for label_batch in batches:
+            self.replay.add(label_batch)
+        return len(self.replay)
+
+    def _scoring_steps(self) -> dict[str, float]:
+        cfg = self.learner.config
+        if cfg.scoring_steps == 0 or len(self.replay) < cfg.scoring_batch:
+            return {}
+        totals: dict[str, float] = {}
+        for _ in range(cfg.scoring_steps):
+            sample = self.replay.sample(cfg.scoring_batch, cfg.scoring_batch, self.scoring_rng)
+            for name, value in scoring_step(self.learner.policy, self.learner.scoring_optimizer, sample,
+                                            self.loss_config).items():
+                totals[name] = totals.get(name, 0.0) + value / cfg.scoring_steps
+        return totals
+
     def update(self, batch: TrajectoryBatch) -> tuple[dict[str, Any], bytes | None]:
         stats = self.learner.update(batch)
+        scoring = {} if stats.dropped else self._scoring_steps()
         report = {
             "version": stats.version,
             "lag": stats.lag,
@@ -80,7 +112,8 @@ class LearnerActor:
             "seconds": stats.seconds,
             "env_steps": batch.env_steps,
             "agent_steps": batch.agent_steps,
-            "losses": stats.losses,
+            "losses": {**stats.losses, **scoring},
+            "label_replay": len(self.replay),
             "episodes": batch.episodes,
             "worker_id": batch.worker_id,
         }
@@ -107,6 +140,11 @@ def rollout_actor(config: RunConfig) -> Any:
 
 def learner_actor(config: RunConfig) -> Any:
     return ray.remote(num_cpus=config.cluster.learner_num_cpus, num_gpus=config.cluster.learner_num_gpus)(LearnerActor)
+
+
+def probe_actor(config: RunConfig) -> Any:
+    """Probe actors: the ProbePool restarts dead ones itself, so Ray does not."""
+    return probe_actor_class(num_cpus=config.probe.num_cpus, max_restarts=0)
 
 
 def weight_store_actor() -> Any:

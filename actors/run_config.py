@@ -12,6 +12,7 @@ import enum
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from actors.probe_types import ProbeConfig
 from learner.config import ConfigError, GroupingConfig, LossConfig, ModelConfig, load_yaml, to_dict
 from learner.train_config import LearnerConfig
 
@@ -51,38 +52,33 @@ class RolloutConfig:
 
 
 @dataclass(frozen=True)
-class ProbeConfig:
-    """The counterfactual-probe pool that labels affect and related scores."""
+class ProbePoolConfig:
+    """The counterfactual-probe pool that labels affect and related scores (docs/PROBE.md)."""
 
     num_workers: int = 1
     """Probe actors (0 disables labelling: the scoring nets then stay untrained)."""
-    fraction: float = 0.01
-    """Fraction of (copy, step) pairs of each batch that end a probe window."""
-    window: int = 8
-    """W: steps per probe window (the carry-back horizon)."""
     max_in_flight: int = 2
     """Requests in flight per probe actor."""
     max_queued: int = 64
     """Requests waiting for a probe actor; beyond it the oldest is dropped (counted)."""
     num_cpus: float = 0.25
     """Logical CPUs each probe actor requests."""
-    affect_threshold: float = 0.5
-    """delta above which an agent's deviation counts as changing the environment."""
-    label_gamma: float = 0.9
-    """Discount of the carry-back of labels along a window."""
-    max_agents_per_request: int = 16
-    """Agents whose windows a probe reply carries."""
+    labels: ProbeConfig = field(default_factory=ProbeConfig)
+    """Label definitions, window and the rate at which rollout workers sample requests."""
 
     def __post_init__(self) -> None:
         if self.num_workers < 0:
             raise ConfigError(f"probe.num_workers must be >= 0, got {self.num_workers}")
-        if not 0.0 <= self.fraction <= 1.0:
-            raise ConfigError(f"probe.fraction must lie in [0, 1], got {self.fraction}")
-        for name in ("window", "max_in_flight", "max_queued", "max_agents_per_request"):
+        for name in ("max_in_flight", "max_queued"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"probe.{name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 <= self.label_gamma <= 1.0:
-            raise ConfigError(f"probe.label_gamma must lie in [0, 1], got {self.label_gamma}")
+        if self.num_cpus < 0:
+            raise ConfigError(f"probe.num_cpus must be >= 0, got {self.num_cpus}")
+
+    @property
+    def request_fraction(self) -> float:
+        """The fraction of steps rollout workers turn into requests (0 when no probe actor runs)."""
+        return self.labels.request_fraction if self.num_workers else 0.0
 
 
 @dataclass(frozen=True)
@@ -160,7 +156,7 @@ class RunConfig:
     """The update step."""
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     """Rollout workers."""
-    probe: ProbeConfig = field(default_factory=ProbeConfig)
+    probe: ProbePoolConfig = field(default_factory=ProbePoolConfig)
     """Counterfactual-probe pool."""
     limits: RunLimits = field(default_factory=RunLimits)
     """Stopping, checkpoints, evaluation."""
@@ -170,6 +166,12 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.map_seed < 0 or self.seed < 0:
             raise ConfigError(f"seeds must be >= 0, got map_seed={self.map_seed}, seed={self.seed}")
+        if self.probe.labels.neighbour_distance != self.grouping.neighbour_distance:
+            raise ConfigError(
+                f"probe.labels.neighbour_distance ({self.probe.labels.neighbour_distance}) must equal "
+                f"grouping.neighbour_distance ({self.grouping.neighbour_distance}): labels must be made for the "
+                "pairs the grouping scores"
+            )
 
 
 def load_run_config(path: str | Path | None, overrides: tuple[str, ...] | list[str] = ()) -> RunConfig:

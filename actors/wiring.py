@@ -30,7 +30,8 @@ from ray.exceptions import RayActorError
 
 from actors.evaluation import EvalResult, evaluate_weights
 from actors.metrics import RunMetrics
-from actors.ray_actors import learner_actor, rollout_actor, weight_store_actor
+from actors.probe_pool import PoolConfig, ProbePool
+from actors.ray_actors import learner_actor, probe_actor, rollout_actor, weight_store_actor
 from actors.run_config import RunConfig
 from actors.run_dir import RunDirectory
 from env_server.scenarios import Scenario, apply_overrides, get_scenario
@@ -60,6 +61,10 @@ class Progress:
     policy_lag: float = 0.0
     dropped_batches: int = 0
     worker_restarts: int = 0
+    probe_labels: int = 0
+    probe_label_lag: float = 0.0
+    probe_restarts: int = 0
+    label_replay: int = 0
     losses: dict[str, float] = field(default_factory=dict)
     last_eval: EvalResult | None = None
 
@@ -160,6 +165,18 @@ def run_training(
     for i in workers:
         launch(i)
 
+    pool: ProbePool | None = None
+    if config.probe.num_workers:
+        probe_cls = probe_actor(config)
+        pool = ProbePool(
+            lambda slot: probe_cls.options(name=f"{names.probe(slot)}@{time.monotonic_ns()}").remote(
+                scenario, config.probe.labels, layout_seed=config.map_seed, obs_boxes=config.model.obs_boxes,
+                seed=config.seed * 1000 + 500 + slot,
+            ),
+            PoolConfig(num_actors=config.probe.num_workers, max_in_flight_per_actor=config.probe.max_in_flight,
+                       queue_capacity=config.probe.max_queued),
+        )
+
     progress = Progress(
         env_steps=int(counters.get("env_steps", 0)),
         agent_steps=int(counters.get("agent_steps", 0)),
@@ -219,6 +236,9 @@ def run_training(
                         metrics.batches_dropped.inc()
                         progress.dropped_batches += 1
                     progress.worker_version = max(progress.worker_version, info["version"])
+                    if pool is not None:
+                        for request in info["probe_requests"]:
+                            pool.submit(request)
                     recent.add(info["episodes"])
                     progress.episodes += info["episodes"].count
                     metrics.episodes.inc(info["episodes"].count)
@@ -241,6 +261,7 @@ def run_training(
                         for name, value in report["losses"].items():
                             metrics.loss.labels(name=name).set(value)
                         progress.losses = report["losses"]
+                        progress.label_replay = report["label_replay"]
                         if progress.updates % config.limits.checkpoint_every == 0:
                             if pending_save is not None:
                                 ray.get(pending_save)
@@ -265,6 +286,17 @@ def run_training(
                     progress.last_eval = ray.get(ref)
                     run_dir.append_eval(progress.last_eval, progress.env_steps, elapsed_before + time.monotonic() - start)
                     evaluation = None
+            if pool is not None:
+                labels = pool.poll()
+                if labels:
+                    learner.add_labels.remote(labels)
+                    stats = pool.stats
+                    metrics.probe_labels.inc(sum(b.labels_computed for b in labels))
+                    metrics.probe_label_lag.set(stats.label_lag_mean)
+                    progress.probe_labels = stats.labels
+                    progress.probe_label_lag = stats.label_lag_mean
+                    progress.probe_restarts = stats.restarts
+                metrics.queue_depth.labels(queue="probe_requests").set(pool.stats.queued)
             if update is None and queue:
                 batch_ref = queue.popleft()
                 report_ref, new_weights_ref = learner.update.options(num_returns=2).remote(batch_ref)
@@ -284,6 +316,8 @@ def run_training(
         run_dir.write_metrics(metrics.exposition())
         return progress
     finally:
+        if pool is not None:
+            pool.close()
         for handle in (*workers.values(), learner, store):
             ray.kill(handle)
 

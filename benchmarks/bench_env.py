@@ -62,12 +62,36 @@ class Measure:
     """Agent-steps taken in the timed part."""
     seconds: float
     """Wall time of the timed part."""
+    cpu_seconds: float
+    """CPU time of this process in the timed part (the machine is shared: wall time includes waiting for a core)."""
     note: str = ""
     """Extra figures (pushes, box moves)."""
 
     @property
     def rate(self) -> float:
+        """Agent-steps per CPU-second: the per-core rate."""
+        return self.agent_steps / self.cpu_seconds
+
+    @property
+    def wall_rate(self) -> float:
         return self.agent_steps / self.seconds
+
+
+class Clock:
+    """Accumulates wall and process CPU time of the timed sections."""
+
+    def __init__(self) -> None:
+        self.wall = 0.0
+        self.cpu = 0.0
+        self._start = (0.0, 0.0)
+
+    def __enter__(self) -> Clock:
+        self._start = (time.perf_counter(), time.process_time())
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall += time.perf_counter() - self._start[0]
+        self.cpu += time.process_time() - self._start[1]
 
 
 # ---------------------------------------------------------------------- scripted policy
@@ -168,9 +192,9 @@ def run_core(core: BoxPushCore, policy: str, min_seconds: float, rng: np.random.
     acts = np.zeros((e, n), dtype=np.int8)
     ring = rng.integers(0, NUM_ACTIONS, size=(64, e, n)).astype(np.int8)
     noise = rng.random((64, e, n))
-    world = 0.0
+    clock = Clock()
     steps = pushes = box_moves = 0
-    while world < min_seconds or steps < 20:
+    while clock.cpu < min_seconds or steps < 20:
         k = steps % 64
         if policy == "random":
             acts = ring[k]
@@ -178,17 +202,17 @@ def run_core(core: BoxPushCore, policy: str, min_seconds: float, rng: np.random.
         else:
             pushes += scripted_actions(obs.grid, obs.box_mask, noise[k], ring[k], acts)
         before = core.state().box_pos if steps % 16 == 0 else None
-        t0 = time.perf_counter()
-        core.step(acts)
-        obs = core.observe(out=buffer)
-        world += time.perf_counter() - t0
+        with clock:
+            core.step(acts)
+            obs = core.observe(out=buffer)
         if before is not None:
             box_moves += int((core.state().box_pos != before).any(-1).sum()) * 16
         steps += 1
     agent_steps = steps * e * n
-    note = f"push attempts {pushes / agent_steps:.1%} of agent-steps, ~{1000 * box_moves / agent_steps:.1f} box moves / 1k agent-steps"
+    note = (f"push attempts {pushes / agent_steps:.1%} of agent-steps, "
+            f"~{1000 * box_moves / agent_steps:.1f} box moves / 1k agent-steps")
     return Measure(f"core {core.layout.height}x{core.layout.width} N={n} M={core.n_boxes} E={e} {policy}",
-                   agent_steps, world, note)
+                   agent_steps, clock.wall, clock.cpu, note)
 
 
 def run_our_pettingzoo(min_seconds: float, rng: np.random.Generator) -> Measure:
@@ -197,16 +221,17 @@ def run_our_pettingzoo(min_seconds: float, rng: np.random.Generator) -> Measure:
     names = env.possible_agents
     ring = rng.integers(0, NUM_ACTIONS, size=(64, len(names)))
     agent_steps = steps = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < min_seconds or steps < 10:
+    clock = Clock()
+    while clock.cpu < min_seconds or steps < 10:
         live = env.agents
         row = ring[steps % 64]
-        env.step({a: int(row[j]) for j, a in enumerate(live)})
-        agent_steps += len(live)
-        steps += 1
+        with clock:
+            env.step({a: int(row[j]) for j, a in enumerate(live)})
         if not env.agents:
             env.reset()
-    return Measure(f"ours PettingZoo {CF_SCENARIO} random", agent_steps, time.perf_counter() - t0)
+        agent_steps += len(live)
+        steps += 1
+    return Measure(f"ours PettingZoo {CF_SCENARIO} random", agent_steps, clock.wall, clock.cpu)
 
 
 def scripted_state(core: BoxPushCore, rng: np.random.Generator, steps: int) -> tuple[EnvState, np.ndarray]:
@@ -238,12 +263,12 @@ def naive_counterfactual(core: BoxPushCore, state: EnvState, joint: np.ndarray) 
 
 
 def timed(fn: Callable[[], object], repeats: int) -> float:
-    """Median seconds of fn() over repeats calls."""
+    """Median CPU seconds of fn() over repeats calls."""
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return float(np.median(times))
 
 
@@ -257,16 +282,17 @@ def run_magent_pettingzoo(min_seconds: float, rng: np.random.Generator) -> Measu
     env.reset(seed=0)
     n_actions = env.action_space(env.agents[0]).n
     agent_steps = steps = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < min_seconds or steps < 10:
+    clock = Clock()
+    while clock.cpu < min_seconds or steps < 10:
         live = env.agents
         acts = rng.integers(0, n_actions, size=len(live))
-        env.step({a: int(acts[j]) for j, a in enumerate(live)})
+        with clock:
+            env.step({a: int(acts[j]) for j, a in enumerate(live)})
         agent_steps += len(live)
         steps += 1
         if len(env.agents) < 500:  # battles thin out: start again near 1000 agents
             env.reset(seed=steps)
-    return Measure(f"magent2 battle_v4 map {MAGENT_MAP_SIZE} PettingZoo random", agent_steps, time.perf_counter() - t0,
+    return Measure(f"magent2 battle_v4 map {MAGENT_MAP_SIZE} PettingZoo random", agent_steps, clock.wall, clock.cpu,
                    f"{agent_steps / steps:.0f} agents on average")
 
 
@@ -279,24 +305,25 @@ def run_magent_raw(min_seconds: float, rng: np.random.Generator) -> Measure:
     handles = world.get_handles()
     n_actions = env.action_space(env.agents[0]).n
     agent_steps = steps = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < min_seconds or steps < 10:
-        live = 0
-        for h in handles:
-            count = world.get_num(h)
-            world.set_action(h, rng.integers(0, n_actions, size=count).astype(np.int32))
-            live += count
-        world.step()
-        for h in handles:
-            world.get_observation(h)
-            world.get_reward(h)
-        world.clear_dead()
+    clock = Clock()
+    while clock.cpu < min_seconds or steps < 10:
+        counts = [world.get_num(h) for h in handles]
+        acts = [rng.integers(0, n_actions, size=count).astype(np.int32) for count in counts]
+        with clock:
+            for h, a in zip(handles, acts):
+                world.set_action(h, a)
+            world.step()
+            for h in handles:
+                world.get_observation(h)
+                world.get_reward(h)
+            world.clear_dead()
+        live = sum(counts)
         agent_steps += live
         steps += 1
         if live < 500:
             env.reset(seed=steps)
     return Measure(f"magent2 battle_v4 map {MAGENT_MAP_SIZE} raw GridWorld step+obs", agent_steps,
-                   time.perf_counter() - t0, f"{agent_steps / steps:.0f} agents on average")
+                   clock.wall, clock.cpu, f"{agent_steps / steps:.0f} agents on average")
 
 
 # ---------------------------------------------------------------------- main
@@ -342,15 +369,15 @@ def main() -> None:
     results += [our_pz, mag_pz, mag_raw]
 
     width = max(len(m.label) for m in results)
-    print(f"\n{'run':<{width}}  {'agent-steps/s':>14}  notes")
+    print(f"\n{'run':<{width}}  {'per CPU-second':>14}  {'per wall-second':>15}  notes")
     for m in results:
-        print(f"{m.label:<{width}}  {m.rate:>14,.0f}  {m.note}")
+        print(f"{m.label:<{width}}  {m.rate:>14,.0f}  {m.wall_rate:>15,.0f}  {m.note}")
     core_1000 = [m for m in results if m.label.startswith("core 300x300") and m.label.endswith("random")][0]
     print(f"\nratio ours PettingZoo / magent2 PettingZoo: {our_pz.rate / mag_pz.rate:.2f}")
     print(f"ratio ours core (1000 agents, random) / magent2 raw core: {core_1000.rate / mag_raw.rate:.2f}")
     print(f"\ncounterfactual sweep, {core.n_agents} agents x 4 alternatives, {int((local > 0).sum())} non-zero deltas:")
-    print(f"  local {t_local * 1e3:.3f} ms, naive (branch of {core.n_agents * 4 + 1} full copies) {t_naive * 1e3:.1f} ms, "
-          f"ratio {t_naive / t_local:,.0f}x; equal: yes")
+    print(f"  local {t_local * 1e3:.3f} ms, naive (branch of {core.n_agents * 4 + 1} full copies) "
+          f"{t_naive * 1e3:.1f} ms, ratio {t_naive / t_local:,.0f}x; equal: yes")
     print(f"  joint deviations of {len(pairs)} neighbour pairs x 25: {t_pairs * 1e3:.3f} ms")
 
 

@@ -167,7 +167,8 @@ def pool_lag() -> None:
             stats = pool.stats
             done = stats.completed - before.completed
             elapsed = time.perf_counter() - start
-            print(f"   {label:<13} sent {sent:>6} ({sent / seconds:8.1f}/s)  labelled {done:>6} ({done / elapsed:7.1f}/s)  "
+            print(f"   {label:<13} sent {sent:>6} ({sent / seconds:8.1f}/s)  "
+                  f"labelled {done:>6} ({done / elapsed:7.1f}/s)  "
                   f"dropped {stats.dropped - before.dropped:>6}  lag mean {1e3 * np.mean(lags):7.1f} ms  "
                   f"p95 {1e3 * np.percentile(lags, 95):7.1f} ms")
         pool.close()
@@ -201,7 +202,8 @@ def separation(train_seeds: int, steps: int) -> None:
         scoring_step(policy, optimizer, train.sample(32, 32, rng), LossConfig())
     elapsed = time.perf_counter() - start
     after = score_separation(policy, evaluation)
-    print(f"   train: {len(train)} agent / {train.n_pairs} pair samples; held out: {len(held_out)} / {held_out.n_pairs};"
+    print(f"   train: {len(train)} agent / {train.n_pairs} pair samples; "
+          f"held out: {len(held_out)} / {held_out.n_pairs};"
           f" {1e3 * elapsed / steps:.1f} ms per step")
     print(f"   {'':<8} {'sigma at a box move (target 1)':>30} {'sigma never near one (0)':>25} "
           f"{'w partners (1)':>15} {'w unrelated (0)':>16}")

@@ -163,12 +163,22 @@ class BoxPushCore:
             if env_ids is not None:
                 raise BoxPushError("reset(seed=...) re-seeds every copy; pass no env_ids with it")
             self._rngs = self._spawn_rngs(seed)
-        ids = range(self.n_envs) if env_ids is None else [self._check_env(int(e)) for e in np.asarray(env_ids).reshape(-1)]
-        for e in ids:
-            agents, boxes = self._sampler.sample(self._rngs[e])
-            self._put(e, agents, boxes, np.zeros(self.n_boxes, dtype=np.bool_), np.zeros(self.n_agents, dtype=np.int8), 0)
+        ids = np.arange(self.n_envs) if env_ids is None else np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.n_envs):
+            raise BoxPushError(f"env_ids hold copy indices outside 0..{self.n_envs - 1}")
+        agents, boxes = self._sampler.sample_many([self._rngs[e] for e in ids])
+        k, bad = kernels.replace_copies(
+            self._occ, ids, self._populated, self._agent_pos, self._box_pos, self._delivered, agents, boxes
+        )
+        if k >= 0:
+            raise BoxPushError(self._describe_bad_entity(bad, agents[k], boxes[k]))
+        self._last_action[ids] = 0
+        self._t[ids] = 0
+        self._n_left[ids] = self.n_boxes
 
-    def _put(self, e: int, agents: np.ndarray, boxes: np.ndarray, delivered: np.ndarray, last: np.ndarray, t: int) -> None:
+    def _put(
+        self, e: int, agents: np.ndarray, boxes: np.ndarray, delivered: np.ndarray, last: np.ndarray, t: int
+    ) -> None:
         """Replace copy e's dynamic state, rebuilding its grid in O(N + M)."""
         if self._populated[e]:
             kernels.erase_entities(self._occ, e, self._agent_pos[e], self._box_pos[e], self._delivered[e])
@@ -209,16 +219,19 @@ class BoxPushCore:
         if arr.dtype != np.int8:
             # range check before the cast, which would wrap values such as 256 to 0
             if arr.size and (arr.min() < 0 or arr.max() >= NUM_ACTIONS):
-                bad = np.argwhere((arr < 0) | (arr >= NUM_ACTIONS))[0]
-                raise BoxPushError(f"action {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)} is out of range 0..{NUM_ACTIONS - 1}")
+                self._bad_action(arr, tuple(np.argwhere((arr < 0) | (arr >= NUM_ACTIONS))[0]))
             arr = arr.astype(np.int8)
         else:
             arr = np.ascontiguousarray(arr)
             flat_bad = kernels.first_bad_action(arr.reshape(-1))
             if flat_bad >= 0:
-                bad = np.unravel_index(flat_bad, shape)
-                raise BoxPushError(f"action {arr[bad]} at index {tuple(int(i) for i in bad)} is out of range 0..{NUM_ACTIONS - 1}")
+                self._bad_action(arr, np.unravel_index(flat_bad, shape))
         return np.ascontiguousarray(arr)
+
+    @staticmethod
+    def _bad_action(arr: np.ndarray, index: tuple[np.intp, ...]) -> None:
+        where = tuple(int(i) for i in index)
+        raise BoxPushError(f"action {arr[index]} at index {where} is out of range 0..{NUM_ACTIONS - 1}")
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Step every copy under actions int [E, N] in 0..4; finished copies auto-reset when enabled."""
@@ -264,7 +277,8 @@ class BoxPushCore:
         ):
             raise BoxPushError(
                 f"observe(out=...) needs C-contiguous grid uint8 {(e, n, self.n_channels, WINDOW, WINDOW)} and "
-                f"box_mask bool {(e, n, x)}, got {out.grid.dtype} {out.grid.shape} and {out.box_mask.dtype} {out.box_mask.shape}"
+                f"box_mask bool {(e, n, x)}, got {out.grid.dtype} {out.grid.shape} and "
+                f"{out.box_mask.dtype} {out.box_mask.shape}"
             )
         observe_batch(
             self._occ, self._agent_pos, self._box_pos, self._walls_pad, self._goals_pad, self._best_dir,
@@ -380,9 +394,11 @@ class BoxPushCore:
         return out.reshape(self.n_agents, NUM_ACTIONS)
 
     def counterfactual_pairs(self, state: EnvState, joint_action: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-        """float32 [P, 5, 5]: the S_env distance for joint deviations (u_i', u_j') of each pair (i, j) in pairs int [P, 2]."""
+        """float32 [P, 5, 5]: the S_env distance for the joint deviation (u_i', u_j') of each pair (i, j)
+        in pairs int [P, 2], computed locally (0 at (u_i, u_j))."""
         p = np.asarray(pairs)
-        if p.ndim != 2 or p.shape[1] != 2 or (p.size and (p.dtype == np.bool_ or not np.issubdtype(p.dtype, np.integer))):
+        integer = p.dtype != np.bool_ and np.issubdtype(p.dtype, np.integer)
+        if p.ndim != 2 or p.shape[1] != 2 or (p.size and not integer):
             raise BoxPushError(f"pairs must be integers of shape (P, 2), got {p.dtype} {p.shape}")
         p = p.astype(np.int64)
         if p.size and (p.min() < 0 or p.max() >= self.n_agents):

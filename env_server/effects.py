@@ -326,9 +326,14 @@ def effects_kernel(
     largest = 0
     one = np.empty(1, dtype=np.int64)
     one_act = np.empty(1, dtype=np.int8)
+    # Most agents push no box under either action: their sets are empty, and skipping the call
+    # (18 array arguments) is what keeps the sweep at the cost of the plain counterfactual.
     for i in range(out_single.shape[0]):
         one[0] = i
+        pushes_now = _pushed_box(occ, apos, i, acts[i]) >= 0
         for u in range(NUM_ACTIONS):
+            if not pushes_now and _pushed_box(occ, apos, i, u) < 0:
+                continue
             one_act[0] = u
             count = changed_boxes(occ, apos, bpos, acts, close, push_cnt, able_dir, move_dir, claims, one, one_act,
                                   tb, tb_cnt, tb_dir, cl_cell, cl_delta, affected, out_single[i, u])
@@ -336,11 +341,16 @@ def effects_kernel(
     two = np.empty(2, dtype=np.int64)
     two_act = np.empty(2, dtype=np.int8)
     for p in range(pairs.shape[0]):
-        two[0] = pairs[p, 0]
-        two[1] = pairs[p, 1]
+        i, j = pairs[p, 0], pairs[p, 1]
+        two[0] = i
+        two[1] = j
+        pushes_now = _pushed_box(occ, apos, i, acts[i]) >= 0 or _pushed_box(occ, apos, j, acts[j]) >= 0
         for u in range(NUM_ACTIONS):
             two_act[0] = u
+            i_pushes = pushes_now or _pushed_box(occ, apos, i, u) >= 0
             for w in range(NUM_ACTIONS):
+                if not i_pushes and _pushed_box(occ, apos, j, w) < 0:
+                    continue
                 two_act[1] = w
                 count = changed_boxes(occ, apos, bpos, acts, close, push_cnt, able_dir, move_dir, claims, two, two_act,
                                       tb, tb_cnt, tb_dir, cl_cell, cl_delta, affected, out_pairs[p, u, w])
@@ -394,7 +404,8 @@ class EffectSweep:
 
     def _check_pairs(self, pairs: np.ndarray) -> np.ndarray:
         p = np.asarray(pairs)
-        if p.ndim != 2 or p.shape[1] != 2 or (p.size and (p.dtype == np.bool_ or not np.issubdtype(p.dtype, np.integer))):
+        integer = p.dtype != np.bool_ and np.issubdtype(p.dtype, np.integer)
+        if p.ndim != 2 or p.shape[1] != 2 or (p.size and not integer):
             raise BoxPushError(f"pairs must be integers of shape (P, 2), got {p.dtype} {p.shape}")
         p = np.ascontiguousarray(p, dtype=np.int64)
         if p.size and (p.min() < 0 or p.max() >= self.n_agents):
@@ -439,7 +450,8 @@ class EffectSweep:
         if bad >= 0:
             if bad < self.n_agents:
                 raise BoxPushError(f"agent {bad} at {tuple(agents[bad])} is off the floor or overlaps another entity")
-            raise BoxPushError(f"box {bad - self.n_agents} at anchor {tuple(boxes[bad - self.n_agents])} is off the floor or overlaps another box")
+            b = bad - self.n_agents
+            raise BoxPushError(f"box {b} at anchor {tuple(boxes[b])} is off the floor or overlaps another box")
         out_single = np.full((self.n_agents if single else 0, NUM_ACTIONS, MAX_EFFECT_BOXES), -1, dtype=np.int32)
         out_pairs = np.full((len(pairs), NUM_ACTIONS, NUM_ACTIONS, MAX_EFFECT_BOXES), -1, dtype=np.int32)
         try:

@@ -155,7 +155,8 @@ def box_phase(
         for t in range(nt):
             b = touched[s, t]
             if close:
-                singles += (push_cnt[s, b, 0] == 1) + (push_cnt[s, b, 1] == 1) + (push_cnt[s, b, 2] == 1) + (push_cnt[s, b, 3] == 1)
+                for kk in range(4):
+                    singles += push_cnt[s, b, kk] == 1
             k = able_direction(occ, s, bpos[e, b, 0], bpos[e, b, 1], push_cnt, s, b, close)
             if k >= 0:
                 able_dir[s, b] = k
@@ -300,7 +301,7 @@ def agent_phase(
                 occ[s, apos[e, i, 0] + PAD, apos[e, i, 1] + PAD] = i
 
         # Rules 6-7: potential change, delivery and removal; then clear the box scratch.
-        total = -0.5 * n_single[s]
+        total = 0.0 - 0.5 * n_single[s]  # 0.0 - 0.0 is +0.0, where -0.5 * 0 would print as -0.0
         nd = 0
         for t in range(nt):
             b = touched[s, t]
@@ -396,6 +397,42 @@ def erase_entities(occ: np.ndarray, eo: int, apos: np.ndarray, bpos: np.ndarray,
     for b in range(bpos.shape[0]):
         if not delivered[b]:
             _set_footprint(occ, eo, bpos[b, 0] + PAD, bpos[b, 1] + PAD, EMPTY)
+
+
+@numba.njit(cache=True)
+def replace_copies(
+    occ: np.ndarray,
+    ids: np.ndarray,
+    populated: np.ndarray,
+    agent_pos: np.ndarray,
+    box_pos: np.ndarray,
+    delivered: np.ndarray,
+    new_agents: np.ndarray,
+    new_boxes: np.ndarray,
+) -> tuple[int, int]:
+    """Start copies ids int64 [D] afresh: erase their entities (where populated bool [E]),
+    write new_agents int16 [D, N, 2] and new_boxes int16 [D, M, 2] (none delivered).
+
+    Returns (-1, -1), or (k, entity) for the first copy ids[k] whose new state
+    does not fit (``write_entities``' code); that copy is left empty.
+    """
+    for k in range(ids.shape[0]):
+        e = ids[k]
+        if populated[e]:
+            erase_entities(occ, e, agent_pos[e], box_pos[e], delivered[e])
+            populated[e] = False
+        for b in range(new_boxes.shape[1]):
+            delivered[e, b] = False
+            box_pos[e, b, 0] = new_boxes[k, b, 0]
+            box_pos[e, b, 1] = new_boxes[k, b, 1]
+        for i in range(new_agents.shape[1]):
+            agent_pos[e, i, 0] = new_agents[k, i, 0]
+            agent_pos[e, i, 1] = new_agents[k, i, 1]
+        bad = write_entities(occ, e, agent_pos[e], box_pos[e], delivered[e])
+        if bad >= 0:
+            return k, bad
+        populated[e] = True
+    return -1, -1
 
 
 @numba.njit(cache=True)

@@ -18,7 +18,8 @@ class Observation:
     """Every agent's 11x11 window of every copy (contract in docs/INTERFACES.md)."""
 
     grid: np.ndarray
-    """uint8 [E, N, C, 11, 11], C = 3 + 2x: walls, other agents, goals, then per box slot its footprint and best next anchor."""
+    """uint8 [E, N, C, 11, 11], C = 3 + 2x: walls, other agents, goals, then for each box slot
+    the box's footprint and its best next anchor's footprint."""
     box_mask: np.ndarray
     """bool [E, N, x]: True where box slot j holds a real box."""
 

@@ -77,7 +77,7 @@ class LabelBatch:
                 got = arr.dtype if isinstance(arr, np.ndarray) else type(arr).__name__
                 raise ConfigError(f"LabelBatch.{name} must be a numpy {np.dtype(dtype).name} array, got {got}")
             if arr.ndim != len(pattern):
-                raise ConfigError(f"LabelBatch.{name} must have {len(pattern)} axes [{', '.join(pattern)}], got {arr.shape}")
+                raise ConfigError(f"LabelBatch.{name} must have axes [{', '.join(pattern)}], got shape {arr.shape}")
             for axis, (letter, size) in enumerate(zip(pattern, arr.shape)):
                 expected = sizes.setdefault(letter, size)
                 if size != expected:

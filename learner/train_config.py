@@ -60,6 +60,10 @@ class LearnerConfig:
     """torch intra-op threads of the learner process."""
     decomposition_target: DecompositionTarget = DecompositionTarget.EXPECTED
     """Target of Q^m for m < k (see DecompositionTarget)."""
+    actor_warmup_updates: int = 0
+    """Updates at the start of training during which the actor is not trained (no PPO, no entropy term):
+    the critic, mixer and encoders first fit Q under the initial, near-uniform exploration policy, so the
+    first policy-gradient steps follow a critic that has seen rewarded joint actions instead of its noise."""
     critic_trains_encoder: bool = False
     """Let the TD and decomposition gradients reach the shared observation and group encoders
     (False: the encoders are shaped by the actor and the auxiliary loss; the critic reads detached codes)."""
@@ -76,6 +80,7 @@ class LearnerConfig:
             (self.scoring_steps >= 0, f"scoring_steps must be >= 0, got {self.scoring_steps}"),
             (self.scoring_batch >= 1, f"scoring_batch must be >= 1, got {self.scoring_batch}"),
             (self.label_replay_capacity >= 1, f"label_replay_capacity must be >= 1, got {self.label_replay_capacity}"),
+            (self.actor_warmup_updates >= 0, f"actor_warmup_updates must be >= 0, got {self.actor_warmup_updates}"),
             (self.threads >= 1, f"threads must be >= 1, got {self.threads}"),
         )
         for ok, message in checks:

@@ -287,9 +287,9 @@ class Learner:
         pos = data.agent_pos[torch.from_numpy(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
         aux_target = aux_state_targets(pos, box_feats[global_ids], mask)
         aux = aux_state_loss(fwd.aux, aux_target, mask)
+        actor_on = float(self.updates >= self.config.actor_warmup_updates)
         total = (
-            actor
-            - cfg.entropy_coef * entropy
+            actor_on * (actor - cfg.entropy_coef * entropy)
             + cfg.td_coef * td
             + cfg.decomposition_coef * decomposition
             + cfg.aux_coef * aux

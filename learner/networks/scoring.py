@@ -83,8 +83,9 @@ class RelatedScorer(nn.Module):
         distance_scale: float,
     ) -> torch.Tensor:
         """features u [B, Hs], positions [B, 2], pairs int64 [P, 2] flat ids -> w [P] in [0, 1]."""
-        u_i, u_j = features[pairs[:, 0]], features[pairs[:, 1]]  # [P, Hs]
-        delta = (positions[pairs[:, 0]] - positions[pairs[:, 1]]).float().abs() / distance_scale  # [P, 2]
-        dist = delta.norm(dim=-1, keepdim=True)
-        x = torch.cat([u_i + u_j, u_i * u_j, delta, dist], dim=-1)
+        u = features[pairs]  # [P, 2, Hs]
+        u_i, u_j = u[:, 0], u[:, 1]
+        pos = positions[pairs].to(u.dtype)  # [P, 2, 2]
+        delta = (pos[:, 0] - pos[:, 1]).abs() / distance_scale  # [P, 2], symmetric
+        x = torch.cat([u_i + u_j, u_i * u_j, delta, delta.norm(dim=-1, keepdim=True)], dim=-1)
         return torch.sigmoid(self.head(x))[:, 0]

@@ -238,7 +238,8 @@ def test_select_samples_keeps_every_labelled_agent_and_balances_pairs() -> None:
     assert {3, 17, 20, 21, 30, 31} <= set(agents.tolist()) and len(agents) == 10
     assert list(agents) == sorted(set(agents.tolist()))
     assert set(rows[:2].tolist()) == {20, 30} and np.all(w_lab[rows[2:]].max(axis=1) == 0)
-    n_neg_available = sum(1 for r in range(n - 1) if w_lab[r].max() == 0 and pairs[r, 0] in agents and pairs[r, 1] in agents)
+    n_neg_available = sum(1 for r in range(n - 1)
+                          if w_lab[r].max() == 0 and pairs[r, 0] in agents and pairs[r, 1] in agents)
     assert len(rows) - 2 == min(2, n_neg_available)
     np.testing.assert_array_equal(agents[local], pairs[rows])
     # more labelled agents than the cap: all are kept, no top-up

@@ -119,7 +119,8 @@ def test_a_batch_holds_the_rendered_observations_and_its_bookkeeping() -> None:
             np.testing.assert_array_equal(batch.box_mask[:, k], seen.box_mask[0, batch.agent_id])
         np.testing.assert_array_equal(batch.pos, request.agent_pos[:, batch.agent_id].transpose(1, 0, 2))
         np.testing.assert_array_equal(batch.hidden0, request.hidden0[batch.agent_id])
-        n_candidates = sum(worker.step_labels(request.state(k), request.joint_actions[k]).pairs.shape[0] for k in range(w))
+        n_candidates = sum(worker.step_labels(request.state(k), request.joint_actions[k]).pairs.shape[0]
+                           for k in range(w))
         assert batch.labels_computed == w * request.n_agents + n_candidates
         assert batch.compute_seconds > 0
         # the samples depend on the request only: a second worker with the same seed gives the same batch

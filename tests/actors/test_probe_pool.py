@@ -6,19 +6,24 @@ import time
 
 import pytest
 
-from actors.probe import ProbeConfig, probe_actor_class
+from actors.probe import ProbeConfig, ProbeWorker, probe_actor_class
 from actors.probe_pool import PoolConfig, ProbePool
 from actors.probe_scenes import PUSH_PAIR, record_scene, window_requests
 from learner.config import ConfigError
 from learner.label_batch import LabelBatch
 
-DEADLINE_S = 60.0
+DEADLINE_S = 120.0
+"""Generous: only a failing test waits this long (a loaded 2-core machine starts actors slowly)."""
 
 
 @pytest.fixture(scope="module")
 def requests() -> list:
     states, actions = record_scene(PUSH_PAIR, seed=0)
-    return window_requests(states, actions, 8, 8)
+    requests = window_requests(states, actions, 8, 8)
+    # compute one in this process first: the numba kernels are compiled and cached once, here,
+    # instead of in every actor process at once
+    ProbeWorker(PUSH_PAIR.layout, mode="close").compute(requests[-1])
+    return requests
 
 
 def make_pool(config: PoolConfig) -> ProbePool:

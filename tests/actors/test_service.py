@@ -18,7 +18,8 @@ TINY = [
     "model.embed_dim=16", "model.num_heads=2", "model.env_cnn_channels=[4, 8]", "model.box_cnn_channels=[4, 8]",
     "model.state_dim=16", "model.mixer_hidden=8", "model.scoring_hidden=8",
     "rollout.num_workers=2", "rollout.envs_per_worker=4", "rollout.length=8",
-    "learner.epochs=1", "learner.minibatches=1",
+    "learner.epochs=1", "learner.minibatches=1", "learner.scoring_batch=8",
+    "probe.labels.request_fraction=0.2", "probe.labels.window=4",
     "limits.checkpoint_every=2", "limits.eval_every=3", "limits.eval_episodes=2",
 ]
 
@@ -38,18 +39,32 @@ def _run(tmp_path: Path, name: str, config: RunConfig, **kwargs: object) -> tupl
         if callable(hook):
             hook(p)
 
-    progress = run_training(config, run_dir, on_progress=record, resume=bool(kwargs.get("resume", False)))
+    stop = kwargs.get("stop")
+    progress = run_training(config, run_dir, on_progress=record, resume=bool(kwargs.get("resume", False)),
+                            stop=stop if isinstance(stop, threading.Event) else None)
     return progress, run_dir, seen
 
 
 def test_short_run_moves_data_weights_and_metrics(ray_cluster: object, tmp_path: Path) -> None:
-    config = _config("limits.env_steps=320")
-    progress, run_dir, seen = _run(tmp_path, "short", config)
-    assert progress.env_steps >= 320 and progress.updates >= 10
+    # Runs until the scoring nets have trained on probe labels (the probe actor starts in its own
+    # process, so how many updates that takes depends on the machine), capped by limits.env_steps.
+    config = _config("limits.env_steps=6400")
+    stop = threading.Event()
+
+    def until_scored(p: Progress) -> None:
+        if p.updates >= 10 and "affect_loss" in p.losses:
+            stop.set()
+
+    progress, run_dir, seen = _run(tmp_path, "short", config, hook=until_scored, stop=stop)
+    assert stop.is_set(), "no scoring update on probe labels within the step cap"
+    assert progress.updates >= 10
     assert progress.agent_steps == 2 * progress.env_steps  # two agents
     # weights flowed back: workers sampled with versions published by the learner
     assert progress.worker_version >= 1
     assert [p.updates for p in seen] == sorted(p.updates for p in seen)
+    # counterfactual labels reached the learner's scoring update
+    assert progress.probe_labels > 0 and progress.label_replay > 0
+    assert "affect_loss" in seen[-1].losses and "related_loss" in seen[-1].losses
     assert seen[-1].env_steps > seen[0].env_steps
     assert all(p.policy_lag <= config.learner.max_policy_lag for p in seen)
     records = run_dir.read_jsonl("metrics.jsonl")

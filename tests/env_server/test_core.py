@@ -32,7 +32,8 @@ def random_world(
     rng: np.random.Generator, h: int, w: int, n_agents: int, n_boxes: int, density: float = 0.1
 ) -> tuple[Layout, EnvState]:
     """A random map with goals and a random valid state: boxes anywhere they fit off the goals
-    (reachable or not: the rules do not care), agents packed around the boxes, some boxes delivered."""
+    (reachable or not: the rules do not care; a third of them one or two pushes from a goal),
+    agents packed around the boxes, some boxes delivered."""
     while True:
         walls = random_walls(rng, h, w, density)
         floor = np.argwhere(~walls)
@@ -40,10 +41,14 @@ def random_world(
         goal_mask = np.zeros_like(walls)
         goal_mask[goals[:, 0], goals[:, 1]] = True
         potential = box_potential(walls, goal_mask)
-        anchors = np.argwhere(anchor_fits(walls) & (potential != 0))
+        fits = anchor_fits(walls) & (potential != 0)
+        near_goal = np.argwhere(fits & (potential <= 2))  # one or two pushes from a goal: deliveries happen
+        anywhere = np.argwhere(fits & (potential > 2))
+        anchors = np.concatenate([near_goal[rng.permutation(len(near_goal))][: max(1, n_boxes // 3)],
+                                  anywhere[rng.permutation(len(anywhere))], near_goal])
         taken = walls.copy()
         boxes = []
-        for r, c in anchors[rng.permutation(len(anchors))]:
+        for r, c in anchors:
             if len(boxes) == n_boxes:
                 break
             if not taken[r : r + 2, c : c + 2].any():
@@ -89,9 +94,8 @@ def push_biased_actions(rng: np.random.Generator, walls: np.ndarray, agent_pos: 
 
     Every box gets a favoured direction (the side with most neighbours, ties
     at random); an agent next to a box pushes it with probability p_push when
-    its push goes that way, 0.15 otherwise;
-    agents that do not push act uniformly. agent_pos [E, N, 2], box_pos
-    [E, M, 2], delivered [E, M]."""
+    its push goes that way and 0.15 otherwise; agents that do not push act
+    uniformly. agent_pos [E, N, 2], box_pos [E, M, 2], delivered [E, M]."""
     e, n = agent_pos.shape[:2]
     box_id = np.full((e, *walls.shape), -1, dtype=np.int64)
     ee, bb = np.nonzero(~delivered)
@@ -102,10 +106,10 @@ def push_biased_actions(rng: np.random.Generator, walls: np.ndarray, agent_pos: 
     pushed = np.stack([box_id[ev, agent_pos[..., 0] + DELTAS[a, 0], agent_pos[..., 1] + DELTAS[a, 1]]
                        for a in range(1, NUM_ACTIONS)], axis=-1)  # [E, N, 4] box each move would push
     # favoured direction of a box: where most of its neighbours could push it (pairs first), ties at random
-    pushers = np.zeros((e, box_pos.shape[1] + 1, 4))
+    pushers = np.zeros((e, box_pos.shape[1], 4))
     ei, ni, ki = np.nonzero(pushed >= 0)
     np.add.at(pushers, (ei, pushed[ei, ni, ki], ki), 1.0)
-    favoured = np.argmax(pushers + rng.random(pushers.shape), axis=-1) + 1  # [E, M + 1]
+    favoured = np.argmax(pushers + rng.random(pushers.shape), axis=-1) + 1  # [E, M]
     acts = rng.integers(0, NUM_ACTIONS, size=(e, n))
     keys = rng.random((e, n, 4))
     for a in rng.permutation(np.arange(1, NUM_ACTIONS)):
@@ -164,7 +168,7 @@ def test_step_matches_the_reference_on_random_crowded_states(mode: Mode) -> None
             assert s.last_action.tolist() == acts.tolist()
             assert occupancy_consistent(core)
     # the random states must exercise the interesting rules, not only free walking
-    assert n_moves > (100 if mode is Mode.CLOSE else 300) and n_deliveries > 3
+    assert n_moves > (100 if mode is Mode.CLOSE else 300) and n_deliveries > 5
     if mode is Mode.CLOSE:
         assert n_penalised > 500
 
@@ -403,7 +407,8 @@ def test_counterfactual_matches_the_pure_python_reference() -> None:
         layout, state = random_world(rng, 9, 9, 14, 3)
         core = BoxPushCore(layout, n_envs=1, mode=Mode.CLOSE)
         world = ref_world(layout, core)
-        acts = push_biased_actions(rng, layout.walls, state.agent_pos[None], state.box_pos[None], state.delivered[None])[0]
+        acts = push_biased_actions(rng, layout.walls, state.agent_pos[None], state.box_pos[None],
+                                   state.delivered[None])[0]
         local = core.counterfactual(state, acts)
         args = (world, state.agent_pos.tolist(), state.box_pos.tolist(), state.delivered.tolist(), acts.tolist())
         for i in range(len(acts)):
@@ -413,9 +418,9 @@ def test_counterfactual_matches_the_pure_python_reference() -> None:
 
 def test_counterfactual_pairs_see_a_coupling_no_single_change_sees() -> None:
     # two pushers below the box both stay: only a joint change to "up" moves the box
-    layout = parse_ascii(
-        "\n".join(["#########", "#...G...#", "#.......#", "#..BB...#", "#..BB...#", "#..AA...#", "#.......#", "#########"])
-    )
+    layout = parse_ascii("\n".join(
+        ["#########", "#...G...#", "#.......#", "#..BB...#", "#..BB...#", "#..AA...#", "#.......#", "#########"]
+    ))
     core = BoxPushCore(layout, n_envs=1)
     state = core.snapshot(0)
     single = core.counterfactual(state, np.array([0, 0]))
@@ -498,7 +503,8 @@ NEAREST_MAP = """
 #.............#
 ###############
 """
-"""Agent (5, 7); boxes 0 (2, 2), 1 (2, 11) and 2 (7, 2) all at Chebyshev distance 4; box 3 (12, 3) outside the window."""
+"""Agent (5, 7); boxes 0 (2, 2), 1 (2, 11) and 2 (7, 2) all at Chebyshev distance 4;
+box 3 (12, 3) outside the window."""
 
 
 def test_observation_keeps_the_nearest_boxes_with_ties_by_id() -> None:
