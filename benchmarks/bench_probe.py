@@ -10,7 +10,7 @@ Prints, for the machine it runs on:
    and the per-box ``EffectSweep``;
 3. the probe pool on a local single-node Ray cluster (2 CPUs, one probe
    actor) fed at the default request rate of one policy-driven rollout worker
-   on close-2b4a-30: label lag, drops; and the pool's throughput when saturated;
+   on close-2b4a-30: label lag, drops; and the pool's throughput with its queue kept full;
 4. the scoring nets' separation of the hand-made scenes' cases after a short
    training run (``learner.scoring_update``).
 
@@ -36,7 +36,7 @@ import torch  # noqa: E402
 from actors.probe import ProbeConfig, ProbeRequest, ProbeWorker, probe_actor_class  # noqa: E402
 from actors.probe_pool import PoolConfig, ProbePool  # noqa: E402
 from actors.probe_scenes import SCENES, record_scene, window_requests  # noqa: E402
-from env_server.constants import NUM_ACTIONS  # noqa: E402
+from env_server.constants import ACTION_DELTAS, NUM_ACTIONS  # noqa: E402
 from env_server.core import BoxPushCore  # noqa: E402
 from env_server.effects import EffectSweep  # noqa: E402
 from env_server.scenarios import build_layout, get_scenario  # noqa: E402
@@ -65,6 +65,23 @@ def random_windows(name: str, n_requests: int, seed: int = 0) -> tuple[BoxPushCo
     return core, requests
 
 
+def pushing_actions(state, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """int64 [N]: random actions, except that an agent next to a box pushes it (some way) with probability 0.7,
+    so that the sweep below meets real pushes, pair pushes and conflicts."""
+    box_id = np.full(shape, -1)
+    for b in np.flatnonzero(~state.delivered):
+        r, c = state.box_pos[b]
+        box_id[r : r + 2, c : c + 2] = b
+    n = state.agent_pos.shape[0]
+    acts = rng.integers(0, NUM_ACTIONS, size=n)
+    deltas = np.array(ACTION_DELTAS)
+    for a in rng.permutation(np.arange(1, NUM_ACTIONS)):
+        target = state.agent_pos.astype(np.int64) + deltas[a]
+        pushes = (box_id[target[:, 0], target[:, 1]] >= 0) & (rng.random(n) < 0.7)
+        acts = np.where(pushes, a, acts)
+    return acts
+
+
 def timed(fn, repeat: int) -> float:
     """Median seconds of ``repeat`` calls (after one warm-up call)."""
     fn()
@@ -77,27 +94,33 @@ def timed(fn, repeat: int) -> float:
 
 
 def labels_per_second() -> None:
-    print("1. one ProbeWorker in-process, windows of 8 states from random rollouts")
+    print("1. one ProbeWorker in-process, windows of 8 states from random rollouts (medians per request;")
+    print("   step labels = the instantaneous labels of one state, observe = restore + observe of one state)")
     print(f"{'scenario':<22} {'agents':>6} {'ms/request':>10} {'labels/req':>10} {'labels/s':>10} "
           f"{'step labels ms':>14} {'observe ms':>10}")
     for name, n_requests in (("close-2b4a-30", 200), ("close-50b100a-100", 40), ("close-500b1000a-300", 8)):
         core, requests = random_windows(name, n_requests)
         worker = ProbeWorker(name, ProbeConfig(window=WINDOW))
         worker.compute(requests[0])  # load the kernels
-        start = time.perf_counter()
-        labels = sum(worker.compute(r).labels_computed for r in requests)
-        elapsed = time.perf_counter() - start
+        seconds, labels = [], []
+        for request in requests:  # medians: robust to other processes' bursts on a shared machine
+            start = time.perf_counter()
+            labels.append(worker.compute(request).labels_computed)
+            seconds.append(time.perf_counter() - start)
+        per_request, per_labels = float(np.median(seconds)), float(np.median(labels))
         state, acts = requests[-1].state(0), requests[-1].joint_actions[0]
         step_ms = 1e3 * timed(lambda: worker.step_labels(state, acts), 5)
         observe_ms = 1e3 * timed(lambda: (core.restore(0, state), core.observe()), 5)
-        print(f"{name:<22} {core.n_agents:>6} {1e3 * elapsed / n_requests:>10.2f} {labels / n_requests:>10.0f} "
-              f"{labels / elapsed:>10.0f} {step_ms:>14.2f} {observe_ms:>10.2f}")
+        print(f"{name:<22} {core.n_agents:>6} {1e3 * per_request:>10.2f} {per_labels:>10.0f} "
+              f"{per_labels / per_request:>10.0f} {step_ms:>14.2f} {observe_ms:>10.2f}")
 
 
 def local_vs_naive() -> None:
-    print("\n2. one sweep at 1000 agents x 4 alternatives (close-500b1000a-300, a state of a random rollout)")
+    print("\n2. one sweep at 1000 agents x 4 alternatives (close-500b1000a-300, a state of a random rollout,")
+    print("   agents next to a box pushing it with probability 0.7)")
     core, requests = random_windows("close-500b1000a-300", 1)
-    state, acts = requests[0].state(WINDOW - 1), requests[0].joint_actions[WINDOW - 1].astype(np.int64)
+    state = requests[0].state(WINDOW - 1)
+    acts = pushing_actions(state, core.layout.walls.shape, np.random.default_rng(1))
     n = core.n_agents
     joint = np.repeat(acts[None], 4 * n + 1, axis=0)  # baseline + the 4 alternatives of every agent
     alternatives = (acts[:, None] + np.arange(1, NUM_ACTIONS)[None]) % NUM_ACTIONS  # [N, 4]
@@ -113,8 +136,8 @@ def local_vs_naive() -> None:
     assert np.allclose(local, naive, atol=1e-6), "local and naive counterfactuals disagree"
     print(f"   local core.counterfactual   {1e3 * local_s:8.3f} ms")
     print(f"   naive core.branch (4N+1)    {1e3 * naive_s:8.1f} ms   ratio naive/local {naive_s / local_s:,.0f}x")
-    print(f"   per-box EffectSweep.single  {1e3 * effects_s:8.3f} ms   (same answers checked: {int((local > 0).sum())} "
-          f"nonzero deltas)")
+    print(f"   per-box EffectSweep.single  {1e3 * effects_s:8.3f} ms")
+    print(f"   local == naive checked on all {4 * n} deviations ({int((local > 0).sum())} of them move a box)")
 
 
 def rollout_rate(n_envs: int, steps: int) -> float:
@@ -151,17 +174,21 @@ def pool_lag() -> None:
         pool.submit(requests[0])
         while not pool.poll(timeout=1.0):
             pass  # wait for the actor to start
-        for label, per_s, seconds in (("default rate", rate, 6.0), ("saturated", 5000.0, 4.0)):
+        capacity = pool.config.queue_capacity
+        for label, per_s, seconds in (("default rate", rate, 6.0), ("saturated", None, 4.0)):
             before = pool.stats
             start = time.perf_counter()
             sent = 0
             lags = []
             while time.perf_counter() - start < seconds:
-                due = int((time.perf_counter() - start) * per_s) + 1
+                if per_s is None:  # saturated: keep the queue full, without dropping
+                    due = sent + capacity - pool.stats.queued
+                else:
+                    due = int((time.perf_counter() - start) * per_s) + 1
                 while sent < due:
                     pool.submit(dataclasses.replace(requests[sent % len(requests)], created_at=time.time()))
                     sent += 1
-                lags.extend(time.time() - b.created_at for b in pool.poll(timeout=0.002))
+                lags.extend(time.time() - b.created_at for b in pool.poll(timeout=0.02))
             while pool.stats.in_flight:
                 lags.extend(time.time() - b.created_at for b in pool.poll(timeout=0.5))
             stats = pool.stats
@@ -219,12 +246,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)  # tiny nets on a shared machine: one thread is faster and quieter
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, "
-          f"python {platform.python_version()}, torch {torch.__version__}\n")
+          f"python {platform.python_version()}, torch {torch.__version__}; load average {os.getloadavg()[0]:.1f}\n")
     labels_per_second()
     local_vs_naive()
     if not args.skip_pool:
         pool_lag()
     separation(train_seeds=8, steps=args.train_steps)
+    print(f"\nload average at the end: {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 """``BoxPushCore``: E copies of the box-pushing world stepped at once (docs/INTERFACES.md, "Core").
 
-All arrays are preallocated at construction; a step is one numba call over
-every copy and agent (``env_server.kernels``), an observation one more
-(``env_server.window``). Each copy keeps an occupancy grid updated in place,
+All arrays are preallocated at construction; a step is two numba calls over
+every copy and agent (``env_server.kernels``: the box rules, then the agent
+rules), an observation one more (``env_server.window``), whatever E and N.
+Each copy keeps an occupancy grid updated in place,
 so a step costs O(N + M) per copy. Every copy has its own random generator
 (spawned from the core's seed), so a copy's episodes depend only on the seed
 and its index. A core is not thread-safe.
@@ -234,7 +235,12 @@ class BoxPushCore:
         raise BoxPushError(f"action {arr[index]} at index {where} is out of range 0..{NUM_ACTIONS - 1}")
 
     def step(self, actions: np.ndarray) -> StepResult:
-        """Step every copy under actions int [E, N] in 0..4; finished copies auto-reset when enabled."""
+        """Step every copy under actions int [E, N] in 0..4.
+
+        With ``auto_reset`` a copy whose episode ended starts a new one right
+        after the step; without it, the copy keeps stepping (its step count
+        keeps growing) until ``reset``.
+        """
         acts = self._actions(actions, (self.n_envs, self.n_agents))
         close = self.mode is Mode.CLOSE
         s = self._scratch

@@ -33,21 +33,35 @@ PATCH_SIDE = 12
 """The 11x11 window is zero-padded (bottom row, right column) to 12x12 = (2*2*3)^2 for two 2x2 stride-2 layers."""
 
 
-def patchify(maps: torch.Tensor) -> torch.Tensor:
-    """Reorder maps [..., c, 11, 11] into 2x2-of-2x2 patches [P, 3, 3, 2, 2, 4c] (any dtype; P = prod(...)).
+def patch_index(channels: list[int], total_channels: int) -> torch.Tensor:
+    """Gather index int64 [len(channels) * 144] from a flat map stack into the patch layout.
 
-    Element [p, I, J, a, b', :] holds the 2x2 input patch (channel, then row,
-    column) of the first-layer cell (2I + a, 2J + b'), i.e. input rows
-    4I + 2a + {0, 1} and columns 4J + 2b' + {0, 1}: one copy (of uint8, before
-    the float conversion), after which both stride-2 layers are plain matmuls
-    over contiguous last axes and the reshape between them is free.
+    The source is a stack of ``total_channels`` 11x11 maps flattened to
+    [total_channels * 121] followed by one zero (index total_channels * 121,
+    the zero padding to 12x12). Output element [I, J, a, b', c, r, s] (row-major
+    over [3, 3, 2, 2, len(channels), 2, 2]) is input channel ``channels[c]`` at row
+    4I + 2a + r, column 4J + 2b' + s: the 2x2 input patch of first-layer cell
+    (2I + a, 2J + b'). One gather then makes both stride-2 layers plain matmuls
+    over contiguous last axes, with a free reshape between them.
     """
-    c = maps.shape[-3]
-    pad = PATCH_SIDE - WINDOW
-    padded = F.pad(maps.reshape(-1, c, WINDOW, WINDOW), (0, pad, 0, pad))  # [P, c, 12, 12]
-    x = padded.view(-1, c, 3, 2, 2, 3, 2, 2)  # [P, c, I, a, r, J, b', s]
-    x = x.permute(0, 2, 5, 3, 6, 1, 4, 7)  # [P, I, J, a, b', c, r, s]
-    return x.reshape(-1, 3, 3, 2, 2, 4 * c)
+    zero = total_channels * WINDOW * WINDOW
+    source = torch.full((len(channels), PATCH_SIDE, PATCH_SIDE), zero, dtype=torch.long)
+    for c, channel in enumerate(channels):
+        source[c, :WINDOW, :WINDOW] = torch.arange(WINDOW * WINDOW).view(WINDOW, WINDOW) + channel * WINDOW * WINDOW
+    x = source.view(len(channels), 3, 2, 2, 3, 2, 2)  # [c, I, a, r, J, b', s]
+    return x.permute(1, 4, 2, 5, 0, 3, 6).reshape(-1)  # [I, J, a, b', c, r, s]
+
+
+def gather_patches(maps: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """maps [B, C, 11, 11] (any dtype) -> [B, len(index)] by :func:`patch_index` (with the zero padding)."""
+    flat = F.pad(maps.reshape(maps.shape[0], -1), (0, 1))  # [B, C*121 + 1], last = 0
+    return flat.index_select(1, index)
+
+
+def patchify(maps: torch.Tensor) -> torch.Tensor:
+    """Maps [P, c, 11, 11] -> 2x2-of-2x2 patches [P, 3, 3, 2, 2, 4c] (see :func:`patch_index`)."""
+    c = maps.shape[1]
+    return gather_patches(maps, patch_index(list(range(c)), c).to(maps.device)).view(-1, 3, 3, 2, 2, 4 * c)
 
 
 class MapCNN(nn.Module):
@@ -122,6 +136,23 @@ class ObsEncoder(nn.Module):
         self.env_cnn = MapCNN(ENV_CHANNELS, config.env_cnn_channels, config.embed_dim)
         self.box_cnn = MapCNN(BOX_CHANNELS, config.box_cnn_channels, config.embed_dim)
         self.fusion = GATFusion(config.embed_dim, config.num_heads)
+        # Gather index of the whole grid: environment patches, then box 0, 1, ... patches.
+        channels = ENV_CHANNELS + BOX_CHANNELS * config.obs_boxes
+        parts = [patch_index(list(range(ENV_CHANNELS)), channels)]
+        for j in range(config.obs_boxes):
+            first = ENV_CHANNELS + BOX_CHANNELS * j
+            parts.append(patch_index(list(range(first, first + BOX_CHANNELS)), channels))
+        self.register_buffer("grid_patch_index", torch.cat(parts), persistent=False)
+
+    def map_codes(self, grid: torch.Tensor) -> torch.Tensor:
+        """One vector per map: grid [B, C, 11, 11] -> nodes [B, x+1, d] (environment map first)."""
+        b, x = grid.shape[0], self.obs_boxes
+        patches = gather_patches(grid, self.grid_patch_index).to(self.env_cnn.proj.weight.dtype)  # [B, 144 C]
+        env_size = 144 * ENV_CHANNELS
+        env_code = self.env_cnn.forward_patches(patches[:, :env_size].view(b, 3, 3, 2, 2, 4 * ENV_CHANNELS))
+        box_patches = patches[:, env_size:].reshape(b * x, 3, 3, 2, 2, 4 * BOX_CHANNELS)
+        box_code = self.box_cnn.forward_patches(box_patches).view(b, x, -1)  # [B, x, d]
+        return torch.cat([env_code[:, None], box_code], dim=1)
 
     def forward(self, grid: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
         b, c = grid.shape[:2]
@@ -133,10 +164,6 @@ class ObsEncoder(nn.Module):
             )
         if box_mask.shape != (b, x):
             raise ConfigError(f"box_mask has shape {tuple(box_mask.shape)}; expected {(b, x)}")
-        dtype = self.env_cnn.proj.weight.dtype
-        env_code = self.env_cnn.forward_patches(patchify(grid[:, :ENV_CHANNELS]).to(dtype))  # [B, d]
-        box_maps = grid[:, ENV_CHANNELS:].view(b, x, BOX_CHANNELS, WINDOW, WINDOW)
-        box_code = self.box_cnn.forward_patches(patchify(box_maps).to(dtype)).view(b, x, -1)  # [B, x, d]
-        nodes = torch.cat([env_code[:, None], box_code], dim=1)  # [B, x+1, d]
+        nodes = self.map_codes(grid)  # [B, x+1, d]
         node_mask = torch.cat([torch.ones_like(box_mask[:, :1]), box_mask], dim=1).bool()  # [B, x+1]
         return self.fusion(nodes, node_mask)

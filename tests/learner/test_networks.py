@@ -78,6 +78,11 @@ def test_obs_encoder_shape_and_box_mask() -> None:
     box_mask[:, 1] = False
     codes = encoder(grid, box_mask)
     assert codes.shape == (10, SMALL.embed_dim)
+    # Node 0 is the environment map's CNN code, node 1 + j box slot j's (shared box CNN).
+    nodes = encoder.map_codes(grid)
+    torch.testing.assert_close(nodes[:, 0], encoder.env_cnn(grid[:, :3].float()))
+    for j in range(3):
+        torch.testing.assert_close(nodes[:, 1 + j], encoder.box_cnn(grid[:, 3 + 2 * j : 5 + 2 * j].float()))
     # A masked-out box slot's maps have no effect on the code.
     changed = grid.clone()
     changed[:, 5:7] = 1 - changed[:, 5:7]
