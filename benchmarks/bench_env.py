@@ -329,6 +329,17 @@ def run_magent_raw(min_seconds: float, rng: np.random.Generator) -> Measure:
 # ---------------------------------------------------------------------- main
 
 
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo where there is one, else platform.processor()."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs (a smoke test, not figures)")
@@ -339,7 +350,7 @@ def main() -> None:
     os.sched_setaffinity(0, {cpu})  # one core for us and for magent2's threads
     rng = np.random.default_rng(0)
 
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, pinned to CPU {cpu}; "
+    print(f"machine: {cpu_model()} ({platform.processor()}), {os.cpu_count()} CPUs, pinned to CPU {cpu}; "
           f"python {platform.python_version()}, numba {numba.__version__}, numpy {np.__version__}, "
           f"NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'unset')}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")
@@ -367,9 +378,11 @@ def main() -> None:
     mag_pz = run_magent_pettingzoo(seconds, rng)
     mag_raw = run_magent_raw(seconds, rng)
     results += [our_pz, mag_pz, mag_raw]
+    load = os.getloadavg()[0]
 
     width = max(len(m.label) for m in results)
-    print(f"\n{'run':<{width}}  {'per CPU-second':>14}  {'per wall-second':>15}  notes")
+    print(f"\nload average during the run: {load:.1f} on {os.cpu_count()} CPUs")
+    print(f"{'run':<{width}}  {'per CPU-second':>14}  {'per wall-second':>15}  notes")
     for m in results:
         print(f"{m.label:<{width}}  {m.rate:>14,.0f}  {m.wall_rate:>15,.0f}  {m.note}")
     core_1000 = [m for m in results if m.label.startswith("core 300x300") and m.label.endswith("random")][0]

@@ -25,6 +25,7 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,7 @@ from env_server.constants import ACTION_DELTAS, NUM_ACTIONS  # noqa: E402
 from env_server.core import BoxPushCore  # noqa: E402
 from env_server.effects import EffectSweep  # noqa: E402
 from env_server.scenarios import build_layout, get_scenario  # noqa: E402
+from env_server.state import EnvState  # noqa: E402
 from learner.config import LossConfig, ModelConfig  # noqa: E402
 from learner.policy import Policy  # noqa: E402
 from learner.scoring_update import ScoringReplay, score_separation, scoring_step  # noqa: E402
@@ -65,7 +67,7 @@ def random_windows(name: str, n_requests: int, seed: int = 0) -> tuple[BoxPushCo
     return core, requests
 
 
-def pushing_actions(state, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+def pushing_actions(state: EnvState, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
     """int64 [N]: random actions, except that an agent next to a box pushes it (some way) with probability 0.7,
     so that the sweep below meets real pushes, pair pushes and conflicts."""
     box_id = np.full(shape, -1)
@@ -82,7 +84,7 @@ def pushing_actions(state, shape: tuple[int, int], rng: np.random.Generator) -> 
     return acts
 
 
-def timed(fn, repeat: int) -> float:
+def timed(fn: Callable[[], object], repeat: int) -> float:
     """Median seconds of ``repeat`` calls (after one warm-up call)."""
     fn()
     times = []

@@ -449,9 +449,11 @@ class EffectSweep:
         bad = write_entities(self._grid, agents, boxes, delivered)
         if bad >= 0:
             if bad < self.n_agents:
-                raise BoxPushError(f"agent {bad} at {tuple(agents[bad])} is off the floor or overlaps another entity")
+                r, c = (int(v) for v in agents[bad])
+                raise BoxPushError(f"agent {bad} at (row {r}, column {c}) is off the floor or overlaps another entity")
             b = bad - self.n_agents
-            raise BoxPushError(f"box {b} at anchor {tuple(boxes[b])} is off the floor or overlaps another box")
+            r, c = (int(v) for v in boxes[b])
+            raise BoxPushError(f"box {b} at anchor (row {r}, column {c}) is off the floor or overlaps another box")
         out_single = np.full((self.n_agents if single else 0, NUM_ACTIONS, MAX_EFFECT_BOXES), -1, dtype=np.int32)
         out_pairs = np.full((len(pairs), NUM_ACTIONS, NUM_ACTIONS, MAX_EFFECT_BOXES), -1, dtype=np.int32)
         try:

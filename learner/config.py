@@ -60,8 +60,11 @@ class ModelConfig:
 
     embed_dim: int = 64
     """d: width of observation codes, transformer tokens and action embeddings."""
-    num_heads: int = 4
-    """Attention heads of the group encoder, the decoders and the GAT fusion; divides embed_dim."""
+    num_heads: int = 2
+    """Attention heads of the group encoder, the decoders and the GAT fusion; divides embed_dim.
+
+    Few heads on purpose: groups have K <= 4 tokens, where attention costs per (group, head)
+    pair, not per FLOP (4 heads measured 1.6x slower than 2 forward + backward)."""
     encoder_layers: int = 1
     """Transformer encoder blocks over a group's codes."""
     decoder_layers: int = 1

@@ -60,6 +60,11 @@ class LearnerConfig:
     """torch intra-op threads of the learner process."""
     decomposition_target: DecompositionTarget = DecompositionTarget.EXPECTED
     """Target of Q^m for m < k (see DecompositionTarget)."""
+    critic_epochs: int = 0
+    """Passes of the critic-side losses (TD, decomposition, auxiliary) over each batch; the actor's PPO and
+    entropy terms run in the first ``epochs`` of them only. 0 = ``epochs``. More critic passes let the rare
+    rewarded joint actions of close cooperation (both pushers push: about 1 in 25 random joint actions)
+    shape Q before the batch is discarded (measured: 4 passes do not separate Q(up, up) on the tiny map)."""
     actor_warmup_updates: int = 0
     """Updates at the start of training during which the actor is not trained (no PPO, no entropy term):
     the critic, mixer and encoders first fit Q under the initial, near-uniform exploration policy, so the
@@ -67,6 +72,11 @@ class LearnerConfig:
     critic_trains_encoder: bool = False
     """Let the TD and decomposition gradients reach the shared observation and group encoders
     (False: the encoders are shaped by the actor and the auxiliary loss; the critic reads detached codes)."""
+
+    @property
+    def passes(self) -> int:
+        """Passes over each batch: the larger of epochs and critic_epochs."""
+        return max(self.epochs, self.critic_epochs)
 
     def __post_init__(self) -> None:
         checks = (
@@ -80,6 +90,7 @@ class LearnerConfig:
             (self.scoring_steps >= 0, f"scoring_steps must be >= 0, got {self.scoring_steps}"),
             (self.scoring_batch >= 1, f"scoring_batch must be >= 1, got {self.scoring_batch}"),
             (self.label_replay_capacity >= 1, f"label_replay_capacity must be >= 1, got {self.label_replay_capacity}"),
+            (self.critic_epochs >= 0, f"critic_epochs must be >= 0, got {self.critic_epochs}"),
             (self.actor_warmup_updates >= 0, f"actor_warmup_updates must be >= 0, got {self.actor_warmup_updates}"),
             (self.threads >= 1, f"threads must be >= 1, got {self.threads}"),
         )

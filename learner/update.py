@@ -227,12 +227,14 @@ class Learner:
 
         totals: dict[str, float] = {}
         count = 0
-        for _ in range(self.config.epochs):
+        for epoch in range(self.config.passes):
+            train_actor = epoch < self.config.epochs and self.updates >= self.config.actor_warmup_updates
             order = self.rng.permutation(steps * n_envs)
             for rows in np.array_split(order, self.config.minibatches):
                 rows = np.sort(rows)
                 parts = self._minibatch_loss(
-                    data, rows, n_agents, actions_flat, advantages, old_log_prob, rho, returns.reshape(-1), box_feats
+                    data, rows, n_agents, actions_flat, advantages, old_log_prob, rho, returns.reshape(-1), box_feats,
+                    train_actor,
                 )
                 self.optimizer.zero_grad(set_to_none=True)
                 parts["total"].backward()
@@ -268,6 +270,7 @@ class Learner:
         rho: torch.Tensor,
         returns: torch.Tensor,
         box_feats: torch.Tensor,
+        train_actor: bool = True,
     ) -> dict[str, torch.Tensor]:
         cfg = self.loss
         agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))  # flat ids in batch
@@ -287,7 +290,7 @@ class Learner:
         pos = data.agent_pos[torch.from_numpy(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
         aux_target = aux_state_targets(pos, box_feats[global_ids], mask)
         aux = aux_state_loss(fwd.aux, aux_target, mask)
-        actor_on = float(self.updates >= self.config.actor_warmup_updates)
+        actor_on = float(train_actor)
         total = (
             actor_on * (actor - cfg.entropy_coef * entropy)
             + cfg.td_coef * td

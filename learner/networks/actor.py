@@ -57,10 +57,7 @@ class SequentialActor(nn.Module):
         prev: torch.Tensor | None = None
         for m in range(memory.shape[1]):
             logits = self.head(self.decoder.step(cache, m, prev))  # [G, A]
-            if greedy:
-                prev = logits.argmax(dim=-1)
-            else:
-                prev = torch.multinomial(torch.softmax(logits, dim=-1), 1, generator=generator)[:, 0]
+            prev = logits.argmax(dim=-1) if greedy else sample_categorical(logits, generator)
             # A padded position's draw feeds only later padded positions; it is zeroed below.
             choices.append(prev)
             step_logits.append(logits)
@@ -68,6 +65,16 @@ class SequentialActor(nn.Module):
         actions = torch.stack(choices, dim=1) * mask  # [G, K]
         log_prob = action_log_prob(logits_all, actions) * mask
         return ActorOutput(actions=actions, log_prob=log_prob, logits=logits_all)
+
+def sample_categorical(logits: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """One draw per row from softmax(logits) [G, A] by inverting the CDF -> int64 [G].
+
+    Same distribution as ``torch.multinomial``, in fewer and cheaper ops (it runs once per decoding step).
+    """
+    u = torch.rand(logits.shape[0], 1, generator=generator, device=logits.device, dtype=logits.dtype)
+    cdf = torch.softmax(logits, dim=-1).cumsum(dim=-1)
+    return (cdf < u).sum(dim=-1).clamp_(max=logits.shape[-1] - 1)
+
 
 def action_log_prob(logits: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """log pi(a_m) [G, K] from logits [G, K, A] and actions [G, K]."""

@@ -128,7 +128,7 @@ class CausalDecoder(nn.Module):
         elif prev_action is None:
             raise ValueError(f"decoder step {position} needs the previous agent's action")
         else:
-            x = base + self.action_embed(prev_action)
+            x = base + self.action_embed.weight.index_select(0, prev_action)
         slot = cache.base.shape[1] + position
         step_mask = cache.step_mask[:, position, None, None, :]  # [G, 1, 1, 2K]
         g = x.shape[0]

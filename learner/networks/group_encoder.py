@@ -46,7 +46,7 @@ class GroupEncoder(nn.Module):
             EncoderBlock(d, config.num_heads, config.mlp_ratio) for _ in range(config.encoder_layers)
         )
         self.norm = nn.LayerNorm(d)
-        self.aux_head = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, AUX_STATE_DIM))
+        self.aux_head = nn.Sequential(nn.Linear(d, d), nn.GELU(approximate="tanh"), nn.Linear(d, AUX_STATE_DIM))
 
     def forward(self, codes: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         x = codes

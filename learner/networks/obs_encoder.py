@@ -5,8 +5,7 @@ An observation is 3 + 2x channels of an 11x11 window: the environment map
 best next anchor). The environment map has its own CNN; the x box maps share
 one CNN, run as one batch over all B*x maps. The x + 1 map vectors are the
 nodes of a complete graph (empty box slots masked out); one multi-head GAT
-layer fuses them, and the agent's code is read out from the environment node
-plus the mean of the valid nodes.
+layer fuses them, read out at the environment node (the agent's own node).
 
 Cost: the window is zero-padded to 12x12 and both convolutions are 2x2 with
 stride 2 (12x12 -> 6x6 -> 3x3), so an environment map costs about 30k and a
@@ -94,11 +93,14 @@ class MapCNN(nn.Module):
 
 
 class GATFusion(nn.Module):
-    """One multi-head graph attention layer (Velickovic et al.) over the x + 1 map nodes.
+    """One multi-head graph attention layer (Velickovic et al.) over the x + 1 map nodes, read at node 0.
 
-    e_ij = LeakyReLU(a_dst . W h_i + a_src . W h_j) per head, softmax over the
-    valid j, h'_i = ELU(sum_j alpha_ij W h_j); readout from node 0 (the
-    environment map, always valid) and the masked mean of all nodes.
+    The graph is complete over the valid nodes (empty box slots masked out);
+    the agent's code is the layer's output at node 0, the environment map
+    (always valid): e_0j = LeakyReLU(a_dst . W h_0 + a_src . W h_j) per head,
+    alpha = softmax over valid j (0 included), h'_0 = ELU(sum_j alpha_0j W h_j),
+    f = LayerNorm(h_0 + W_o h'_0). Only node 0's output is read, so only its
+    attention row is computed.
     """
 
     def __init__(self, dim: int, heads: int) -> None:
@@ -108,23 +110,19 @@ class GATFusion(nn.Module):
         self.w = nn.Linear(dim, dim, bias=False)
         self.a_src = nn.Parameter(torch.randn(heads, self.head_dim) / self.head_dim**0.5)
         self.a_dst = nn.Parameter(torch.randn(heads, self.head_dim) / self.head_dim**0.5)
-        self.readout = nn.Linear(2 * dim, dim)
+        self.readout = nn.Linear(dim, dim)
         self.norm = nn.LayerNorm(dim)
 
     def forward(self, nodes: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
         """nodes [B, n, d], node_mask bool [B, n] (node 0 always valid) -> [B, d]."""
         b, n, d = nodes.shape
         wh = self.w(nodes).view(b, n, self.heads, self.head_dim)  # [B, n, h, d/h]
-        s_dst = (wh * self.a_dst).sum(-1)  # [B, n, h]
         s_src = (wh * self.a_src).sum(-1)  # [B, n, h]
-        logits = F.leaky_relu(s_dst.transpose(1, 2)[..., :, None] + s_src.transpose(1, 2)[..., None, :], 0.2)
-        logits = logits.masked_fill(~node_mask[:, None, None, :], float("-inf"))  # [B, h, n, n]
-        alpha = torch.softmax(logits, dim=-1)
-        fused = F.elu(alpha @ wh.transpose(1, 2))  # [B, h, n, d/h]
-        fused = fused.transpose(1, 2).reshape(b, n, d)  # [B, n, d]
-        weight = node_mask.to(fused.dtype)[..., None]  # [B, n, 1]
-        mean = (fused * weight).sum(1) / weight.sum(1)
-        return self.norm(nodes[:, 0] + self.readout(torch.cat([fused[:, 0], mean], dim=-1)))
+        s_dst = (wh[:, 0] * self.a_dst).sum(-1)  # [B, h]
+        logits = F.leaky_relu(s_src + s_dst[:, None], 0.2).masked_fill(~node_mask[..., None], float("-inf"))
+        alpha = torch.softmax(logits, dim=1)  # [B, n, h]: attention of node 0 over the nodes
+        fused = F.elu((alpha[..., None] * wh).sum(1))  # [B, h, d/h]
+        return self.norm(nodes[:, 0] + self.readout(fused.reshape(b, d)))
 
 
 class ObsEncoder(nn.Module):

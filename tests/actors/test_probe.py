@@ -10,29 +10,32 @@ import pytest
 from actors.labels import effect_union, jaccard
 from actors.probe import ProbeConfig, ProbeRequest, ProbeWorker
 from actors.probe_scenes import APPROACH, PUSH_PAIR, STANDING, TWO_BOXES, Scene, record_scene, window_requests
-from env_server.core import BoxPushCore
+from env_server.core import BoxPushCore, EnvState
 from env_server.effects import EffectSweep
 from env_server.scenarios import build_layout, get_scenario
 from learner.config import ConfigError
+from learner.label_batch import LabelBatch
 
 HIDDEN = 8
 
 
-def scene_batch(scene: Scene, t_end: int, seed: int = 0, config: ProbeConfig | None = None):
+def scene_batch(
+    scene: Scene, t_end: int, seed: int = 0, config: ProbeConfig | None = None
+) -> tuple[ProbeWorker, list[EnvState], np.ndarray, ProbeRequest, LabelBatch]:
     states, actions = record_scene(scene, seed)
     worker = ProbeWorker(scene.layout, config, mode=scene.mode, seed=seed)
     request = window_requests(states, actions, 8, HIDDEN)[t_end]
     return worker, states, actions, request, worker.compute(request)
 
 
-def pair_row(batch, i: int, j: int) -> int:
+def pair_row(batch: LabelBatch, i: int, j: int) -> int:
     ends = batch.agent_id[batch.pair]
     rows = np.flatnonzero((ends[:, 0] == i) & (ends[:, 1] == j))
     assert len(rows) == 1, f"pair ({i}, {j}) is not among the samples {ends.tolist()}"
     return int(rows[0])
 
 
-def agent_row(batch, i: int) -> int:
+def agent_row(batch: LabelBatch, i: int) -> int:
     return int(np.flatnonzero(batch.agent_id == i)[0])
 
 

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from actors.probe import ProbeConfig, ProbeWorker, probe_actor_class
+from actors.probe import ProbeConfig, ProbeRequest, ProbeWorker, probe_actor_class
 from actors.probe_pool import PoolConfig, ProbePool
 from actors.probe_scenes import PUSH_PAIR, record_scene, window_requests
 from learner.config import ConfigError
@@ -17,7 +17,7 @@ DEADLINE_S = 120.0
 
 
 @pytest.fixture(scope="module")
-def requests() -> list:
+def requests() -> list[ProbeRequest]:
     states, actions = record_scene(PUSH_PAIR, seed=0)
     requests = window_requests(states, actions, 8, 8)
     # compute one in this process first: the numba kernels are compiled and cached once, here,
@@ -40,7 +40,7 @@ def drain(pool: ProbePool, count: int) -> list[LabelBatch]:
     return out
 
 
-def test_requests_flow_and_labels_come_back(ray_cluster, requests) -> None:
+def test_requests_flow_and_labels_come_back(ray_cluster: object, requests: list[ProbeRequest]) -> None:
     with make_pool(PoolConfig(num_actors=2, max_in_flight_per_actor=1, queue_capacity=16)) as pool:
         assert all(pool.submit(r) for r in requests[:6])
         assert pool.stats.in_flight == 2 and pool.stats.queued == 4  # two actors, one request each
@@ -59,7 +59,7 @@ def test_requests_flow_and_labels_come_back(ray_cluster, requests) -> None:
         pool.submit(requests[0])
 
 
-def test_a_full_queue_drops_the_oldest_request(ray_cluster, requests) -> None:
+def test_a_full_queue_drops_the_oldest_request(ray_cluster: object, requests: list[ProbeRequest]) -> None:
     with make_pool(PoolConfig(num_actors=1, max_in_flight_per_actor=1, queue_capacity=2)) as pool:
         kept = [pool.submit(r) for r in requests[:5]]
         # request 0 is in flight at once; 1 and 2 wait; 3 and 4 each push out the oldest waiting one
@@ -69,7 +69,7 @@ def test_a_full_queue_drops_the_oldest_request(ray_cluster, requests) -> None:
         assert sorted(b.key[2] for b in batches) == [0, 3, 4]
 
 
-def test_a_killed_actor_is_restarted_and_the_pool_goes_on(ray_cluster, requests) -> None:
+def test_a_killed_actor_is_restarted_and_the_pool_goes_on(ray_cluster: object, requests: list[ProbeRequest]) -> None:
     import ray
 
     with make_pool(PoolConfig(num_actors=1, max_in_flight_per_actor=2, queue_capacity=8)) as pool:

@@ -3,6 +3,8 @@ on the labels of the hand-made scenes separates their cases)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 import torch
@@ -16,7 +18,7 @@ C, X, HS = 9, 3, 16
 
 
 @pytest.fixture()
-def one_torch_thread():
+def one_torch_thread() -> Iterator[None]:
     """Tiny nets on a shared 2-core machine: one intra-op thread is an order of magnitude faster than two."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -83,7 +85,7 @@ def test_replay_rejects_what_does_not_fit() -> None:
         LabelBatch(**{**other.__dict__, "sigma": np.zeros((3, 3), dtype=np.float32)})
 
 
-def test_scoring_step_trains_only_the_scoring_nets_towards_the_targets(one_torch_thread) -> None:
+def test_scoring_step_trains_only_the_scoring_nets_towards_the_targets(one_torch_thread: None) -> None:
     rng = np.random.default_rng(2)
     torch.manual_seed(0)
     replay = ScoringReplay(agent_capacity=64, pair_capacity=64, window=4)
@@ -122,7 +124,7 @@ def scene_replay(seeds: range, hidden: int) -> ScoringReplay:
     return replay
 
 
-def test_a_short_training_run_on_the_scenes_separates_their_cases(one_torch_thread) -> None:
+def test_a_short_training_run_on_the_scenes_separates_their_cases(one_torch_thread: None) -> None:
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     train = scene_replay(range(4), HS)
