@@ -12,7 +12,9 @@ An update does, in order (docs/SERVICE.md, "The update"):
 3. ``epochs`` passes of ``minibatches`` minibatches of environment states
    (whole groups stay together), each minimising
    PPO-clip + td_coef * TD + decomposition_coef * (Q^m -> V^{m+1})
-   + aux_coef * eq. 1 - entropy_coef * entropy;
+   + aux_coef * eq. 1 - entropy_coef * entropy; with ``critic_epochs > epochs`` the extra
+   passes train the critic-side terms only, and during the first ``actor_warmup_updates``
+   updates no pass trains the actor (docs/LEARNING.md);
 4. Polyak update of the targets, ``scoring_steps`` MSE steps of the scoring
    nets from the label replay, and the version counter advances.
 

@@ -112,3 +112,47 @@ def test_resumed_learner_makes_the_same_next_update() -> None:
     assert sa.losses == sb.losses
     for pa, pb in zip(a.policy.parameters(), b.policy.parameters()):
         assert torch.equal(pa, pb)
+
+
+def _actor_params(learner: Learner) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in learner.policy.actor.parameters()]
+
+
+def test_actor_warmup_freezes_the_actor_but_trains_the_critic() -> None:
+    learner = _learner(actor_warmup_updates=1)
+    worker = _worker()
+    worker.set_weights(learner.weights())
+    batch = worker.rollout()
+    actor_before = _actor_params(learner)
+    critic_before = [p.detach().clone() for p in learner.policy.critic.parameters()]
+    learner.update(batch)  # update 0: inside the warm-up
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, learner.policy.actor.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, learner.policy.critic.parameters()))
+    learner.update(dataclasses.replace(batch, policy_version=learner.version))  # update 1: the actor trains
+    assert any(not torch.equal(a, b) for a, b in zip(actor_before, learner.policy.actor.parameters()))
+
+
+def test_extra_critic_epochs_run_critic_only_passes() -> None:
+    worker = _worker()
+    plain, extra = _learner(epochs=1), _learner(epochs=1, critic_epochs=3)
+    worker.set_weights(plain.weights())
+    batch = worker.rollout()
+    a, b = plain.update(batch), extra.update(batch)
+    assert extra.config.passes == 3 and plain.config.passes == 1
+    assert a.losses["td"] != b.losses["td"]  # the later passes see a critic already moved by the first
+    fresh = _learner(epochs=1)  # the same initial weights (seeded)
+
+    def critic_moved(learner: Learner) -> float:
+        pairs = zip(learner.policy.critic.parameters(), fresh.policy.critic.parameters())
+        return sum(float((p.detach() - q.detach()).abs().sum()) for p, q in pairs)
+
+    assert critic_moved(extra) > critic_moved(plain) > 0
+
+
+def test_new_learner_options_are_validated() -> None:
+    from learner.config import ConfigError
+
+    with pytest.raises(ConfigError, match="critic_epochs"):
+        LearnerConfig(critic_epochs=-1)
+    with pytest.raises(ConfigError, match="actor_warmup_updates"):
+        LearnerConfig(actor_warmup_updates=-2)
