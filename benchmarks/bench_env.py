@@ -203,10 +203,11 @@ def run_core(core: BoxPushCore, policy: str, min_seconds: float, rng: np.random.
             pushes += scripted_actions(obs.grid, obs.box_mask, noise[k], ring[k], acts)
         before = core.state().box_pos if steps % 16 == 0 else None
         with clock:
-            core.step(acts)
+            result = core.step(acts)
             obs = core.observe(out=buffer)
-        if before is not None:
-            box_moves += int((core.state().box_pos != before).any(-1).sum()) * 16
+        if before is not None:  # sampled every 16th step, in the copies that did not just restart
+            kept = ~(result.terminated | result.truncated)
+            box_moves += int((core.state().box_pos != before).any(-1)[kept].sum()) * 16
         steps += 1
     agent_steps = steps * e * n
     note = (f"push attempts {pushes / agent_steps:.1%} of agent-steps, "
@@ -350,7 +351,8 @@ def main() -> None:
     os.sched_setaffinity(0, {cpu})  # one core for us and for magent2's threads
     rng = np.random.default_rng(0)
 
-    print(f"machine: {cpu_model()} ({platform.processor()}), {os.cpu_count()} CPUs, pinned to CPU {cpu}; "
+    print(f"machine: {cpu_model()}, platform.processor() {platform.processor()!r}, {os.cpu_count()} CPUs, "
+          f"pinned to CPU {cpu}; "
           f"python {platform.python_version()}, numba {numba.__version__}, numpy {np.__version__}, "
           f"NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'unset')}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")

@@ -166,7 +166,9 @@ def training_batch(n_states: int = 256, n_agents: int = 16, n_boxes: int = 8, se
         "group_env": torch.from_numpy(gi.group_env),
         "actions": torch.randint(0, 5, index.shape, generator=gen) * mask,
         "old_log_prob": torch.full(index.shape, -1.6),
-        "entities": entity_sets(pos_t, torch.randint(0, 5, (n_states, n_agents), generator=gen), box_pos, delivered, potential, 30, 30),
+        "entities": entity_sets(
+            pos_t, torch.randint(0, 5, (n_states, n_agents), generator=gen), box_pos, delivered, potential, 30, 30
+        ),
         "aux_target": aux_state_targets(pos_t.reshape(b, 2)[index], box_feats[index], mask),
         "td_target": torch.randn(n_states, generator=gen),
         "samples": b,
@@ -234,7 +236,10 @@ def training(model: ModelConfig, repeats: int, compiled: bool) -> None:
     peak = matmul_peak_gflops()
     flops = step_flops(policy, batch)
     med = statistics.median(eager)
-    print(f"  eager   : {med * 1e3:7.1f} ms/step (min {min(eager) * 1e3:.1f}) -> {batch['samples'] / med:9.0f} agent-samples/s")
+    print(
+        f"  eager   : {med * 1e3:7.1f} ms/step (min {min(eager) * 1e3:.1f}) -> "
+        f"{batch['samples'] / med:9.0f} agent-samples/s"
+    )
     print(
         f"  matmul FLOPs {flops / 1e9:.2f} GFLOP/step -> {flops / med / 1e9:.1f} GFLOP/s = "
         f"{flops / med / 1e9 / peak:.1%} of the measured float32 matmul peak {peak:.0f} GFLOP/s"
@@ -247,26 +252,31 @@ def training(model: ModelConfig, repeats: int, compiled: bool) -> None:
         times = time_calls(make_step(compiled_loss), repeats)
         again = time_calls(make_step(sosmarl_loss), repeats)
         c_med, e_med = statistics.median(times), statistics.median(again)
-        print(f"  compiled: {c_med * 1e3:7.1f} ms/step -> {batch['samples'] / c_med:9.0f} agent-samples/s (compile {compile_s:.0f} s)")
+        print(
+            f"  compiled: {c_med * 1e3:7.1f} ms/step -> {batch['samples'] / c_med:9.0f} agent-samples/s "
+            f"(compile {compile_s:.0f} s)"
+        )
         print(f"  eager again {e_med * 1e3:.1f} ms/step: compiled / eager = {c_med / e_med:.2f}")
 
 
 def compiled_inference(model: ModelConfig, rounds: int) -> None:
-    """Eager vs torch.compile'd observation encoder (the largest part of a decision) at 1000 agents."""
-    policy = Policy(model, grouping_for("auto")).eval()
+    """Eager vs ``Policy.compile_inference`` (compiled observation encoder) for auto at 1000 agents."""
     obs = observations(1000, np.random.default_rng(0))
-    grid = torch.from_numpy(obs[0].reshape(1000, *obs[0].shape[2:]))
-    mask = torch.from_numpy(obs[1].reshape(1000, -1))
+    eager = Policy(model, grouping_for("auto")).eval()
+    compiled = Policy(model, grouping_for("auto")).eval()
+    compiled.load_state_dict(eager.state_dict())
+    compiled.compile_inference()
     start = time.perf_counter()
-    encoder = torch.compile(policy.obs_encoder)
-    with torch.inference_mode():
-        encoder(grid, mask)
-        compile_s = time.perf_counter() - start
-        eager = time_calls(lambda: policy.obs_encoder(grid, mask), rounds)
-        comp = time_calls(lambda: encoder(grid, mask), rounds)
+    compiled.act(*obs, with_values=False)
+    compile_s = time.perf_counter() - start
+    times: dict[str, list[float]] = {"eager": [], "compiled": []}
+    for _ in range(rounds):  # interleaved
+        for name, policy in (("eager", eager), ("compiled", compiled)):
+            times[name].extend(time_calls(lambda p=policy: p.act(*obs, with_values=False), 1, warmup=1))
+    e_med, c_med = statistics.median(times["eager"]), statistics.median(times["compiled"])
     print(
-        f"\nObservation encoder at 1000 agents: eager {statistics.median(eager) * 1e3:.2f} ms, "
-        f"compiled {statistics.median(comp) * 1e3:.2f} ms (compile {compile_s:.0f} s)"
+        f"\nauto, 1000 agents, one decision: eager {e_med * 1e3:.2f} ms, compiled encoder {c_med * 1e3:.2f} ms "
+        f"({e_med / c_med:.2f}x; compile {compile_s:.0f} s)"
     )
 
 

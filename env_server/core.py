@@ -1,8 +1,9 @@
 """``BoxPushCore``: E copies of the box-pushing world stepped at once (docs/INTERFACES.md, "Core").
 
-All arrays are preallocated at construction; a step is two numba calls over
-every copy and agent (``env_server.kernels``: the box rules, then the agent
-rules), an observation one more (``env_server.window``), whatever E and N.
+All arrays are preallocated at construction; a step is three numba calls
+over every copy and agent (``env_server.kernels``: the box rules, the agent
+rules, the episode counters), an observation one more
+(``env_server.window``), whatever E and N.
 Each copy keeps an occupancy grid updated in place,
 so a step costs O(N + M) per copy. Every copy has its own random generator
 (spawned from the core's seed), so a copy's episodes depend only on the seed
@@ -15,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from env_server import kernels
+from env_server import grid, kernels
 from env_server.constants import NUM_ACTIONS, WINDOW, Mode
 from env_server.counterfactual import counterfactual_kernel
 from env_server.errors import BoxPushError
@@ -27,11 +28,24 @@ from env_server.window import best_push_directions, observe_batch
 
 __all__ = ["BoxPushCore", "BranchResult", "EnvState", "GlobalState", "Observation", "StepResult"]
 
-_PAD = kernels.PAD
+_PAD = grid.PAD
 
 
 _BRANCH_GRID_BYTES = 8 << 20
 """Memory for the entity-free grids on which ``branch`` steps its branches, K at a time."""
+
+
+class _Grids:
+    """Occupancy grids of K copies: int32 codes [K, Hp, Wp] and their uint8 mirrors (see ``env_server.kernels``)."""
+
+    def __init__(self, empty: np.ndarray, copies: int) -> None:
+        self.occ = np.broadcast_to(empty, (copies, *empty.shape)).copy()  # int32 [K, Hp, Wp]
+        self.agent_cells = np.zeros(self.occ.shape, dtype=np.uint8)  # [K, Hp, Wp] 1 where an agent stands
+        self.box_cells = np.zeros(self.occ.shape, dtype=np.uint8)  # [K, Hp, Wp] 1 on undelivered box cells
+
+    @property
+    def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.occ, self.agent_cells, self.box_cells
 
 
 class _Scratch:
@@ -98,11 +112,12 @@ class BoxPushCore:
         self.potential = box_potential(layout.walls, layout.goal_mask)  # int32 [H, W]
         self.potential.setflags(write=False)
         self._best_dir = best_push_directions(layout.walls, self.potential)  # int8 [H, W]
-        self._empty_grid = np.full((h + 2 * _PAD, w + 2 * _PAD), kernels.WALL, dtype=np.int32)
-        self._empty_grid[_PAD : _PAD + h, _PAD : _PAD + w][~layout.walls] = kernels.EMPTY
-        self._walls_pad = (self._empty_grid == kernels.WALL).astype(np.uint8)  # uint8 [Hp, Wp]
+        self._empty_grid = np.full((h + 2 * _PAD, w + 2 * _PAD), grid.WALL, dtype=np.int32)
+        self._empty_grid[_PAD : _PAD + h, _PAD : _PAD + w][~layout.walls] = grid.EMPTY
+        self._walls_pad = (self._empty_grid == grid.WALL).astype(np.uint8)  # uint8 [Hp, Wp]
         self._goals_pad = np.zeros(self._empty_grid.shape, dtype=np.uint8)
         self._goals_pad[layout.goals[:, 0] + _PAD, layout.goals[:, 1] + _PAD] = 1
+        self._goal_rows = self._goals_pad.any(axis=1).astype(np.uint8)  # uint8 [Hp]: rows holding a goal
         if layout.boxes is not None:
             on_goal = np.flatnonzero(self.potential[layout.boxes[:, 0], layout.boxes[:, 1]] == 0)
             if len(on_goal):
@@ -110,7 +125,7 @@ class BoxPushCore:
                 raise BoxPushError(f"box {on_goal[0]} starts at anchor (row {r}, column {c}) already covering a goal")
         self._sampler = PlacementSampler.from_layout(layout, self.potential)
 
-        self._occ = np.broadcast_to(self._empty_grid, (e, *self._empty_grid.shape)).copy()  # int32 [E, Hp, Wp]
+        self._grids = _Grids(self._empty_grid, e)
         self._agent_pos = np.zeros((e, n, 2), dtype=np.int16)
         self._box_pos = np.zeros((e, m, 2), dtype=np.int16)
         self._delivered = np.zeros((e, m), dtype=np.bool_)
@@ -120,8 +135,8 @@ class BoxPushCore:
         self._reward = np.zeros(e, dtype=np.float32)
         self._n_delivered = np.zeros(e, dtype=np.int32)
         self._scratch = _Scratch(e, n, m, self._empty_grid.shape)
-        # entity-free grids int32 [K, Hp, Wp] and scratch for branch / counterfactual, made on first use
-        self._branch_grids: np.ndarray | None = None
+        # entity-free grids of K copies and scratch for branch / counterfactual, made on first use
+        self._branch_grids: _Grids | None = None
         self._branch_scratch: _Scratch | None = None
         self._populated = np.zeros(e, dtype=np.bool_)  # whether entities are on copy e's grid
         self._rngs = self._spawn_rngs(seed)
@@ -168,8 +183,8 @@ class BoxPushCore:
         if ids.size and (ids.min() < 0 or ids.max() >= self.n_envs):
             raise BoxPushError(f"env_ids hold copy indices outside 0..{self.n_envs - 1}")
         agents, boxes = self._sampler.sample_many([self._rngs[e] for e in ids])
-        k, bad = kernels.replace_copies(
-            self._occ, ids, self._populated, self._agent_pos, self._box_pos, self._delivered, agents, boxes
+        k, bad = grid.replace_copies(
+            *self._grids.args, ids, self._populated, self._agent_pos, self._box_pos, self._delivered, agents, boxes
         )
         if k >= 0:
             raise BoxPushError(self._describe_bad_entity(bad, agents[k], boxes[k]))
@@ -182,9 +197,9 @@ class BoxPushCore:
     ) -> None:
         """Replace copy e's dynamic state, rebuilding its grid in O(N + M)."""
         if self._populated[e]:
-            kernels.erase_entities(self._occ, e, self._agent_pos[e], self._box_pos[e], self._delivered[e])
+            grid.erase_entities(*self._grids.args, e, self._agent_pos[e], self._box_pos[e], self._delivered[e])
             self._populated[e] = False
-        bad = kernels.write_entities(self._occ, e, agents, boxes, delivered)
+        bad = grid.write_entities(*self._grids.args, e, agents, boxes, delivered)
         if bad >= 0:
             raise BoxPushError(self._describe_bad_entity(bad, agents, boxes))
         self._populated[e] = True
@@ -212,6 +227,14 @@ class BoxPushCore:
 
     def _actions(self, actions: object, shape: tuple[int, ...]) -> np.ndarray:
         """Validated int8 actions of the given shape; BoxPushError names the problem."""
+        if (
+            type(actions) is np.ndarray and actions.dtype == np.int8 and actions.shape == shape
+            and actions.flags.c_contiguous
+        ):  # the hot path: only the range check
+            flat_bad = kernels.first_bad_action(actions.reshape(-1))
+            if flat_bad >= 0:
+                self._bad_action(actions, np.unravel_index(flat_bad, shape))
+            return actions
         arr = np.asarray(actions)
         if arr.shape != shape:
             raise BoxPushError(f"actions must have shape {shape}, got {arr.shape}")
@@ -244,28 +267,26 @@ class BoxPushCore:
         acts = self._actions(actions, (self.n_envs, self.n_agents))
         close = self.mode is Mode.CLOSE
         s = self._scratch
-        kernels.box_phase(self._occ, self._agent_pos, self._box_pos, acts, 0, self.n_envs, close, *s.box_args)
+        kernels.box_phase(self._grids.occ, self._agent_pos, self._box_pos, acts, 0, self.n_envs, close, *s.box_args)
         kernels.agent_phase(
-            self._occ, self._agent_pos, self._box_pos, self._delivered, acts, 0, self.n_envs, self.potential,
+            *self._grids.args, self._agent_pos, self._box_pos, self._delivered, acts, 0, self.n_envs, self.potential,
             *s.agent_args, self._reward, self._n_delivered,
         )
-        self._t += 1
-        self._n_left -= self._n_delivered
-        self._last_action[...] = acts
-        terminated = self._n_left == 0
-        truncated = self._t >= self.max_steps
+        e = self.n_envs
         result = StepResult(
             reward=self._reward.copy(),
-            terminated=terminated,
-            truncated=truncated,
-            success=terminated.copy(),
-            reach_rate=(1.0 - self._n_left / self.n_boxes).astype(np.float32),
-            steps=self._t.copy(),
+            terminated=np.empty(e, dtype=np.bool_),
+            truncated=np.empty(e, dtype=np.bool_),
+            success=np.empty(e, dtype=np.bool_),
+            reach_rate=np.empty(e, dtype=np.float32),
+            steps=np.empty(e, dtype=np.int32),
         )
-        if self.auto_reset:
-            done = np.flatnonzero(terminated | truncated)
-            if len(done):
-                self.reset(env_ids=done)
+        n_done = kernels.finish_step(
+            self._t, self._n_left, self._n_delivered, self._last_action, acts, self.max_steps, self.n_boxes,
+            result.terminated, result.truncated, result.success, result.reach_rate, result.steps,
+        )
+        if self.auto_reset and n_done:
+            self.reset(env_ids=np.flatnonzero(result.terminated | result.truncated))
         return result
 
     def observe(self, out: Observation | None = None) -> Observation:
@@ -287,8 +308,8 @@ class BoxPushCore:
                 f"{out.box_mask.dtype} {out.box_mask.shape}"
             )
         observe_batch(
-            self._occ, self._agent_pos, self._box_pos, self._walls_pad, self._goals_pad, self._best_dir,
-            out.grid, out.box_mask,
+            *self._grids.args, self._agent_pos, self._box_pos, self._walls_pad, self._goals_pad, self._goal_rows,
+            self._best_dir, out.grid, out.box_mask,
         )
         return out
 
@@ -348,10 +369,10 @@ class BoxPushCore:
             arrays.append(cast)
         return arrays[0], arrays[1], arrays[2], arrays[3]
 
-    def _branch_memory(self) -> tuple[np.ndarray, _Scratch]:
+    def _branch_memory(self) -> tuple[_Grids, _Scratch]:
         if self._branch_grids is None or self._branch_scratch is None:
-            chunk = int(np.clip(_BRANCH_GRID_BYTES // self._empty_grid.nbytes, 1, 256))
-            self._branch_grids = np.broadcast_to(self._empty_grid, (chunk, *self._empty_grid.shape)).copy()
+            chunk = int(np.clip(_BRANCH_GRID_BYTES // (6 * self._empty_grid.size), 1, 256))
+            self._branch_grids = _Grids(self._empty_grid, chunk)
             self._branch_scratch = _Scratch(chunk, self.n_agents, self.n_boxes, self._empty_grid.shape)
         return self._branch_grids, self._branch_scratch
 
@@ -359,7 +380,7 @@ class BoxPushCore:
         """Validate ``state`` by writing it on branch grid 0; the caller erases it."""
         agents, boxes, delivered, _ = self._check_state(state)
         grids, _ = self._branch_memory()
-        bad = kernels.write_entities(grids, 0, agents, boxes, delivered)
+        bad = grid.write_entities(*grids.args, 0, agents, boxes, delivered)
         if bad >= 0:
             raise BoxPushError(self._describe_bad_entity(bad, agents, boxes))
         return agents, boxes, delivered
@@ -372,7 +393,7 @@ class BoxPushCore:
         acts = self._actions(acts, (acts.shape[0], self.n_agents))
         agents, boxes, delivered = self._checked_on_grid(state)
         grids, scratch = self._branch_memory()
-        kernels.erase_entities(grids, 0, agents, boxes, delivered)
+        grid.erase_entities(*grids.args, 0, agents, boxes, delivered)
         b = acts.shape[0]
         out = BranchResult(
             agent_pos=np.empty((b, self.n_agents, 2), dtype=np.int16),
@@ -382,16 +403,18 @@ class BoxPushCore:
         )
         n_delivered = np.empty(b, dtype=np.int32)
         close = self.mode is Mode.CLOSE
-        chunk = grids.shape[0]
+        chunk = grids.occ.shape[0]
         for e0 in range(0, b, chunk):
             e1 = min(b, e0 + chunk)
-            kernels.load_branches(grids, agents, boxes, delivered, e0, e1, out.agent_pos, out.box_pos, out.delivered)
-            kernels.box_phase(grids, out.agent_pos, out.box_pos, acts, e0, e1, close, *scratch.box_args)
+            grid.load_branches(
+                *grids.args, agents, boxes, delivered, e0, e1, out.agent_pos, out.box_pos, out.delivered
+            )
+            kernels.box_phase(grids.occ, out.agent_pos, out.box_pos, acts, e0, e1, close, *scratch.box_args)
             kernels.agent_phase(
-                grids, out.agent_pos, out.box_pos, out.delivered, acts, e0, e1, self.potential,
+                *grids.args, out.agent_pos, out.box_pos, out.delivered, acts, e0, e1, self.potential,
                 *scratch.agent_args, out.reward, n_delivered,
             )
-            kernels.unload_branches(grids, e0, e1, out.agent_pos, out.box_pos, out.delivered)
+            grid.unload_branches(*grids.args, e0, e1, out.agent_pos, out.box_pos, out.delivered)
         return out
 
     def counterfactual(self, state: EnvState, joint_action: np.ndarray) -> np.ndarray:
@@ -421,23 +444,24 @@ class BoxPushCore:
         out = np.empty(NUM_ACTIONS * n_swept + NUM_ACTIONS**2 * len(pairs), dtype=np.float32)
         s = scratch
         try:
-            kernels.box_phase(grids, agents[None], boxes[None], acts[None], 0, 1, self.mode is Mode.CLOSE, *s.box_args)
+            close = self.mode is Mode.CLOSE
+            kernels.box_phase(grids.occ, agents[None], boxes[None], acts[None], 0, 1, close, *s.box_args)
             counterfactual_kernel(
-                grids, agents[None], boxes[None], acts[None], self.mode is Mode.CLOSE, self.potential,
+                grids.occ, agents[None], boxes[None], acts[None], close, self.potential,
                 s.push_cnt, s.able_dir, s.move_dir, s.touched, s.n_touched, s.counts, n_swept, pairs, out,
             )
         finally:
-            kernels.erase_entities(grids, 0, agents, boxes, delivered)
+            grid.erase_entities(*grids.args, 0, agents, boxes, delivered)
         return out
 
 
 def occupancy_consistent(core: BoxPushCore) -> bool:
-    """True when every copy's grid holds exactly its agents and undelivered boxes (a test and debugging aid)."""
+    """True when every copy's grids hold exactly its agents and undelivered boxes (a test and debugging aid)."""
     for e in range(core.n_envs):
-        expected = core._empty_grid[None].copy()
-        if kernels.write_entities(expected, 0, core._agent_pos[e], core._box_pos[e], core._delivered[e]) >= 0:
+        expected = _Grids(core._empty_grid, 1)
+        if grid.write_entities(*expected.args, 0, core._agent_pos[e], core._box_pos[e], core._delivered[e]) >= 0:
             return False
-        if not np.array_equal(expected[0], core._occ[e]):
-            return False
+        for mine, live in zip(expected.args, core._grids.args):
+            if not np.array_equal(mine[0], live[e]):
+                return False
     return True
-

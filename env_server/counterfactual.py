@@ -24,7 +24,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from env_server.kernels import BOX_BASE, DC, DR, PAD, able_direction, entering_cells, pushed_box
+from env_server.grid import BOX_BASE, DC, DR, PAD
+from env_server.kernels import able_direction, entering_cells, pushed_box
 
 _MAX_TOUCHED = 4
 """Boxes whose push attempts a query changes: two agents, each with an old and a new pushed box."""

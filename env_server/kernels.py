@@ -1,20 +1,14 @@
-"""Numba kernels of the step rules (docs/ENVIRONMENT.md, "Rules") on an occupancy grid.
+"""Numba kernels of the step rules (docs/ENVIRONMENT.md, "Rules") on the occupancy grids.
 
-Each copy keeps one occupancy grid, int32 [H + 2*PAD, W + 2*PAD]: the map
-padded by PAD = 5 cells of wall on every side, so that an 11x11 window around
-any agent can be read without bounds checks. A cell holds
-
-- ``WALL`` (-2) for walls and padding, ``EMPTY`` (-1) for free floor,
-- ``i`` (>= 0) for agent i,
-- ``BOX_BASE - b`` (<= -3) for every cell of undelivered box b.
-
-Positions (agent cells, box anchors) are int16 map coordinates; the grid is
-indexed at position + PAD. The grid is updated incrementally, so one step of
-one copy costs O(N + M) and never touches all H*W cells.
+The grids and their encoding are described in ``env_server.grid``. A step of
+E copies is ``box_phase`` (rules 1-3: push attempts, box moves, single-push
+penalty) then ``agent_phase`` (rules 4-7: agents, delivery, reward) then
+``finish_step`` (episode counters), each one call over every copy, so one
+step of one copy costs O(N + M).
 
 Fixed dtypes keep the number of compiled specialisations at one per kernel:
-positions int16, actions int8, grids int32, flags bool, scratch as documented
-in ``env_server.core``.
+positions int16, actions int8, grids int32 / uint8, flags bool, scratch as
+documented in ``env_server.core``.
 
 Why the kernels loop over copies themselves and take batched arrays with
 copy indices instead of calling a per-copy function with per-copy views: in
@@ -32,21 +26,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from env_server.constants import WINDOW
-
-PAD = WINDOW // 2
-"""Wall padding around the map in the occupancy grid."""
-EMPTY = -1
-"""Occupancy code of free floor."""
-WALL = -2
-"""Occupancy code of walls and padding."""
-BOX_BASE = -3
-"""Box b is stored as BOX_BASE - b."""
-
-DR = (0, -1, 1, 0, 0)
-"""Row delta of each action (0 stay, 1 up, 2 down, 3 left, 4 right)."""
-DC = (0, 0, 0, -1, 1)
-"""Column delta of each action."""
+from env_server.grid import BOX_BASE, DC, DR, EMPTY, PAD, WALL, set_agent, set_box
 
 _STAY = 0
 _MOVE = 1
@@ -100,14 +80,6 @@ def able_direction(occ: np.ndarray, eo: int, r: int, c: int, counts: np.ndarray,
     if occ[eo, r1, c1] != EMPTY or occ[eo, r2, c2] != EMPTY:
         return -1
     return k
-
-
-@numba.njit(cache=True, inline="always")
-def _set_footprint(occ: np.ndarray, eo: int, r: int, c: int, code: int) -> None:
-    occ[eo, r, c] = code
-    occ[eo, r, c + 1] = code
-    occ[eo, r + 1, c] = code
-    occ[eo, r + 1, c + 1] = code
 
 
 @numba.njit(cache=True)
@@ -186,6 +158,8 @@ def box_phase(
 @numba.njit(cache=True)
 def agent_phase(
     occ: np.ndarray,
+    agent_cells: np.ndarray,
+    box_cells: np.ndarray,
     apos: np.ndarray,
     bpos: np.ndarray,
     delivered: np.ndarray,
@@ -209,7 +183,8 @@ def agent_phase(
 ) -> None:
     """Rules 4-7 (agent moves, delivery, reward) of copies e in [e0, e1), after ``box_phase``.
 
-    Arrays as in ``box_phase``, plus delivered bool [*, M] and potential int32
+    Arrays as in ``box_phase``, plus the mirrors agent_cells and box_cells
+    uint8 [K, Hp, Wp] of the grids, delivered bool [*, M] and potential int32
     [H, W]; per-agent scratch status int8 [N], follow int32 [N], counted bool
     [N] (the agent's target is counted in ``counts``), stack int32 [N] and
     counts uint8 [Hp, Wp] (zero before and after).
@@ -245,12 +220,13 @@ def agent_phase(
         for t in range(nt):
             b = touched[s, t]
             if move_dir[s, b] >= 0:
-                _set_footprint(occ, s, bpos[e, b, 0] + PAD, bpos[e, b, 1] + PAD, EMPTY)
+                set_box(occ, box_cells, s, bpos[e, b, 0] + PAD, bpos[e, b, 1] + PAD, EMPTY)
         for t in range(nt):
             b = touched[s, t]
             k = move_dir[s, b]
             if k >= 0:
-                _set_footprint(occ, s, bpos[e, b, 0] + PAD + DR[k + 1], bpos[e, b, 1] + PAD + DC[k + 1], BOX_BASE - b)
+                set_box(occ, box_cells, s, bpos[e, b, 0] + PAD + DR[k + 1], bpos[e, b, 1] + PAD + DC[k + 1],
+                         BOX_BASE - b)
 
         # Second pass: shared targets, cells a box entered, free cells, follows.
         for i in range(n):
@@ -292,13 +268,13 @@ def agent_phase(
 
         for i in range(n):
             if status[i] == _MOVE:
-                occ[s, apos[e, i, 0] + PAD, apos[e, i, 1] + PAD] = EMPTY
+                set_agent(occ, agent_cells, s, apos[e, i, 0] + PAD, apos[e, i, 1] + PAD, EMPTY)
         for i in range(n):
             if status[i] == _MOVE:
                 a = acts[e, i]
                 apos[e, i, 0] += DR[a]
                 apos[e, i, 1] += DC[a]
-                occ[s, apos[e, i, 0] + PAD, apos[e, i, 1] + PAD] = i
+                set_agent(occ, agent_cells, s, apos[e, i, 0] + PAD, apos[e, i, 1] + PAD, i)
 
         # Rules 6-7: potential change, delivery and removal; then clear the box scratch.
         total = 0.0 - 0.5 * n_single[s]  # 0.0 - 0.0 is +0.0, where -0.5 * 0 would print as -0.0
@@ -330,7 +306,7 @@ def agent_phase(
                 delivered[e, b] = True
                 total += 10.0
                 nd += 1
-                _set_footprint(occ, s, r1 + PAD, c1 + PAD, EMPTY)
+                set_box(occ, box_cells, s, r1 + PAD, c1 + PAD, EMPTY)
         reward[e] = total
         n_delivered[e] = nd
 
@@ -345,124 +321,36 @@ def first_bad_action(actions: np.ndarray) -> int:
 
 
 @numba.njit(cache=True)
-def write_entities(occ: np.ndarray, eo: int, apos: np.ndarray, bpos: np.ndarray, delivered: np.ndarray) -> int:
-    """Write agents apos int16 [N, 2] and undelivered boxes bpos int16 [M, 2] onto
-    ``occ[eo]``, which holds no entities.
+def finish_step(
+    t: np.ndarray,
+    n_left: np.ndarray,
+    n_delivered: np.ndarray,
+    last_action: np.ndarray,
+    actions: np.ndarray,
+    max_steps: int,
+    n_boxes: int,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    success: np.ndarray,
+    reach_rate: np.ndarray,
+    steps: np.ndarray,
+) -> int:
+    """Episode bookkeeping after a step of E copies; returns how many copies ended.
 
-    Returns -1, or the first entity that would land off the floor or on
-    another entity (agent i as i, box b as N + b); then the grid is left as it was.
+    Updates t, n_left int32 [E] (by n_delivered int32 [E]) and last_action :=
+    actions int8 [E, N]; fills terminated, truncated, success bool [E],
+    reach_rate float32 [E] and steps int32 [E].
     """
-    n = apos.shape[0]
-    hp = occ.shape[1]
-    wp = occ.shape[2]
-    bad = -1
-    nb = 0
-    for b in range(bpos.shape[0]):
-        if delivered[b]:
-            continue
-        r = bpos[b, 0] + PAD
-        c = bpos[b, 1] + PAD
-        if r < PAD or c < PAD or r + 2 > hp - PAD or c + 2 > wp - PAD or (
-            occ[eo, r, c] != EMPTY or occ[eo, r, c + 1] != EMPTY
-            or occ[eo, r + 1, c] != EMPTY or occ[eo, r + 1, c + 1] != EMPTY
-        ):
-            bad = n + b
-            break
-        _set_footprint(occ, eo, r, c, BOX_BASE - b)
-        nb = b + 1
-    na = 0
-    if bad < 0:
-        for i in range(n):
-            r = apos[i, 0] + PAD
-            c = apos[i, 1] + PAD
-            if r < PAD or c < PAD or r >= hp - PAD or c >= wp - PAD or occ[eo, r, c] != EMPTY:
-                bad = i
-                break
-            occ[eo, r, c] = i
-            na = i + 1
-    if bad >= 0:  # undo what was written
-        for i in range(na):
-            occ[eo, apos[i, 0] + PAD, apos[i, 1] + PAD] = EMPTY
-        for b in range(nb):
-            if not delivered[b]:
-                _set_footprint(occ, eo, bpos[b, 0] + PAD, bpos[b, 1] + PAD, EMPTY)
-    return bad
-
-
-@numba.njit(cache=True)
-def erase_entities(occ: np.ndarray, eo: int, apos: np.ndarray, bpos: np.ndarray, delivered: np.ndarray) -> None:
-    """Turn the cells of agents apos [N, 2] and undelivered boxes bpos [M, 2] on ``occ[eo]`` back into free floor."""
-    for i in range(apos.shape[0]):
-        occ[eo, apos[i, 0] + PAD, apos[i, 1] + PAD] = EMPTY
-    for b in range(bpos.shape[0]):
-        if not delivered[b]:
-            _set_footprint(occ, eo, bpos[b, 0] + PAD, bpos[b, 1] + PAD, EMPTY)
-
-
-@numba.njit(cache=True)
-def replace_copies(
-    occ: np.ndarray,
-    ids: np.ndarray,
-    populated: np.ndarray,
-    agent_pos: np.ndarray,
-    box_pos: np.ndarray,
-    delivered: np.ndarray,
-    new_agents: np.ndarray,
-    new_boxes: np.ndarray,
-) -> tuple[int, int]:
-    """Start copies ids int64 [D] afresh: erase their entities (where populated bool [E]),
-    write new_agents int16 [D, N, 2] and new_boxes int16 [D, M, 2] (none delivered).
-
-    Returns (-1, -1), or (k, entity) for the first copy ids[k] whose new state
-    does not fit (``write_entities``' code); that copy is left empty.
-    """
-    for k in range(ids.shape[0]):
-        e = ids[k]
-        if populated[e]:
-            erase_entities(occ, e, agent_pos[e], box_pos[e], delivered[e])
-            populated[e] = False
-        for b in range(new_boxes.shape[1]):
-            delivered[e, b] = False
-            box_pos[e, b, 0] = new_boxes[k, b, 0]
-            box_pos[e, b, 1] = new_boxes[k, b, 1]
-        for i in range(new_agents.shape[1]):
-            agent_pos[e, i, 0] = new_agents[k, i, 0]
-            agent_pos[e, i, 1] = new_agents[k, i, 1]
-        bad = write_entities(occ, e, agent_pos[e], box_pos[e], delivered[e])
-        if bad >= 0:
-            return k, bad
-        populated[e] = True
-    return -1, -1
-
-
-@numba.njit(cache=True)
-def load_branches(
-    occ: np.ndarray,
-    apos0: np.ndarray,
-    bpos0: np.ndarray,
-    delivered0: np.ndarray,
-    e0: int,
-    e1: int,
-    out_apos: np.ndarray,
-    out_bpos: np.ndarray,
-    out_delivered: np.ndarray,
-) -> None:
-    """Start branches e in [e0, e1) from one state (apos0 [N, 2], bpos0 [M, 2], delivered0 [M]):
-    copy it to out_* [B, ...] at index e and write it on the entity-free grid occ[e - e0]."""
-    for e in range(e0, e1):
-        for i in range(apos0.shape[0]):
-            out_apos[e, i, 0] = apos0[i, 0]
-            out_apos[e, i, 1] = apos0[i, 1]
-        for b in range(bpos0.shape[0]):
-            out_bpos[e, b, 0] = bpos0[b, 0]
-            out_bpos[e, b, 1] = bpos0[b, 1]
-            out_delivered[e, b] = delivered0[b]
-        write_entities(occ, e - e0, apos0, bpos0, delivered0)
-
-
-@numba.njit(cache=True)
-def unload_branches(occ: np.ndarray, e0: int, e1: int, out_apos: np.ndarray, out_bpos: np.ndarray,
-                    out_delivered: np.ndarray) -> None:
-    """Erase branches e in [e0, e1) (their states after the step) from the grids occ[e - e0]."""
-    for e in range(e0, e1):
-        erase_entities(occ, e - e0, out_apos[e], out_bpos[e], out_delivered[e])
+    n_done = 0
+    for e in range(actions.shape[0]):
+        t[e] += 1
+        n_left[e] -= n_delivered[e]
+        for i in range(actions.shape[1]):
+            last_action[e, i] = actions[e, i]
+        terminated[e] = n_left[e] == 0
+        success[e] = terminated[e]
+        truncated[e] = t[e] >= max_steps
+        reach_rate[e] = 1.0 - n_left[e] / n_boxes
+        steps[e] = t[e]
+        n_done += terminated[e] or truncated[e]
+    return n_done

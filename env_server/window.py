@@ -1,21 +1,25 @@
 """Numba kernel writing every agent's 11x11 observation window (docs/INTERFACES.md, "Observation").
 
-Per agent the kernel copies the window of the static layers (walls with
-padding that reads as wall, goals) and reads the 121 cells of the padded
-occupancy grid (see ``env_server.kernels``) once: other agents, and the ids
-of the boxes whose cells lie in the window, keeping the x nearest by
-(Chebyshev distance from the agent to the footprint, box id). The cost is
-O(1) per agent, whatever the number of boxes M.
+Per agent the kernel copies the window rows of the static layers (walls
+with padding that reads as wall, goals) and of the agent-cell mirror of the
+occupancy grid (see ``env_server.grid``), 11 bytes at a time; in the rows
+where the box-cell mirror shows a box it reads the box ids from the grid,
+keeping the x nearest by (Chebyshev distance from the agent to the
+footprint, box id). The cost is O(1) per agent, whatever the number of
+boxes M.
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
-from numba import uintp
+from llvmlite import ir
+from numba import types, uintp
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from env_server.constants import UNREACHABLE, WINDOW
-from env_server.kernels import BOX_BASE, DC, DR, PAD
+from env_server.grid import BOX_BASE, DC, DR, PAD
 from env_server.potential import _fits, _pushers_free
 
 
@@ -48,38 +52,80 @@ def best_push_directions(walls: np.ndarray, potential: np.ndarray) -> np.ndarray
     return best
 
 
+@intrinsic
+def _copy_row(typingctx, dst, dst_off, src, src_off):  # noqa: ANN001, ANN202 (numba intrinsic signature)
+    """dst[dst_off : dst_off + 11] = src[src_off : src_off + 11] for flat uint8 arrays.
+
+    One fixed-size memcpy, which LLVM lowers to two overlapping 8-byte moves;
+    a byte loop between two numba arrays (which it cannot prove disjoint)
+    stays eleven byte moves.
+    """
+    sig = types.void(dst, dst_off, src, src_off)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+        d = context.make_array(signature.args[0])(context, builder, args[0])
+        s = context.make_array(signature.args[2])(context, builder, args[2])
+        size = context.get_constant(types.intp, WINDOW)
+        cgutils.raw_memcpy(builder, builder.gep(d.data, [args[1]]), builder.gep(s.data, [args[3]]), size, 1)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _any_in_row(typingctx, src, off):  # noqa: ANN001, ANN202 (numba intrinsic signature)
+    """True when any of the 11 bytes src[off : off + 11] of a flat uint8 array is non-zero (two 8-byte loads)."""
+    sig = types.boolean(src, off)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+        arr = context.make_array(signature.args[0])(context, builder, args[0])
+        word = ir.IntType(64)
+        first = builder.load(builder.bitcast(builder.gep(arr.data, [args[1]]), word.as_pointer()), align=1)
+        last_off = builder.add(args[1], context.get_constant(signature.args[1], WINDOW - 8))
+        last = builder.load(builder.bitcast(builder.gep(arr.data, [last_off]), word.as_pointer()), align=1)
+        return builder.icmp_unsigned("!=", builder.or_(first, last), ir.Constant(word, 0))
+
+    return sig, codegen
+
+
 @numba.njit(cache=True)
 def observe_batch(
     occ: np.ndarray,
+    agent_cells: np.ndarray,
+    box_cells: np.ndarray,
     agent_pos: np.ndarray,
     box_pos: np.ndarray,
     walls_pad: np.ndarray,
     goals_pad: np.ndarray,
+    goal_rows: np.ndarray,
     best_dir: np.ndarray,
     grid: np.ndarray,
     box_mask: np.ndarray,
 ) -> None:
     """Write the observation of every agent of every copy.
 
-    occ int32 [E, Hp, Wp]; agent_pos int16 [E, N, 2]; box_pos int16 [E, M, 2];
+    occ int32 [E, Hp, Wp] and its mirrors agent_cells, box_cells uint8
+    [E, Hp, Wp]; agent_pos int16 [E, N, 2]; box_pos int16 [E, M, 2];
     walls_pad, goals_pad uint8 [Hp, Wp] (1 on walls and padding / on goal
-    cells); best_dir int8 [H, W] from ``best_push_directions``; outputs grid
-    uint8 [E, N, 3 + 2x, 11, 11] (C-contiguous) and box_mask bool [E, N, x].
+    cells); goal_rows uint8 [Hp] (1 on rows holding a goal); best_dir int8
+    [H, W] from ``best_push_directions``; outputs grid uint8 [E, N, 3 + 2x,
+    11, 11] (C-contiguous) and box_mask bool [E, N, x].
     """
     # Flat views and unsigned offsets: numba skips the negative-index check
-    # for unsigned indices, which lets LLVM turn the row loops into plain
-    # copies. Every offset below is uintp: one signed operand would make numba
-    # widen the arithmetic and lose that.
+    # for unsigned indices, which lets LLVM turn the zeroing into a memset.
+    # Every offset below is uintp: one signed operand would make numba widen
+    # the arithmetic and lose that.
     n_envs, n = agent_pos.shape[0], agent_pos.shape[1]
     x = box_mask.shape[2]
     w = uintp(WINDOW)
     area = uintp(WINDOW * WINDOW)
     area2 = uintp(2 * WINDOW * WINDOW)
-    area3 = uintp(3 * WINDOW * WINDOW)
     centre = uintp(WINDOW * WINDOW + PAD * WINDOW + PAD)
     per_agent = uintp(grid.shape[2]) * area
     g = grid.reshape(-1)
     occ_flat = occ.reshape(-1)
+    agents_flat = agent_cells.reshape(-1)
+    boxes_flat = box_cells.reshape(-1)
     walls_flat = walls_pad.reshape(-1)
     goals_flat = goals_pad.reshape(-1)
     wp = uintp(occ.shape[2])
@@ -91,26 +137,23 @@ def observe_batch(
             base = (uintp(e) * uintp(n) + uintp(i)) * per_agent
             ar = agent_pos[e, i, 0]
             ac = agent_pos[e, i, 1]
+            for q in range(area2, per_agent):
+                g[base + q] = 0
             # The window's top-left in padded coordinates is the agent's map cell.
             n_sel = 0
             for y in range(w):
-                src = (uintp(ar) + y) * wp + uintp(ac)
-                src_occ = uintp(e) * plane + src
+                row = uintp(ar) + y
+                src = row * wp + uintp(ac)
+                src_e = uintp(e) * plane + src
                 dst = base + y * w
-                lowest = 0
-                # three separate row loops: plain copies LLVM can widen, then the agents
-                for xx in range(w):
-                    g[dst + xx] = walls_flat[src + xx]
-                for xx in range(w):
-                    g[dst + area2 + xx] = goals_flat[src + xx]
-                for xx in range(w):
-                    v = occ_flat[src_occ + xx]
-                    g[dst + area + xx] = v >= 0
-                    lowest = min(lowest, v)
-                if lowest > BOX_BASE or x == 0:
+                _copy_row(g, dst, walls_flat, src)
+                _copy_row(g, dst + area, agents_flat, src_e)
+                if goal_rows[row]:
+                    _copy_row(g, dst + area2, goals_flat, src)
+                if x == 0 or not _any_in_row(boxes_flat, src_e):
                     continue
                 for xx in range(w):
-                    v = occ_flat[src_occ + xx]
+                    v = occ_flat[src_e + xx]
                     if v > BOX_BASE:
                         continue
                     b = BOX_BASE - v
@@ -136,8 +179,6 @@ def observe_batch(
                     if n_sel < x:
                         n_sel += 1
             g[base + centre] = 0  # the agent itself
-            for q in range(area3, per_agent):
-                g[base + q] = 0
             for s in range(x):
                 box_mask[e, i, s] = s < n_sel
             for s in range(n_sel):

@@ -220,11 +220,16 @@ def _edge_order_kernel(pairs: np.ndarray, w: np.ndarray, tau: float, n_total: in
     return edges[np.argsort(-w[edges], kind="mergesort")]
 
 
-def _check_scores(pairs: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _check_scores(pairs: np.ndarray, w: np.ndarray, n_total: int, n_per_env: int) -> tuple[np.ndarray, np.ndarray]:
+    # The kernels index without bounds checks: reject ids outside [0, n_total) or pairs across copies.
     pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
     w = np.ascontiguousarray(w, dtype=np.float64).reshape(-1)
     if w.shape[0] != pairs.shape[0]:
         raise ConfigError(f"w has {w.shape[0]} scores for {pairs.shape[0]} pairs")
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= n_total):
+        raise ConfigError(f"pair ids must lie in [0, {n_total}), got {pairs.min()}..{pairs.max()}")
+    if pairs.size and np.any(pairs[:, 0] // n_per_env != pairs[:, 1] // n_per_env):
+        raise ConfigError("a candidate pair joins agents of two environment copies")
     return pairs, w
 
 
@@ -233,7 +238,7 @@ def capped_components(n_total: int, pairs: np.ndarray, w: np.ndarray, tau: float
 
     pairs int64 [P, 2] flat ids, w float [P] -> int64 [n_total] root id of each flat agent.
     """
-    pairs, w = _check_scores(pairs, w)
+    pairs, w = _check_scores(pairs, w, n_total, max(n_total, 1))
     if cap < 1:
         raise ConfigError(f"max group size must be >= 1, got {cap}")
     return _capped_union_kernel(n_total, pairs, _edge_order_kernel(pairs, w, tau, n_total), cap)
@@ -321,7 +326,7 @@ def group_agents(
         return GroupAssignment(labels.reshape(n_envs, n), order.reshape(n_envs, n), sigma)
     if pairs is None or w is None:
         raise ConfigError(f"grouping mode {config.mode.value!r} needs candidate pairs and their scores w")
-    pairs, w = _check_scores(pairs, w)
+    pairs, w = _check_scores(pairs, w, n_envs * n, max(n, 1))
     labels, order = _group_kernel(n_envs, n, pairs, w, config.tau, config.max_group_size, flat_sigma)
     return GroupAssignment(labels.reshape(n_envs, n), order.reshape(n_envs, n), sigma)
 

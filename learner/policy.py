@@ -18,6 +18,7 @@ import json
 import os
 import struct
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,25 +120,57 @@ class Policy(nn.Module):
         self.mixer = GroupMixer(cfg)
         self.affect = AffectScorer(cfg)
         self.related = RelatedScorer(cfg)
+        self._seed = seed
         self._rng = np.random.default_rng(seed)
-        self._generator = torch.Generator().manual_seed(seed)
+        self._generators: dict[torch.device, torch.Generator] = {}
+        # Compiled forwards used by ``act`` only; a plain dict so that they register no submodules.
+        self._inference_forwards: dict[str, Callable[..., torch.Tensor]] = {}
 
     @property
     def device(self) -> torch.device:
         return self.obs_encoder.env_cnn.proj.weight.device
+
+    def compile_inference(self) -> None:
+        """Use a ``torch.compile``'d observation encoder in :meth:`act` (inference only).
+
+        Measured with benchmarks/bench_model.py --compile: the encoder of 1000 agents runs
+        1.4x faster compiled, for a one-off compile per batch shape; the training step does
+        not gain (docs/MODEL.md), so :meth:`evaluate` stays eager. Worth it for a long-lived
+        rollout worker or policy server with a fixed batch shape.
+        """
+        self._inference_forwards["obs_encoder"] = torch.compile(self.obs_encoder, dynamic=False)
+
+    def __getstate__(self) -> dict:
+        # Copies (target networks) and pickles leave compiled forwards behind: they belong to one process.
+        state = self.__dict__.copy()
+        state["_inference_forwards"] = {}
+        return state
+
+    def _generator(self, device: torch.device) -> torch.Generator:
+        # Action sampling draws from a seeded generator on the policy's device (one per device).
+        if device not in self._generators:
+            self._generators[device] = torch.Generator(device=device).manual_seed(self._seed)
+        return self._generators[device]
 
     def initial_hidden(self, n_envs: int, n_agents: int) -> np.ndarray:
         """Zero affect-GRU state float32 [E, N, H]."""
         return np.zeros((n_envs, n_agents, self.affect.hidden_size), np.float32)
 
     def _check_batch(self, grid: torch.Tensor, box_mask: torch.Tensor, agent_pos: np.ndarray) -> tuple[int, int]:
-        if grid.ndim != 5:
-            raise ConfigError(f"grid must have shape [E, N, C, 11, 11], got {tuple(grid.shape)}")
-        n_envs, n_agents = grid.shape[:2]
-        if box_mask.shape[:2] != (n_envs, n_agents) or agent_pos.shape != (n_envs, n_agents, 2):
+        # grid [E, N, C, 11, 11] or flat [B = E*N, C, 11, 11] (docs/INTERFACES.md); E, N from agent_pos.
+        if agent_pos.ndim != 3 or agent_pos.shape[2] != 2:
+            raise ConfigError(f"agent_pos must have shape [E, N, 2], got {agent_pos.shape}")
+        n_envs, n_agents = agent_pos.shape[:2]
+        lead = grid.shape[:2] if grid.ndim == 5 else grid.shape[:1]
+        if grid.ndim not in (4, 5) or lead not in ((n_envs, n_agents), (n_envs * n_agents,)):
             raise ConfigError(
-                f"box_mask {tuple(box_mask.shape)} and agent_pos {agent_pos.shape} must lead with "
-                f"[E, N] = {(n_envs, n_agents)} of the grid (agent_pos [E, N, 2])"
+                f"grid must have shape [E, N, C, 11, 11] or [E*N, C, 11, 11] with [E, N] = {(n_envs, n_agents)} "
+                f"of agent_pos, got {tuple(grid.shape)}"
+            )
+        if box_mask.shape not in ((n_envs, n_agents, self.model_config.obs_boxes), (n_envs * n_agents, self.model_config.obs_boxes)):
+            raise ConfigError(
+                f"box_mask must have shape [E, N, x] or [E*N, x] with [E, N] = {(n_envs, n_agents)}, "
+                f"x = {self.model_config.obs_boxes}, got {tuple(box_mask.shape)}"
             )
         return n_envs, n_agents
 
@@ -175,8 +208,9 @@ class Policy(nn.Module):
     ) -> PolicyOutput:
         """One joint decision.
 
-        grid uint8 [E, N, C, 11, 11], box_mask bool [E, N, x], agent_pos int
-        [E, N, 2], hidden float32 [E, N, H] (None: zeros, a fresh episode).
+        grid uint8 [E, N, C, 11, 11] (or flat [E*N, C, 11, 11]), box_mask bool
+        [E, N, x] (or [E*N, x]), agent_pos int [E, N, 2], hidden float32
+        [E, N, H] (None: zeros, a fresh episode).
         """
         device = self.device
         grid_t = _as_tensor(grid, device)
@@ -190,7 +224,8 @@ class Policy(nn.Module):
             raise ConfigError(
                 f"hidden must have shape {(n_envs, n_agents, self.affect.hidden_size)}, got {hidden.shape}"
             )
-        codes = self.obs_encoder(grid_t.reshape(batch, *grid_t.shape[2:]), mask_t.reshape(batch, -1))  # [B, d]
+        encoder = self._inference_forwards.get("obs_encoder", self.obs_encoder)
+        codes = encoder(grid_t.reshape(batch, *grid_t.shape[-3:]), mask_t.reshape(batch, -1))  # [B, d]
         hidden_t = _as_tensor(hidden, device).reshape(batch, -1)
         sigma, pairs, w, new_hidden = self._score(codes, hidden_t, agent_pos)
         groups = group_agents(self.grouping_config, agent_pos, sigma, pairs, w)
@@ -198,7 +233,7 @@ class Policy(nn.Module):
         index = _as_tensor(gi.index, device)  # [G, K]
         member = _as_tensor(gi.mask, device)  # [G, K]
         memory = self.group_encoder(codes[index], member)  # [G, K, d]
-        decision = self.actor.act(memory, member, greedy=greedy, generator=self._generator)
+        decision = self.actor.act(memory, member, greedy=greedy, generator=self._generator(device))
         rows = _as_tensor(gi.agent_group, device)  # [B]
         cols = _as_tensor(gi.agent_order, device)  # [B]
         values = q_taken = None
@@ -273,7 +308,8 @@ class Policy(nn.Module):
         metadata = _read_metadata(data)
         if metadata.get("schema_version") != str(SCHEMA_VERSION):
             raise ConfigError(
-                f"policy weights have schema version {metadata.get('schema_version')!r}; this code reads {SCHEMA_VERSION}"
+                f"policy weights have schema version {metadata.get('schema_version')!r}; "
+                f"this code reads {SCHEMA_VERSION}"
             )
         saved = from_dict(ModelConfig, json.loads(metadata["model_config"]))
         if saved != self.model_config:

@@ -50,14 +50,17 @@ class SequentialActor(nn.Module):
         greedy: bool,
         generator: torch.Generator | None = None,
     ) -> ActorOutput:
-        """Decode K positions of memory [G, K, d] autoregressively (O(m) decoder work at step m)."""
+        """Decode K positions of memory [G, K, d] autoregressively (KV cache: O(K) attention per step)."""
         cache = self.decoder.start(memory, mask)
+        # Gumbel-max sampling: argmax(logits + Gumbel noise) is a draw from softmax(logits);
+        # the noise of all K steps is drawn up front, so a step adds two ops, not six.
+        noise = None if greedy else gumbel_noise((*mask.shape, self.head.out_features), generator, memory)
         choices: list[torch.Tensor] = []
         step_logits: list[torch.Tensor] = []
         prev: torch.Tensor | None = None
         for m in range(memory.shape[1]):
             logits = self.head(self.decoder.step(cache, m, prev))  # [G, A]
-            prev = logits.argmax(dim=-1) if greedy else sample_categorical(logits, generator)
+            prev = logits.argmax(dim=-1) if noise is None else (logits + noise[:, m]).argmax(dim=-1)
             # A padded position's draw feeds only later padded positions; it is zeroed below.
             choices.append(prev)
             step_logits.append(logits)
@@ -66,14 +69,11 @@ class SequentialActor(nn.Module):
         log_prob = action_log_prob(logits_all, actions) * mask
         return ActorOutput(actions=actions, log_prob=log_prob, logits=logits_all)
 
-def sample_categorical(logits: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-    """One draw per row from softmax(logits) [G, A] by inverting the CDF -> int64 [G].
 
-    Same distribution as ``torch.multinomial``, in fewer and cheaper ops (it runs once per decoding step).
-    """
-    u = torch.rand(logits.shape[0], 1, generator=generator, device=logits.device, dtype=logits.dtype)
-    cdf = torch.softmax(logits, dim=-1).cumsum(dim=-1)
-    return (cdf < u).sum(dim=-1).clamp_(max=logits.shape[-1] - 1)
+def gumbel_noise(shape: tuple[int, ...], generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:
+    """Standard Gumbel noise -log(-log U) of ``shape`` on like's device and dtype."""
+    u = torch.rand(shape, generator=generator, device=like.device, dtype=like.dtype)
+    return -torch.log(-torch.log(u.clamp_(min=torch.finfo(like.dtype).tiny)))
 
 
 def action_log_prob(logits: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

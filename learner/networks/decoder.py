@@ -67,8 +67,8 @@ class DecoderCache:
 
     base: torch.Tensor
     """[G, K, d]: P f'_{m-1} + S f'_m of every position (the action-free part of each token)."""
-    step_mask: torch.Tensor
-    """bool [G, K, 2K]: keys of each step (:func:`joint_mask`)."""
+    step_bias: torch.Tensor
+    """float [G, K, 2K]: 0 where a step may attend (:func:`joint_mask`), -inf elsewhere."""
     kv: list[torch.Tensor]
     """Per layer [G, 2, h, 2K, d/h]: keys (index 0) and values (1) of the encoding, then of the
     tokens decoded so far (zeros after)."""
@@ -118,7 +118,9 @@ class CausalDecoder(nn.Module):
         for block in self.blocks:
             mem_kv = torch.stack(block.memory_keys(memory), dim=1)  # [G, 2, h, K, d/h]
             kv.append(torch.cat([mem_kv, torch.zeros_like(mem_kv)], dim=3))
-        return DecoderCache(base=self.base_tokens(memory), step_mask=joint_mask(mask), kv=kv)
+        bias = torch.zeros(mask.shape[0], mask.shape[1], 2 * mask.shape[1], dtype=memory.dtype, device=memory.device)
+        bias.masked_fill_(~joint_mask(mask), float("-inf"))
+        return DecoderCache(base=self.base_tokens(memory), step_bias=bias, kv=kv)
 
     def step(self, cache: DecoderCache, position: int, prev_action: torch.Tensor | None) -> torch.Tensor:
         """Hidden state h_m [G, d] of position m given a_{m-1} [G] (None at m = 0)."""
@@ -130,13 +132,13 @@ class CausalDecoder(nn.Module):
         else:
             x = base + self.action_embed.weight.index_select(0, prev_action)
         slot = cache.base.shape[1] + position
-        step_mask = cache.step_mask[:, position, None, None, :]  # [G, 1, 1, 2K]
+        step_bias = cache.step_bias[:, position]  # [G, 2K]
         g = x.shape[0]
         for layer, block in enumerate(self.blocks):
             attn = block.attn
-            qkv = attn.in_proj(block.norm1(x)).view(g, 3, attn.heads, 1, attn.head_dim)  # [G, 3, h, 1, d/h]
+            qkv = attn.in_proj(block.norm1(x)).view(g, 3, attn.heads, attn.head_dim)  # [G, 3, h, d/h]
             kv = cache.kv[layer]
-            kv[:, :, :, slot : slot + 1] = qkv[:, 1:]
-            x = x + attn.attend(qkv[:, 0], kv[:, 0], kv[:, 1], step_mask)[:, 0]
+            kv[:, :, :, slot] = qkv[:, 1:]
+            x = x + attn.attend_one(qkv[:, 0], kv[:, 0], kv[:, 1], step_bias)
             x = x + block.mlp(block.norm2(x))
         return self.norm(x)

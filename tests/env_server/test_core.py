@@ -338,7 +338,9 @@ def test_branch_equals_stepping_restored_copies_one_by_one() -> None:
         np.testing.assert_array_equal(live_before.agent_pos, live_after.agent_pos)
         np.testing.assert_array_equal(live_before.box_pos, live_after.box_pos)
         assert occupancy_consistent(core)
-        assert core._branch_grids is not None and (core._branch_grids == core._empty_grid).all()
+        grids = core._branch_grids
+        assert grids is not None and (grids.occ == core._empty_grid).all()
+        assert not grids.agent_cells.any() and not grids.box_cells.any()
 
 
 # ---------------------------------------------------------------------- counterfactual
@@ -590,3 +592,22 @@ def test_sample_placement_gives_valid_starts_and_rejects_overfull_maps() -> None
         sample_placement(Layout(walls=walls, goals=goal, n_agents=1, n_boxes=200), potential, rng)
     with pytest.raises(BoxPushError, match="more boxes or agents than fit"):
         sample_placement(Layout(walls=walls, goals=goal, n_agents=400, n_boxes=1), potential, rng)
+
+
+def test_crowded_resets_fall_back_to_full_permutations_and_stay_valid() -> None:
+    # 8x8 open interior: 36 floor cells, one box (4 cells), 31 of the 32 free cells taken by agents,
+    # so drawing cells with replacement rarely fills up and the core falls back to permutations
+    walls = np.ones((8, 8), dtype=bool)
+    walls[1:7, 1:7] = False
+    layout = Layout(walls=walls, goals=np.array([[1, 1]]), n_agents=31, n_boxes=1)
+    a = BoxPushCore(layout, n_envs=6, seed=3)
+    b = BoxPushCore(layout, n_envs=6, seed=3)
+    for _ in range(3):
+        check_invariants(a)
+        np.testing.assert_array_equal(a.state().agent_pos, b.state().agent_pos)
+        a.reset()
+        b.reset()
+    with pytest.raises(BoxPushError, match="env_ids"):
+        a.reset(env_ids=[6])
+    with pytest.raises(BoxPushError, match="more boxes or agents than fit"):
+        BoxPushCore(Layout(walls=walls, goals=np.array([[1, 1]]), n_agents=33, n_boxes=1))

@@ -204,6 +204,11 @@ def test_grouping_errors() -> None:
         group_agents(GroupingConfig(mode=GroupingMode.NONE), pos, np.zeros((3,)))
     with pytest.raises(ConfigError, match="2 scores for 1 pairs"):
         capped_components(3, np.array([[0, 1]]), np.array([0.9, 0.8]), 0.5, 4)
+    with pytest.raises(ConfigError, match=r"pair ids must lie in \[0, 3\)"):
+        capped_components(3, np.array([[0, 3]]), np.array([0.9]), 0.5, 4)
+    two_envs = np.zeros((2, 3, 2), np.int64)
+    with pytest.raises(ConfigError, match="two environment copies"):
+        group_agents(GroupingConfig(), two_envs, np.zeros((2, 3)), np.array([[2, 3]]), np.array([0.9]))
 
 
 def test_group_index_round_trip() -> None:

@@ -135,7 +135,9 @@ def test_lambda_returns_match_weighted_n_step_returns() -> None:
     rewards, next_values, terminated, episode_end = _random_rollout(7)
     gamma, lam = 0.95, 0.7
     steps, envs = rewards.shape
-    n_step = {n: _reference_n_step(rewards, next_values, terminated, episode_end, gamma, n) for n in range(1, steps + 1)}
+    n_step = {
+        n: _reference_n_step(rewards, next_values, terminated, episode_end, gamma, n) for n in range(1, steps + 1)
+    }
     ref = torch.zeros(steps, envs)
     for e in range(envs):
         for t in range(steps):
@@ -201,7 +203,9 @@ def test_scoring_losses_match_loop() -> None:
     sigma_mask = torch.rand(5, 8, generator=gen) > 0.4
     w, w_label = torch.rand(30, generator=gen), torch.rand(30, generator=gen)
     w_mask = torch.rand(30, generator=gen) > 0.5
-    ref_a = [(float(sigma[t, b]) - float(sigma_label[t, b])) ** 2 for t in range(5) for b in range(8) if sigma_mask[t, b]]
+    ref_a = [
+        (float(sigma[t, b]) - float(sigma_label[t, b])) ** 2 for t in range(5) for b in range(8) if sigma_mask[t, b]
+    ]
     ref_r = [(float(w[p]) - float(w_label[p])) ** 2 for p in range(30) if w_mask[p]]
     affect, related = scoring_losses(sigma, sigma_label, sigma_mask, w, w_label, w_mask)
     assert affect.item() == pytest.approx(sum(ref_a) / len(ref_a), rel=1e-5)

@@ -194,7 +194,8 @@ def test_critic_values_and_greedy_decoding() -> None:
     for g in range(3):
         for m in range(int(mask[g].sum())):
             assert q_m[g, m].item() == pytest.approx(q_all[g, m, actions[g, m]].item())
-            assert v_m[g, m].item() == pytest.approx(sum(probs[g, m, a] * q_all[g, m, a] for a in range(5)).item(), rel=1e-5)
+            expected = sum(probs[g, m, a] * q_all[g, m, a] for a in range(5)).item()
+            assert v_m[g, m].item() == pytest.approx(expected, rel=1e-5)
     last = group_q(q_m, mask)
     assert last.tolist() == pytest.approx([q_m[0, 2].item(), q_m[1, 0].item(), q_m[2, 3].item()])
     # Greedy decoding reaches the max of Q at the last position given its prefix.
@@ -225,7 +226,13 @@ def test_state_encoder_scales_and_is_permutation_invariant(pooling: StatePooling
         assert s.shape == (2, 32) and torch.isfinite(s).all()
         perm_a, perm_b = torch.randperm(n_agents), torch.randperm(n_boxes)
         shuffled = entity_sets(
-            agent_pos[:, perm_a], last_action[:, perm_a], box_pos[:, perm_b], delivered[:, perm_b], potential[:, perm_b], 30, 30
+            agent_pos[:, perm_a],
+            last_action[:, perm_a],
+            box_pos[:, perm_b],
+            delivered[:, perm_b],
+            potential[:, perm_b],
+            30,
+            30,
         )
         torch.testing.assert_close(encoder(shuffled), s, rtol=1e-4, atol=1e-5)
     # Every box delivered: still finite.

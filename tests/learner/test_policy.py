@@ -96,6 +96,17 @@ def test_act_log_probs_match_the_teacher_forced_training_pass() -> None:
     assert ev.codes.shape == (E * N, MODEL.embed_dim) and ev.aux.shape[:2] == mask.shape
 
 
+def test_copies_drop_compiled_forwards_and_keep_weights() -> None:
+    import copy
+
+    policy = Policy(MODEL)
+    policy._inference_forwards["obs_encoder"] = policy.obs_encoder  # stands in for a compiled forward
+    clone = copy.deepcopy(policy)
+    assert clone._inference_forwards == {}
+    torch.testing.assert_close(clone.state_dict()["actor.head.weight"], policy.state_dict()["actor.head.weight"])
+    assert all(not k.startswith("_inference") for k in policy.state_dict())
+
+
 def test_act_rejects_bad_shapes() -> None:
     grid, box_mask, agent_pos = observations()
     policy = Policy(MODEL)
