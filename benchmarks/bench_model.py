@@ -136,7 +136,7 @@ def print_table(times: dict[tuple[str, int], list[float]], modes: list[str]) -> 
     if "single" in modes:
         growth = "".join(f"{med[('single', n)] / med[('single', SIZES[0])]:13.1f}x" for n in SIZES)
         print(f"{'single / s@10':14s}{growth}")
-    counts = "".join(f"{len(times[(modes[0], n)]):>14d}" for n in SIZES)
+    counts = "".join(f"{max(len(times[(m, n)]) for m in modes):>14d}" for n in SIZES)
     print(f"{'repeats':14s}{counts}   (single at 1000: {len(times.get(('single', 1000), []))})")
 
 

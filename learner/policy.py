@@ -167,10 +167,11 @@ class Policy(nn.Module):
                 f"grid must have shape [E, N, C, 11, 11] or [E*N, C, 11, 11] with [E, N] = {(n_envs, n_agents)} "
                 f"of agent_pos, got {tuple(grid.shape)}"
             )
-        if box_mask.shape not in ((n_envs, n_agents, self.model_config.obs_boxes), (n_envs * n_agents, self.model_config.obs_boxes)):
+        x = self.model_config.obs_boxes
+        if box_mask.shape not in ((n_envs, n_agents, x), (n_envs * n_agents, x)):
             raise ConfigError(
                 f"box_mask must have shape [E, N, x] or [E*N, x] with [E, N] = {(n_envs, n_agents)}, "
-                f"x = {self.model_config.obs_boxes}, got {tuple(box_mask.shape)}"
+                f"x = {x}, got {tuple(box_mask.shape)}"
             )
         return n_envs, n_agents
 

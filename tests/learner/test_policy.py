@@ -62,6 +62,15 @@ def test_act_on_a_batch(mode: GroupingMode) -> None:
     assert policy.act(grid, box_mask, agent_pos, out.hidden, with_values=False).values is None
 
 
+def test_flat_agent_batch_is_accepted() -> None:
+    grid, box_mask, agent_pos = observations(4)
+    policy = Policy(MODEL, GroupingConfig(tau=0.0))
+    nested = policy.act(grid, box_mask, agent_pos, greedy=True)
+    flat = policy.act(grid.reshape(E * N, *grid.shape[2:]), box_mask.reshape(E * N, X), agent_pos, greedy=True)
+    np.testing.assert_array_equal(flat.actions, nested.actions)
+    np.testing.assert_array_equal(flat.groups.group_id, nested.groups.group_id)
+
+
 def test_greedy_is_deterministic_and_sampling_uses_the_seed() -> None:
     grid, box_mask, agent_pos = observations(1)
     policy = Policy(MODEL, GroupingConfig(tau=0.0), seed=3)
@@ -112,8 +121,12 @@ def test_act_rejects_bad_shapes() -> None:
     policy = Policy(MODEL)
     with pytest.raises(ConfigError, match=r"\[E, N, C, 11, 11\]"):
         policy.act(grid[0], box_mask, agent_pos)
-    with pytest.raises(ConfigError, match="agent_pos"):
+    with pytest.raises(ConfigError, match=r"\[E, N, C, 11, 11\]"):
         policy.act(grid, box_mask, agent_pos[:, :3])
+    with pytest.raises(ConfigError, match=r"agent_pos must have shape \[E, N, 2\]"):
+        policy.act(grid, box_mask, agent_pos[0])
+    with pytest.raises(ConfigError, match="box_mask must have shape"):
+        policy.act(grid, box_mask[..., :2], agent_pos)
     with pytest.raises(ConfigError, match="hidden must have shape"):
         policy.act(grid, box_mask, agent_pos, np.zeros((E, N, 2), np.float32))
 
