@@ -39,6 +39,7 @@ import numpy as np
 
 from env_server.constants import ACTION_DELTAS, NUM_ACTIONS, Mode
 from env_server.errors import BoxPushError
+from env_server.kernels import entering_cells
 from env_server.layout import Layout
 from env_server.state import EnvState
 
@@ -62,18 +63,6 @@ MAX_EFFECT_BOXES = _MAX_TOUCHED + 4 * _MAX_CELLS
 
 
 @numba.njit(cache=True)
-def _entering_cells(r: int, c: int, k: int) -> tuple[int, int, int, int]:
-    """The two cells a box at anchor (r, c) enters when pushed in direction k = action - 1."""
-    if k == 0:
-        return r - 1, c, r - 1, c + 1
-    if k == 1:
-        return r + 2, c, r + 2, c + 1
-    if k == 2:
-        return r, c - 1, r + 1, c - 1
-    return r, c + 2, r + 1, c + 2
-
-
-@numba.njit(cache=True)
 def _pushed_box(occ: np.ndarray, apos: np.ndarray, i: int, a: int) -> int:
     """Box that agent i pushes with action a, or -1: moving into a box cell is only possible from a pusher cell."""
     if a == 0:
@@ -93,7 +82,7 @@ def _able_direction(occ: np.ndarray, bpos: np.ndarray, b: int, counts: np.ndarra
             k = kk
     if k < 0 or (close and counts[k] < 2):
         return -1
-    r1, c1, r2, c2 = _entering_cells(bpos[b, 0], bpos[b, 1], k)
+    r1, c1, r2, c2 = entering_cells(bpos[b, 0], bpos[b, 1], k)
     if occ[r1, c1] != _EMPTY or occ[r2, c2] != _EMPTY:
         return -1
     return k
@@ -164,14 +153,14 @@ def _box_phase(
         k = _able_direction(occ, bpos, b, push_cnt[b], close)
         able_dir[b] = k
         if k >= 0:
-            r1, c1, r2, c2 = _entering_cells(bpos[b, 0], bpos[b, 1], k)
+            r1, c1, r2, c2 = entering_cells(bpos[b, 0], bpos[b, 1], k)
             claims[r1, c1] += 1
             claims[r2, c2] += 1
     for t in range(nt):
         b = touched[t]
         k = able_dir[b]
         if k >= 0:
-            r1, c1, r2, c2 = _entering_cells(bpos[b, 0], bpos[b, 1], k)
+            r1, c1, r2, c2 = entering_cells(bpos[b, 0], bpos[b, 1], k)
             if claims[r1, c1] == 1 and claims[r2, c2] == 1:
                 move_dir[b] = k
     return nt
@@ -186,7 +175,7 @@ def _clear_box_phase(
         b = touched[t]
         k = able_dir[b]
         if k >= 0:
-            r1, c1, r2, c2 = _entering_cells(bpos[b, 0], bpos[b, 1], k)
+            r1, c1, r2, c2 = entering_cells(bpos[b, 0], bpos[b, 1], k)
             claims[r1, c1] = 0
             claims[r2, c2] = 0
         push_cnt[b, :] = 0
@@ -263,7 +252,7 @@ def changed_boxes(
             k = k_old if change == 0 else k_new
             delta = -1 if change == 0 else 1
             if k >= 0:
-                r1, c1, r2, c2 = _entering_cells(bpos[b, 0], bpos[b, 1], k)
+                r1, c1, r2, c2 = entering_cells(bpos[b, 0], bpos[b, 1], k)
                 cl_cell[ncl] = r1 * wp + c1
                 cl_cell[ncl + 1] = r2 * wp + c2
                 cl_delta[ncl] = delta
@@ -288,7 +277,7 @@ def changed_boxes(
                 k_able = tb_dir[t]
         k_move = -1
         if k_able >= 0:
-            r1, c1, r2, c2 = _entering_cells(bpos[b, 0], bpos[b, 1], k_able)
+            r1, c1, r2, c2 = entering_cells(bpos[b, 0], bpos[b, 1], k_able)
             if (
                 _claims_after(claims, cl_cell, cl_delta, ncl, r1, c1) == 1
                 and _claims_after(claims, cl_cell, cl_delta, ncl, r2, c2) == 1

@@ -317,9 +317,21 @@ class Policy(nn.Module):
             raise ConfigError(f"policy weights were saved for {saved}, not for this policy's {self.model_config}")
         try:
             tensors = safetensors.torch.load(data)
-            self.load_state_dict({k: v.to(self.device) for k, v in tensors.items()})
-        except (RuntimeError, safetensors.SafetensorError) as err:
-            raise ConfigError(f"policy weights do not fit this policy: {err}") from None
+        except safetensors.SafetensorError as err:
+            raise ConfigError(f"policy weights are not readable safetensors data: {err}") from None
+        own = self.state_dict()
+        missing = sorted(set(own) - set(tensors))
+        unexpected = sorted(set(tensors) - set(own))
+        reshaped = sorted(k for k in set(own) & set(tensors) if own[k].shape != tensors[k].shape)
+        if missing or unexpected or reshaped:
+            # One line, naming the first offender of each kind: the full lists can run to pages.
+            parts = [f"{len(keys)} {what} (e.g. {keys[0]})" for what, keys in
+                     (("missing", missing), ("unexpected", unexpected), ("of another shape", reshaped)) if keys]
+            raise ConfigError(
+                "policy weights do not fit this policy (saved by another version of the networks?): "
+                + ", ".join(parts)
+            )
+        self.load_state_dict({k: v.to(self.device) for k, v in tensors.items()})
         return int(metadata["policy_version"])
 
     @classmethod
