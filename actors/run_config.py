@@ -38,6 +38,10 @@ class RolloutConfig:
     """Logical CPUs each rollout actor requests (fractional so the local mode fits on 2 cores)."""
     max_queued_batches: int = 4
     """Batches waiting for the learner; beyond it the oldest is dropped (counted)."""
+    flow_control: bool = True
+    """Hold a finished worker back while max_queued_batches wait, instead of letting it sample batches that
+    would be dropped: on a machine where workers and learner share cores, dropped batches only steal the
+    learner's CPU. False: workers never pause and the oldest waiting batch is dropped."""
 
     def __post_init__(self) -> None:
         for name in ("num_workers", "envs_per_worker", "length", "max_queued_batches"):

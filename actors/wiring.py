@@ -187,6 +187,7 @@ def run_training(
     elapsed_before = float(counters.get("wall_seconds", 0.0))
     recent = _RecentEpisodes()
     queue: deque[Any] = deque()
+    parked: deque[int] = deque()  # workers held back while the batch queue is full (flow control)
     update: tuple[Any, Any] | None = None  # (report ref, weights ref) of the update in flight
     evaluation: Any = None  # ref of the evaluation task in flight
     eval_task = ray.remote(num_cpus=0)(evaluate_weights)
@@ -229,8 +230,11 @@ def run_training(
                         progress.worker_restarts += 1
                         launch(i)
                         continue
-                    launch(i)  # workers never wait for the learner
                     queue.append(batch_ref)
+                    if config.rollout.flow_control and len(queue) >= config.rollout.max_queued_batches:
+                        parked.append(i)  # resumes as soon as the learner takes a batch
+                    else:
+                        launch(i)  # never waits for new weights: it pulls whatever version is newest
                     while len(queue) > config.rollout.max_queued_batches:
                         queue.popleft()
                         metrics.batches_dropped.inc()
@@ -299,10 +303,13 @@ def run_training(
                 metrics.queue_depth.labels(queue="probe_requests").set(pool.stats.queued)
             if update is None and queue:
                 batch_ref = queue.popleft()
+                if parked:
+                    launch(parked.popleft())
                 report_ref, new_weights_ref = learner.update.options(num_returns=2).remote(batch_ref)
                 update = (report_ref, new_weights_ref)
             metrics.queue_depth.labels(queue="batches").set(len(queue))
             metrics.queue_depth.labels(queue="rollouts_in_flight").set(len(in_flight))
+            metrics.queue_depth.labels(queue="rollouts_parked").set(len(parked))
         if update is not None:
             ray.get(update[0])  # let the update in flight finish; its batch is not counted
         if pending_save is not None:
