@@ -36,7 +36,7 @@ class RolloutConfig:
     """T: transitions per trajectory batch."""
     num_cpus: float = 0.5
     """Logical CPUs each rollout actor requests (fractional so the local mode fits on 2 cores)."""
-    max_queued_batches: int = 4
+    max_queued_batches: int = 2
     """Batches waiting for the learner; beyond it the oldest is dropped (counted)."""
     flow_control: bool = True
     """Hold a finished worker back while max_queued_batches wait, instead of letting it sample batches that
