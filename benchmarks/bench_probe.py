@@ -174,8 +174,11 @@ def pool_lag() -> None:
         cls = probe_actor_class(num_cpus=1.0)
         pool = ProbePool(lambda slot: cls.remote("close-2b4a-30", config, seed=slot), PoolConfig(num_actors=1))
         pool.submit(requests[0])
+        # The first reply only arrives once the actor has started (its own process, numba load).
+        deadline = time.perf_counter() + 120.0
         while not pool.poll(timeout=1.0):
-            pass  # wait for the actor to start
+            if time.perf_counter() > deadline:
+                raise RuntimeError("the probe actor gave no reply within 120 s")
         capacity = pool.config.queue_capacity
         for label, per_s, seconds in (("default rate", rate, 6.0), ("saturated", None, 4.0)):
             before = pool.stats
