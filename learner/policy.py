@@ -196,7 +196,7 @@ class Policy(nn.Module):
                 w = w.float().cpu().numpy()
         return sigma_np, pairs, w, new_hidden
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(
         self,
         grid: np.ndarray | torch.Tensor,
