@@ -129,8 +129,6 @@ class LearnerActor:
     def counters_at_start(self) -> dict[str, float]:
         return self.counters
 
-    def ping(self) -> int:
-        return self.learner.version
 
 
 def rollout_actor(config: RunConfig) -> Any:

@@ -15,7 +15,6 @@ learner that dies ends the run (resume it from its last checkpoint).
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from collections import deque
@@ -350,6 +349,3 @@ def _report(
     if on_progress is not None:
         on_progress(progress)
 
-
-def json_line(data: dict[str, Any]) -> str:
-    return json.dumps(data, default=float, sort_keys=True)
