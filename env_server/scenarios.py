@@ -214,7 +214,21 @@ def _paper_scenarios() -> tuple[Scenario, ...]:
         obstacle_density=0.0,
         paper_table="smoke",
     )
-    return (*generated, arena, smoke)
+    # The learning smoke test with fixed starts: the pair starts behind the box, two pushes from the goal.
+    smoke_fixed = Scenario(
+        name="arena-1b2a-10",
+        mode=Mode.CLOSE,
+        height=10,
+        width=10,
+        n_agents=2,
+        n_boxes=1,
+        n_goals=1,
+        max_steps=30,
+        map_kind=MapKind.ASCII,
+        ascii_map=str(Path(__file__).with_name("arenas") / "arena_1b2a_10.txt"),
+        paper_table="smoke",
+    )
+    return (*generated, arena, smoke, smoke_fixed)
 
 
 def list_scenarios() -> tuple[Scenario, ...]:
