@@ -77,6 +77,15 @@ def test_a_killed_actor_is_restarted_and_the_pool_goes_on(ray_cluster: object, r
         assert len(drain(pool, 1)) == 1
         dead = pool.actors[0]
         ray.kill(dead)
+        # ray.kill returns before the actor is gone: wait until it really is, so that the next
+        # request is the one lost with it (under load it could otherwise still be served).
+        gone_by = time.monotonic() + DEADLINE_S
+        while time.monotonic() < gone_by:
+            try:
+                ray.get(dead.ready.remote(), timeout=5.0)
+            except ray.exceptions.RayActorError:
+                break
+            time.sleep(0.1)
         pool.submit(requests[1])
         deadline = time.monotonic() + DEADLINE_S
         while pool.stats.restarts == 0 and time.monotonic() < deadline:
