@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import enum
 
+from env_server.errors import BoxPushError
+
 NUM_ACTIONS = 5
 """Per-agent actions: 0 stay, 1 up, 2 down, 3 left, 4 right."""
 
@@ -27,3 +29,11 @@ class Mode(enum.Enum):
     """A box moves only when both cells behind it hold agents pushing the same way."""
     NORMAL = "normal"
     """One pusher is enough to move a box."""
+
+
+def parse_mode(mode: Mode | str) -> Mode:
+    """``mode`` as a Mode (an enum member or its value); a clear error otherwise."""
+    try:
+        return Mode(mode)
+    except ValueError:
+        raise BoxPushError(f"mode must be one of {[m.value for m in Mode]}, got {mode!r}") from None

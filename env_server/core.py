@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from env_server import grid, kernels
-from env_server.constants import NUM_ACTIONS, WINDOW, Mode
+from env_server.constants import NUM_ACTIONS, WINDOW, Mode, parse_mode
 from env_server.counterfactual import counterfactual_kernel
 from env_server.errors import BoxPushError
 from env_server.layout import Layout
@@ -95,10 +95,7 @@ class BoxPushCore:
     ) -> None:
         if not isinstance(layout, Layout):
             raise BoxPushError(f"layout must be an env_server.layout.Layout, got {type(layout).__name__}")
-        try:
-            self.mode = Mode(mode)
-        except ValueError:
-            raise BoxPushError(f"mode must be one of {[m.value for m in Mode]}, got {mode!r}") from None
+        self.mode = parse_mode(mode)
         self.layout = layout
         self.n_envs = _check_int("n_envs", n_envs, 1)
         self.max_steps = _check_int("max_steps", max_steps, 1)

@@ -37,7 +37,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from env_server.constants import ACTION_DELTAS, NUM_ACTIONS, Mode
+from env_server.constants import ACTION_DELTAS, NUM_ACTIONS, Mode, parse_mode
 from env_server.errors import BoxPushError
 from env_server.kernels import entering_cells
 from env_server.layout import Layout
@@ -358,10 +358,7 @@ class EffectSweep:
     def __init__(self, layout: Layout, mode: Mode | str = Mode.CLOSE) -> None:
         if not isinstance(layout, Layout):
             raise BoxPushError(f"layout must be an env_server.layout.Layout, got {type(layout).__name__}")
-        try:
-            self.mode = Mode(mode)
-        except ValueError:
-            raise BoxPushError(f"mode must be one of {[m.value for m in Mode]}, got {mode!r}") from None
+        self.mode = parse_mode(mode)
         self.layout = layout
         self._grid = np.where(layout.walls, _WALL, _EMPTY).astype(np.int32)  # int32 [H, W], entity-free at rest
         m, n = layout.n_boxes, layout.n_agents
