@@ -15,8 +15,8 @@ import ray
 import torch
 
 from actors.probe import probe_actor_class
-from actors.rollout import RolloutSettings, RolloutWorker
-from actors.run_config import RunConfig
+from actors.rollout import RolloutWorker
+from actors.run_config import RunConfig, rollout_settings
 from actors.weights import WeightStore
 from env_server.scenarios import Scenario
 from learner.batch import TrajectoryBatch
@@ -31,14 +31,7 @@ class RolloutActor:
     """A rollout worker that pulls the newest weights from the store before every batch."""
 
     def __init__(self, worker_id: int, scenario: Scenario, config: RunConfig, store: Any) -> None:
-        settings = RolloutSettings(
-            n_envs=config.rollout.envs_per_worker,
-            rollout_length=config.rollout.length,
-            seed=config.seed * 1000 + worker_id + 1,
-            map_seed=config.map_seed,
-            probe_fraction=config.probe.request_fraction,
-            probe_window=config.probe.labels.window,
-        )
+        settings = rollout_settings(config, seed=config.seed * 1000 + worker_id + 1)
         self.worker = RolloutWorker(worker_id, scenario, settings, config.model, config.grouping)
         self.store = store
 
@@ -57,7 +50,7 @@ class RolloutActor:
         self._pull()
         batch, requests = self.worker.rollout_with_probes()
         info = {"episodes": batch.episodes, "version": batch.policy_version, "env_steps": batch.env_steps,
-                "probe_requests": requests}
+                "probe_requests": requests, "curriculum_radius": self.worker.curriculum_radius}
         return batch, info
 
     def version(self) -> int:

@@ -10,15 +10,15 @@ span episode boundaries; ``terminated`` / ``truncated`` mark them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
+from actors.curriculum import ExplorationConfig, StartCurriculum
 from actors.probe_types import ProbeRequest
-
+from actors.shaping import PushCellShaping
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
 from learner.batch import EpisodeStats, TrajectoryBatch
@@ -44,6 +44,10 @@ class RolloutSettings:
     """Fraction of (copy, step) pairs of a batch that end a probe window (0 = no probe requests)."""
     probe_window: int = 8
     """W: steps per probe window, at most (a window never crosses an episode start or the batch start)."""
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    """Shaping and start curriculum of the training episodes (evaluation never uses them)."""
+    gamma: float = 0.99
+    """Discount of the shaping term F = gamma Phi(s') - Phi(s) (the learner's gamma)."""
 
 
 class RolloutWorker:
@@ -68,8 +72,20 @@ class RolloutWorker:
             max_steps=scenario.max_steps,
             obs_boxes=model.obs_boxes,
             seed=settings.seed,
-            auto_reset=True,
+            auto_reset=False,  # the worker resets finished copies itself, after reading their final state
         )
+        explore = settings.exploration
+        self.shaping = (
+            PushCellShaping(layout.walls, self.core.potential, explore.shaping_coef, explore.shaping_cap)
+            if explore.shaping_coef > 0 or explore.curriculum else None
+        )
+        self.curriculum = StartCurriculum(
+            explore, self.core, self.shaping.best_dir if self.shaping is not None else np.zeros((0, 0), np.int8),
+            seed=settings.seed + 7919,
+        )
+        if self.curriculum.active:
+            self.curriculum.restart(np.arange(settings.n_envs))
+        self._phi = self._potential()  # [E] Phi of each copy's current state
         self.policy = Policy(model, grouping, seed=settings.seed)
         self.policy.eval()
         self.version = -1  # no weights loaded yet: the policy's own initialisation
@@ -79,6 +95,18 @@ class RolloutWorker:
         self._rng = np.random.default_rng(settings.seed)
         self._pending: PolicyOutput | None = None  # decision for the current state, made at the end of the last batch
         self.env_steps = 0
+
+    def _potential(self) -> np.ndarray:
+        """float32 [E]: the shaping potential of every copy's current state (zeros without shaping)."""
+        if self.shaping is None or self.settings.exploration.shaping_coef == 0:
+            return np.zeros(self.core.n_envs, np.float32)
+        state = self.core.state()
+        return self.shaping.potential(state.agent_pos, state.box_pos, state.delivered)
+
+    @property
+    def curriculum_radius(self) -> int:
+        """The start radius of curriculum episodes (-1 once the starts are the scenario's own)."""
+        return self.curriculum.radius if self.curriculum.active else -1
 
     def set_weights(self, data: bytes) -> int:
         """Load published weights; returns their version."""
@@ -131,12 +159,20 @@ class RolloutWorker:
             self._pending = None
             actions[t], log_prob[t] = out.actions, out.log_prob
             res = core.step(out.actions)
-            reward[t], terminated[t], truncated[t] = res.reward, res.terminated, res.truncated
-            self._return += res.reward
+            # Shaping on the state before any reset: F = gamma Phi(s') - Phi(s), Phi(terminal) = 0.
+            phi_next = np.where(res.terminated, 0.0, self._potential()).astype(np.float32)
+            reward[t] = res.reward + self.settings.gamma * phi_next - self._phi
+            terminated[t], truncated[t] = res.terminated, res.truncated
+            self._return += res.reward  # the environment's own return: what the service reports
             self._hidden = out.hidden
             done = res.terminated | res.truncated
+            self._phi = phi_next
             if done.any():
                 idx = np.flatnonzero(done)
+                self.curriculum.record(idx, res.success[idx])
+                core.reset(env_ids=idx)
+                self.curriculum.restart(idx)
+                self._phi = self._potential()
                 finished.append(
                     EpisodeStats(
                         self._return[idx].copy(), res.success[idx].copy(), res.reach_rate[idx].copy(),

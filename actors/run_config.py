@@ -12,7 +12,9 @@ import enum
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from actors.curriculum import ExplorationConfig
 from actors.probe_types import ProbeConfig
+from actors.rollout import RolloutSettings
 from learner.config import ConfigError, GroupingConfig, LossConfig, ModelConfig, load_yaml, to_dict
 from learner.train_config import LearnerConfig
 
@@ -162,6 +164,8 @@ class RunConfig:
     """Rollout workers."""
     probe: ProbePoolConfig = field(default_factory=ProbePoolConfig)
     """Counterfactual-probe pool."""
+    explore: ExplorationConfig = field(default_factory=ExplorationConfig)
+    """Training-side exploration aids: shaping and start curriculum (evaluation never uses them)."""
     limits: RunLimits = field(default_factory=RunLimits)
     """Stopping, checkpoints, evaluation."""
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
@@ -176,6 +180,20 @@ class RunConfig:
                 f"grouping.neighbour_distance ({self.grouping.neighbour_distance}): labels must be made for the "
                 "pairs the grouping scores"
             )
+
+
+def rollout_settings(config: RunConfig, seed: int, probe_fraction: float | None = None) -> RolloutSettings:
+    """The settings of one rollout worker of ``config`` with its own ``seed``."""
+    return RolloutSettings(
+        n_envs=config.rollout.envs_per_worker,
+        rollout_length=config.rollout.length,
+        seed=seed,
+        map_seed=config.map_seed,
+        probe_fraction=config.probe.request_fraction if probe_fraction is None else probe_fraction,
+        probe_window=config.probe.labels.window,
+        exploration=config.explore,
+        gamma=config.loss.gamma,
+    )
 
 
 def load_run_config(path: str | Path | None, overrides: tuple[str, ...] | list[str] = ()) -> RunConfig:

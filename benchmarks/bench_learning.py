@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from actors.evaluation import evaluate_policy  # noqa: E402
 from actors.probe import ProbeWorker  # noqa: E402
 from actors.rollout import RolloutSettings, RolloutWorker  # noqa: E402
-from actors.run_config import RunConfig, load_run_config, run_config_dict  # noqa: E402
+from actors.run_config import RunConfig, load_run_config, rollout_settings, run_config_dict  # noqa: E402
 from env_server.scenarios import Scenario, apply_overrides, get_scenario, scenario_from_ascii  # noqa: E402
 from learner.config import GroupingMode  # noqa: E402
 from learner.policy import Policy  # noqa: E402
@@ -82,11 +82,8 @@ def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: f
     torch.set_num_threads(config.learner.threads)
     torch.manual_seed(config.seed)
     uses_scores = config.grouping.mode is GroupingMode.AUTO and config.probe.num_workers > 0
-    settings = RolloutSettings(
-        n_envs=config.rollout.envs_per_worker, rollout_length=config.rollout.length, seed=config.seed + 1,
-        map_seed=config.map_seed, probe_fraction=config.probe.request_fraction if uses_scores else 0.0,
-        probe_window=config.probe.labels.window,
-    )
+    settings = rollout_settings(config, seed=config.seed + 1,
+                                probe_fraction=config.probe.request_fraction if uses_scores else 0.0)
     workers = [
         RolloutWorker(i, scenario, RolloutSettings(**{**settings.__dict__, "seed": settings.seed + 1000 * i}),
                       config.model, config.grouping)
@@ -115,7 +112,7 @@ def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: f
         print(f"steps {point.env_steps:8d}  train {point.train_seconds:6.0f}s  updates {point.updates:4d}  "
               f"greedy success {point.success_rate:.2f}  reach {point.reach_rate:.2f}  "
               f"return {point.mean_return:6.2f}  train success {point.train_success:.2f}  "
-              f"entropy {point.entropy:.2f}", flush=True)
+              f"entropy {point.entropy:.2f}  radius {workers[0].curriculum_radius}", flush=True)
 
     evaluate()
     next_eval = eval_seconds

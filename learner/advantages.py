@@ -90,3 +90,38 @@ def n_step_returns(
         alive[:rows] &= ~last
         discount[:rows] = disc * gamma
     return returns
+
+
+def gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    terminated: torch.Tensor,
+    truncated: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> torch.Tensor:
+    """Generalised advantage estimates [T, E, ...] (Schulman et al. 2016, as MAPPO and MAT use them).
+
+    rewards [T, E, ...] (a team reward broadcast to every agent works), values [T + 1, E, ...]
+    (row T bootstraps the last transition), terminated / truncated bool [T, E]:
+
+        delta_t = r_t + gamma (1 - term_t) V_{t+1} - V_t,   with V_{t+1} := V_t where t is truncated
+        A_t     = delta_t + gamma lam (1 - end_t) A_{t+1}
+
+    After a truncation the next row already belongs to a new episode (auto-reset), so the
+    truncated state's own value stands in for the unseen final state's.
+    """
+    steps = rewards.shape[0]
+    extra = (1,) * (rewards.dim() - terminated.dim())
+    term = terminated.bool().reshape(*terminated.shape, *extra)
+    trunc = truncated.bool().reshape(*truncated.shape, *extra)
+    now = values[:-1].float()
+    following = torch.where(trunc, now, values[1:].float())
+    delta = rewards.float() + gamma * (~term).float() * following - now  # [T, E, ...]
+    chain = gamma * lam * (~(term | trunc)).float()
+    out = torch.empty_like(delta)
+    running = torch.zeros_like(delta[0])
+    for t in range(steps - 1, -1, -1):
+        running = delta[t] + chain[t] * running
+        out[t] = running
+    return out

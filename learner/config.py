@@ -177,13 +177,26 @@ class LossConfig:
     related_coef: float = 1.0
     """Weight of the related-score MSE."""
     normalise_advantages: bool = True
-    """Normalise A^m = Q^m - V^m to zero mean, unit std over the valid agents of a minibatch."""
+    """Normalise each advantage (critic and GAE) to zero mean, unit std over the valid agents of a minibatch."""
+    advantage_mix: float = 1.0
+    """Weight alpha of the return-based advantage in the actor's: A = alpha A_GAE + (1 - alpha) (Q^m - V^m).
+    0 = the paper's critic-only A^m = Q^m - V^m; 1 = GAE on the real rewards with the value head as
+    baseline (as MAPPO and MAT), so rewards and penalties reach the actor in the batch that saw them."""
+    gae_lambda: float = 0.95
+    """lambda of the GAE advantage (MAPPO's and MAT's default)."""
+    value_coef: float = 0.5
+    """Weight of the value head's MSE against the GAE return targets."""
+    anchor_coef: float = 1.0
+    """Weight of the VDN-style anchor (sum of a state's Q_g -> the TD target of Q_tot), which keeps the group
+    values, and so the critic's advantage, sensitive to the joint action (docs/LEARNING.md)."""
 
     def __post_init__(self) -> None:
         _require(0.0 < self.clip_eps < 1.0, f"clip_eps must lie in (0, 1), got {self.clip_eps}")
         _require(0.0 <= self.gamma <= 1.0, f"gamma must lie in [0, 1], got {self.gamma}")
         _require(0.0 <= self.td_lambda <= 1.0, f"td_lambda must lie in [0, 1], got {self.td_lambda}")
         _require(self.n_step >= 1, f"n_step must be >= 1, got {self.n_step}")
+        _require(0.0 <= self.advantage_mix <= 1.0, f"advantage_mix must lie in [0, 1], got {self.advantage_mix}")
+        _require(0.0 <= self.gae_lambda <= 1.0, f"gae_lambda must lie in [0, 1], got {self.gae_lambda}")
         for name in (
             "entropy_coef",
             "td_coef",
@@ -191,5 +204,7 @@ class LossConfig:
             "aux_coef",
             "affect_coef",
             "related_coef",
+            "value_coef",
+            "anchor_coef",
         ):
             _require(getattr(self, name) >= 0.0, f"{name} must be >= 0, got {getattr(self, name)}")

@@ -45,6 +45,23 @@ def td_loss(q_tot: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None
     return error.mean() if mask is None else masked_mean(error, mask)
 
 
+def value_loss(values: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """MSE of the value head V [G, K] against its return targets [G, K] (GAE + V_old), valid agents only."""
+    return masked_mean((values - targets.detach()) ** 2, mask)
+
+
+def anchor_loss(q_group: torch.Tensor, group_env: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """VDN-style level anchor of the group values: mean over states b of (sum_{g in b} Q_g - G_b)^2.
+
+    q_group [G], group_env int64 [G] (the state row of each group, 0..Bs-1), target [Bs]. The mixer's
+    state-only terms can fit the return while its weight on Q_g shrinks, leaving Q_g (and so every
+    Q^m) blind to the joint action (docs/LEARNING.md); this loss makes the groups' values themselves
+    carry the team return, so the joint action must explain it.
+    """
+    total = torch.zeros_like(target, dtype=q_group.dtype).index_add(0, group_env, q_group)
+    return ((total - target.detach()) ** 2).mean()
+
+
 def recursive_decomposition_loss(q_taken: torch.Tensor, values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Q^m(o, a_{1:m}) -> V^{m+1}(o, a_{1:m}) for m < k (DESIGN.md 3.1).
 

@@ -38,7 +38,7 @@ from learner.networks.scoring import AffectScorer, RelatedScorer
 from learner.networks.state_encoder import GlobalStateEncoder
 from learner.state_features import EntitySets
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """Layout version of the saved weights; bumped whenever parameter names or shapes change."""
 WEIGHTS_FORMAT = "sosmarl-policy"
 """``format`` metadata entry that marks a safetensors blob as policy weights."""
@@ -76,6 +76,9 @@ class GroupEvaluation:
     """[G, K, A]: critic Q(o_g, a_{1:m-1}, .)."""
     aux: torch.Tensor
     """[G, K, AUX_STATE_DIM]: reconstructed state features (eq. 1)."""
+    value: torch.Tensor
+    """[G, K]: the value head's V(o_g)_m, the state value of the team return seen from agent m's encoding
+    (the baseline of the return-based advantage, as MAT reads it off its encoder)."""
 
 
 def _as_tensor(x: np.ndarray | torch.Tensor, device: torch.device) -> torch.Tensor:
@@ -116,6 +119,8 @@ class Policy(nn.Module):
         self.group_encoder = GroupEncoder(cfg)
         self.actor = SequentialActor(cfg)
         self.critic = GroupCritic(cfg)
+        # V(o_g) per agent from its group encoding: the baseline of the return-based (GAE) advantage.
+        self.value_head = nn.Sequential(nn.Linear(cfg.embed_dim, cfg.embed_dim), nn.ReLU(), nn.Linear(cfg.embed_dim, 1))
         self.state_encoder = GlobalStateEncoder(cfg)
         self.mixer = GroupMixer(cfg)
         self.affect = AffectScorer(cfg)
@@ -277,7 +282,13 @@ class Policy(nn.Module):
             logits=self.actor(encoded, mask, actions),
             q=self.critic(critic_memory, mask, actions),
             aux=self.group_encoder.reconstruct(encoded),
+            value=self.value_head(encoded)[..., 0],
         )
+
+    def state_values(self, grid: torch.Tensor, box_mask: torch.Tensor, index: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The value head alone: grid [B, C, 11, 11], box_mask [B, x], index/mask [G, K] -> V [G, K]."""
+        codes = self.obs_encoder(grid, box_mask)  # [B, d]
+        return self.value_head(self.group_encoder(codes[index], mask))[..., 0]
 
     def mix(
         self,

@@ -33,16 +33,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from learner.advantages import lambda_returns, n_step_returns, normalise_advantages, sequential_advantages
+from learner.advantages import gae, lambda_returns, n_step_returns, normalise_advantages, sequential_advantages
 from learner.batch import TrajectoryBatch
 from learner.config import LossConfig, ReturnTarget
 from learner.grouping import GroupAssignment, GroupIndex, build_group_index
 from learner.losses import (
+    anchor_loss,
     aux_state_loss,
     entropy_bonus,
     ppo_clip_loss,
     recursive_decomposition_loss,
     td_loss,
+    value_loss,
 )
 from learner.networks.actor import action_log_prob
 from learner.networks.critic import expected_q, group_q, taken_q
@@ -138,6 +140,9 @@ class _Forward:
     values: torch.Tensor  # [G, K] V^m
     q_max: torch.Tensor  # [G, K] max_a Q(o, a_{1:m-1}, a)
     q_tot: torch.Tensor  # [len(rows)]
+    q_group: torch.Tensor  # [G] Q_g = Q^k
+    group_env: torch.Tensor  # int64 [G] position of each group's state in rows
+    value: torch.Tensor  # [G, K] value head V(o_g)_m
     aux: torch.Tensor  # [G, K, F]
     encoded: torch.Tensor  # [G, K, d]
 
@@ -158,9 +163,24 @@ def _forward(
     values = expected_q(ev.q, torch.softmax(ev.logits, dim=-1))
     q_group = group_q(q_taken, mask)  # [G]: Q_g = Q^k
     critic_memory = ev.encoded if critic_trains_encoder else ev.encoded.detach()
-    q_tot = policy.mix(q_group, critic_memory, mask, torch.from_numpy(gi.group_env), data.entities(rows_t))
+    group_env = torch.from_numpy(gi.group_env)
+    q_tot = policy.mix(q_group, critic_memory, mask, group_env, data.entities(rows_t))
     q_max = ev.q.max(dim=-1).values
-    return _Forward(gi, index, mask, actions, ev.logits, q_taken, values, q_max, q_tot, ev.aux, ev.encoded)
+    return _Forward(gi, index, mask, actions, ev.logits, q_taken, values, q_max, q_tot, q_group, group_env,
+                    ev.value, ev.aux, ev.encoded)
+
+
+@torch.no_grad()
+def _state_values(policy: Policy, data: _Rows, rows: np.ndarray) -> torch.Tensor:
+    """Value head V [len(rows) * N] of every agent of state ``rows`` (flat agent layout)."""
+    rows_t = torch.from_numpy(rows)
+    gi = data.groups(rows)
+    index = torch.from_numpy(gi.index)
+    mask = torch.from_numpy(gi.mask)
+    value = policy.state_values(data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1), index, mask)
+    out = torch.zeros(len(rows) * data.grid.shape[1])
+    out[index[mask]] = value[mask]
+    return out
 
 
 @torch.no_grad()
@@ -220,8 +240,17 @@ class Learner:
             returns = self._returns(torch.from_numpy(batch.reward), next_values, terminated, terminated | truncated)
             adv_gk = sequential_advantages(pre.q_taken, pre.values)
             prox_gk = action_log_prob(pre.logits, pre.actions)
-            advantages = _scatter_flat(adv_gk, pre, steps * n_envs * n_agents)  # [T*E*N]
-            prox = _scatter_flat(prox_gk, pre, steps * n_envs * n_agents)  # [T*E*N]
+            flat_size = steps * n_envs * n_agents
+            advantages = _scatter_flat(adv_gk, pre, flat_size)  # [T*E*N]
+            prox = _scatter_flat(prox_gk, pre, flat_size)  # [T*E*N]
+            # Return-based advantage: GAE of the team reward against each agent's value head.
+            v_now = _scatter_flat(pre.value, pre, flat_size).reshape(steps, n_envs, n_agents)
+            v_last = _state_values(self.policy, data, now_rows[-n_envs:] + n_envs).reshape(1, n_envs, n_agents)
+            team_reward = torch.from_numpy(batch.reward)[..., None].expand(steps, n_envs, n_agents)
+            gae_adv = gae(team_reward, torch.cat([v_now, v_last]), terminated, truncated, self.loss.gamma,
+                          self.loss.gae_lambda)  # [T, E, N]
+            value_targets = (gae_adv + v_now).reshape(-1)  # [T*E*N]
+            gae_adv = gae_adv.reshape(-1)
             box_feats = data.box_features(torch.from_numpy(now_rows))  # [T*E*N, 4]
         correct = self.config.stale_policy is StalePolicy.CORRECT
         rho = torch.exp(prox - behaviour).clamp(max=self.config.rho_bar) if correct else torch.ones_like(prox)
@@ -235,8 +264,8 @@ class Learner:
             for rows in np.array_split(order, self.config.minibatches):
                 rows = np.sort(rows)
                 parts = self._minibatch_loss(
-                    data, rows, n_agents, actions_flat, advantages, old_log_prob, rho, returns.reshape(-1), box_feats,
-                    train_actor,
+                    data, rows, n_agents, actions_flat, advantages, gae_adv, value_targets, old_log_prob, rho,
+                    returns.reshape(-1), box_feats, train_actor,
                 )
                 self.optimizer.zero_grad(set_to_none=True)
                 parts["total"].backward()
@@ -268,6 +297,8 @@ class Learner:
         n_agents: int,
         actions_flat: torch.Tensor,
         advantages: torch.Tensor,
+        gae_adv: torch.Tensor,
+        value_targets: torch.Tensor,
         old_log_prob: torch.Tensor,
         rho: torch.Tensor,
         returns: torch.Tensor,
@@ -279,14 +310,18 @@ class Learner:
         fwd = _forward(self.policy, data, rows, actions_flat[agents], self.config.critic_trains_encoder)
         global_ids = agents[fwd.index]  # [G, K] ids into the whole batch
         mask = fwd.mask
-        adv = advantages[global_ids]
+        adv_critic, adv_gae = advantages[global_ids], gae_adv[global_ids]
         if cfg.normalise_advantages:
-            adv = normalise_advantages(adv, mask)
+            adv_critic, adv_gae = normalise_advantages(adv_critic, mask), normalise_advantages(adv_gae, mask)
+        adv = cfg.advantage_mix * adv_gae + (1.0 - cfg.advantage_mix) * adv_critic
         log_prob = action_log_prob(fwd.logits, fwd.actions)
         weight = rho[global_ids]
         actor = ppo_clip_loss(log_prob, old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
         entropy = entropy_bonus(fwd.logits, mask)
-        td = td_loss(fwd.q_tot, returns[torch.from_numpy(rows)])
+        row_returns = returns[torch.from_numpy(rows)]
+        td = td_loss(fwd.q_tot, row_returns)
+        anchor = anchor_loss(fwd.q_group, fwd.group_env, row_returns)
+        value = value_loss(fwd.value, value_targets[global_ids], mask)
         greedy = self.config.decomposition_target is DecompositionTarget.GREEDY
         decomposition = recursive_decomposition_loss(fwd.q_taken, fwd.q_max if greedy else fwd.values, mask)
         pos = data.agent_pos[torch.from_numpy(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
@@ -296,10 +331,13 @@ class Learner:
         total = (
             actor_on * (actor - cfg.entropy_coef * entropy)
             + cfg.td_coef * td
+            + cfg.anchor_coef * anchor
+            + cfg.value_coef * value
             + cfg.decomposition_coef * decomposition
             + cfg.aux_coef * aux
         )
-        return {"total": total, "actor": actor, "entropy": entropy, "td": td, "decomposition": decomposition, "aux": aux}
+        return {"total": total, "actor": actor, "entropy": entropy, "td": td, "anchor": anchor, "value": value,
+                "decomposition": decomposition, "aux": aux}
 
     # ------------------------------------------------------------------ weights and state
 

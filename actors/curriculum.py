@@ -1,0 +1,142 @@
+"""Exploration aids of the training harness: the config, and a start-state curriculum near the boxes.
+
+In close cooperation a random team almost never lines two agents up behind a box (about one joint push
+per 140k env steps on ``close-2b4a-30``), and the lone-push penalty then teaches the team to avoid boxes.
+The curriculum starts training episodes with the agents near the push cells of the boxes and widens the
+start radius as the team succeeds, until the starts are the scenario's own distribution. Boxes always
+start where the scenario puts them. Like the shaping (``actors.shaping``), it lives on the rollout side:
+every algorithm gets the same, and evaluation never uses it.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from env_server.core import BoxPushCore
+from env_server.state import EnvState
+from actors.shaping import push_cells
+from learner.config import ConfigError
+
+
+@dataclass(frozen=True)
+class ExplorationConfig:
+    """Training-side exploration aids (docs/LEARNING.md); the task's rules, rewards and evaluation stay the paper's."""
+
+    shaping_coef: float = 0.0
+    """Weight of the potential-based shaping towards the push cells (0 = off; ``actors.shaping``)."""
+    shaping_cap: int = 10
+    """Walking distance beyond which the shaping no longer sees an agent (bounds its search)."""
+    curriculum: bool = False
+    """Start training episodes near the boxes, widening the radius with the measured success."""
+    start_radius: int = 0
+    """First curriculum radius: Manhattan distance of each starting agent to its push cell."""
+    radius_growth: int = 2
+    """Radius added each time the curriculum episodes reach ``promote_success``."""
+    promote_success: float = 0.7
+    """Success rate over the last ``promote_window`` curriculum episodes that widens the radius."""
+    promote_window: int = 64
+    """Curriculum episodes the success rate is measured over (the window restarts after each promotion)."""
+    scenario_fraction: float = 0.2
+    """Fraction of training episodes that start from the scenario's own distribution while the curriculum runs."""
+
+    def __post_init__(self) -> None:
+        checks = (
+            (self.shaping_coef >= 0, f"explore.shaping_coef must be >= 0, got {self.shaping_coef}"),
+            (self.shaping_cap >= 1, f"explore.shaping_cap must be >= 1, got {self.shaping_cap}"),
+            (self.start_radius >= 0, f"explore.start_radius must be >= 0, got {self.start_radius}"),
+            (self.radius_growth >= 1, f"explore.radius_growth must be >= 1, got {self.radius_growth}"),
+            (0 < self.promote_success <= 1, f"explore.promote_success must lie in (0, 1], got {self.promote_success}"),
+            (self.promote_window >= 1, f"explore.promote_window must be >= 1, got {self.promote_window}"),
+            (0 <= self.scenario_fraction <= 1,
+             f"explore.scenario_fraction must lie in [0, 1], got {self.scenario_fraction}"),
+        )
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(message)
+
+
+def place_near_boxes(
+    state: EnvState, walls: np.ndarray, best_dir: np.ndarray, radius: int, rng: np.random.Generator
+) -> np.ndarray:
+    """New agent cells int16 [N, 2]: two agents (in random order) per pushable box, each at a free floor cell
+    within Manhattan distance ``radius`` of one of the box's two push cells; the other agents keep their cells
+    (or move to a random free cell when a placed agent took theirs). Boxes are not moved."""
+    h, w = walls.shape
+    taken = walls.copy()
+    for (r, c), gone in zip(state.box_pos, state.delivered, strict=True):
+        if not gone:
+            taken[r : r + 2, c : c + 2] = True
+    agents = state.agent_pos.copy()
+    order = rng.permutation(len(agents))
+    placed = np.zeros(len(agents), bool)
+    slot = 0
+    for (r, c), gone in zip(state.box_pos, state.delivered, strict=True):
+        k = int(best_dir[r, c])
+        if gone or k < 0 or slot + 2 > len(agents):
+            continue
+        r1, c1, r2, c2 = push_cells(int(r), int(c), k)
+        for pr, pc in ((r1, c1), (r2, c2)):
+            rows, cols = np.mgrid[max(pr - radius, 0) : min(pr + radius, h - 1) + 1,
+                                  max(pc - radius, 0) : min(pc + radius, w - 1) + 1]
+            near = (np.abs(rows - pr) + np.abs(cols - pc) <= radius) & ~taken[rows, cols]
+            if near.any():
+                pick = rng.integers(int(near.sum()))
+                cell = (rows[near][pick], cols[near][pick])
+                agent = order[slot]
+                agents[agent] = cell
+                taken[cell] = True
+                placed[agent] = True
+            slot += 1
+    for i in np.flatnonzero(~placed):
+        r, c = agents[i]
+        if taken[r, c]:
+            free = np.argwhere(~taken)
+            agents[i] = free[rng.integers(len(free))]
+        taken[tuple(agents[i])] = True
+    return agents.astype(np.int16)
+
+
+class StartCurriculum:
+    """The radius schedule and the re-placement of freshly reset copies (one per rollout worker)."""
+
+    def __init__(self, config: ExplorationConfig, core: BoxPushCore, best_dir: np.ndarray, seed: int) -> None:
+        self.config = config
+        self.core = core
+        self.best_dir = best_dir
+        self.radius = config.start_radius
+        self.max_radius = core.layout.height + core.layout.width  # beyond it every free cell is within reach
+        self.rng = np.random.default_rng(seed)
+        self.from_curriculum = np.zeros(core.n_envs, bool)  # [E] whether each copy's episode is a curriculum start
+        self._outcomes: deque[bool] = deque(maxlen=config.promote_window)
+
+    @property
+    def active(self) -> bool:
+        return self.config.curriculum and self.radius < self.max_radius
+
+    def restart(self, env_ids: np.ndarray) -> None:
+        """Re-place the agents of the copies ``env_ids``, just reset by the core, for curriculum starts."""
+        self.from_curriculum[env_ids] = False
+        if not self.active:
+            return
+        for e in env_ids:
+            if self.rng.random() < self.config.scenario_fraction:
+                continue
+            state = self.core.snapshot(int(e))
+            agents = place_near_boxes(state, self.core.layout.walls, self.best_dir, self.radius, self.rng)
+            self.core.restore(int(e), EnvState(agents, state.box_pos, state.delivered, state.last_action, state.t))
+            self.from_curriculum[e] = True
+
+    def record(self, env_ids: np.ndarray, success: np.ndarray) -> None:
+        """Outcomes of episodes that just ended in ``env_ids``; widens the radius when the team succeeds."""
+        if not self.active:
+            return
+        for e, ok in zip(env_ids, success, strict=True):
+            if self.from_curriculum[e]:
+                self._outcomes.append(bool(ok))
+        window = self.config.promote_window
+        if len(self._outcomes) == window and sum(self._outcomes) >= self.config.promote_success * window:
+            self.radius += self.config.radius_growth
+            self._outcomes.clear()
