@@ -1,7 +1,13 @@
-"""Greedy evaluation of a policy: success and reach rate over a fixed set of episodes."""
+"""Evaluation of a policy: success and reach rate over a fixed set of episodes, with 95% intervals.
+
+Evaluation plays the scenario's own start distribution with the environment's own rewards: never the
+training harness's curriculum or shaping. Its episode seeds are the caller's; the service and
+``sosmarl eval`` use seeds disjoint from every training worker's (``EVAL_SEED``).
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,6 +16,32 @@ import torch
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
 from learner.policy import Policy
+
+EVAL_SEED = 2_000_003
+"""Default seed of evaluation episodes: training workers seed their copies with seed * 1000 + worker + 1
+(well below it for any seed a user picks) and spawn per-copy streams from it, so no evaluation episode
+repeats a training one."""
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial rate (sound at 0% and 100%, unlike the normal one)."""
+    if trials == 0:
+        return (0.0, 1.0)
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def mean_interval(values: np.ndarray, z: float = 1.96) -> tuple[float, float]:
+    """95% normal interval of a mean (nan, nan without values; a point with one)."""
+    if values.size == 0:
+        return (float("nan"), float("nan"))
+    mean = float(values.mean())
+    if values.size == 1:
+        return (mean, mean)
+    half = z * float(values.std(ddof=1)) / math.sqrt(values.size)
+    return (mean - half, mean + half)
 
 
 @dataclass(frozen=True)
@@ -28,6 +60,27 @@ class EvalResult:
     """Mean undiscounted team return."""
     mean_length: float
     """Mean episode length in steps."""
+    success: np.ndarray | None = None
+    """bool [episodes]: per-episode success (None where only the summary travelled)."""
+    reach: np.ndarray | None = None
+    """float32 [episodes]: per-episode fraction of boxes delivered."""
+    length: np.ndarray | None = None
+    """int32 [episodes]: per-episode steps."""
+
+    def summary(self) -> dict[str, object]:
+        """Rates, means and 95% intervals as plain data (``sosmarl eval --json``)."""
+        out: dict[str, object] = {
+            "episodes": self.episodes, "version": self.version, "success_rate": self.success_rate,
+            "reach_rate": self.reach_rate, "mean_return": self.mean_return, "mean_length": self.mean_length,
+        }
+        if self.success is not None and self.reach is not None and self.length is not None:
+            finished = self.length[self.success].astype(np.float64)
+            out["success_ci95"] = list(wilson_interval(int(self.success.sum()), self.episodes))
+            out["reach_ci95"] = list(mean_interval(self.reach.astype(np.float64)))
+            out["mean_steps_to_finish"] = float(finished.mean()) if finished.size else None
+            ci = mean_interval(finished)
+            out["steps_to_finish_ci95"] = None if not finished.size else list(ci)
+        return out
 
 
 def evaluate_policy(
@@ -57,7 +110,7 @@ def evaluate_policy(
             success[ended], reach[ended], length[ended] = res.success[ended], res.reach_rate[ended], res.steps[ended]
             done |= ended
     return EvalResult(version, episodes, float(success.mean()), float(reach.mean()), float(returns.mean()),
-                      float(length.mean()))
+                      float(length.mean()), success, reach, length)
 
 
 def evaluate_weights(

@@ -55,7 +55,7 @@ class RunDirectory:
         _append_line(self.root / "metrics.jsonl", record)
 
     def append_eval(self, result: EvalResult, env_steps: int, wall_seconds: float) -> None:
-        _append_line(self.root / "eval.jsonl", {**result.__dict__, "env_steps": env_steps, "wall_seconds": wall_seconds})
+        _append_line(self.root / "eval.jsonl", {**result.summary(), "env_steps": env_steps, "wall_seconds": wall_seconds})
 
     def write_policy(self, weights: bytes) -> None:
         atomic_write_bytes(self.policy_path, weights)

@@ -27,7 +27,7 @@ import numpy as np
 import ray
 from ray.exceptions import RayActorError
 
-from actors.evaluation import EvalResult, evaluate_weights
+from actors.evaluation import EVAL_SEED, EvalResult, evaluate_weights
 from actors.metrics import RunMetrics
 from actors.probe_pool import PoolConfig, ProbePool
 from actors.ray_actors import learner_actor, probe_actor, rollout_actor, weight_store_actor
@@ -272,7 +272,7 @@ def run_training(
                             pending_save = checkpoint(block=False)
                         if config.limits.eval_every and progress.updates % config.limits.eval_every == 0 and evaluation is None:
                             evaluation = eval_task.remote(weights_ref, scenario, config.map_seed,
-                                                          config.limits.eval_episodes, 10_000 + progress.updates)
+                                                          config.limits.eval_episodes, EVAL_SEED + progress.updates)
                     else:
                         metrics.batches_dropped.inc()
                         progress.dropped_batches += 1
@@ -316,7 +316,7 @@ def run_training(
         checkpoint(block=True)
         final_version, final_weights = ray.get(learner.weights.remote())
         run_dir.write_policy(final_weights)
-        final = eval_task.remote(ray.put(final_weights), scenario, config.map_seed, config.limits.eval_episodes, 99_999)
+        final = eval_task.remote(ray.put(final_weights), scenario, config.map_seed, config.limits.eval_episodes, EVAL_SEED)
         progress.last_eval = ray.get(final)
         run_dir.append_eval(progress.last_eval, progress.env_steps, elapsed_before + time.monotonic() - start)
         run_dir.write_metrics(metrics.exposition())

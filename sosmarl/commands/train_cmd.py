@@ -16,6 +16,14 @@ if TYPE_CHECKING:
     from actors.wiring import Progress
 
 NAME = "train"
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+"""Per-scenario recipes: ``configs/<scenario>.yaml`` is the config of ``--scenario <scenario>`` without ``--config``."""
+
+
+def scenario_config(scenario: str) -> Path | None:
+    """The recipe file of ``scenario`` under configs/, if the project ships one."""
+    path = CONFIG_DIR / f"{scenario}.yaml"
+    return path if path.is_file() else None
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> str:
@@ -26,7 +34,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
         "checkpoints, metrics and the final policy under the run directory; Ctrl-C stops cleanly with a final checkpoint.",
     )
     parser.add_argument("--scenario", metavar="NAME", help="registry name (default: the config's, close-2b4a-30)")
-    parser.add_argument("--config", type=Path, metavar="FILE.yaml", help="YAML run config (see configs/)")
+    parser.add_argument("--config", type=Path, metavar="FILE.yaml",
+                        help="YAML run config (default: configs/<scenario>.yaml when the project ships one)")
     parser.add_argument("--set", action="append", default=[], dest="settings", metavar="KEY=VALUE",
                         help="override a config key, e.g. --set learner.lr=3e-4 --set rollout.num_workers=4 (repeatable)")
     parser.add_argument("--steps", type=int, metavar="N", help="stop after N environment steps (limits.env_steps)")
@@ -80,7 +89,14 @@ def run(args: argparse.Namespace) -> int:
         run_dir = RunDirectory(args.resume)
         config = run_dir.load_config(_overrides(args))
     else:
-        config = load_run_config(args.config, _overrides(args))
+        config_path = args.config
+        if config_path is None:
+            from actors.run_config import RunConfig
+
+            config_path = scenario_config(args.scenario or RunConfig.scenario)
+            if config_path is not None:
+                print(f"config: {config_path} (the recipe of this scenario; --config overrides it)", file=sys.stderr)
+        config = load_run_config(config_path, _overrides(args))
         stamp = time.strftime("%Y%m%d-%H%M%S")
         run_dir = RunDirectory(args.run_dir or Path("runs") / f"{config.scenario}-{stamp}")
         if run_dir.config_path.exists():

@@ -1,0 +1,167 @@
+"""The training harness's exploration aids: push-cell shaping and the start curriculum, on hand-made maps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from actors.curriculum import ExplorationConfig, StartCurriculum, place_near_boxes
+from actors.rollout import RolloutSettings, RolloutWorker
+from actors.shaping import PushCellShaping, push_cells
+from env_server.core import BoxPushCore
+from env_server.scenarios import build_layout, get_scenario, scenario_from_ascii
+from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig
+
+# The goal is above the box: its best push is up, so the push cells are the two cells below it.
+ROOM = """
+#########
+#...G...#
+#.......#
+#...BB..#
+#...BB..#
+#.......#
+#.A...A.#
+#########
+"""
+MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8,
+                    state_dim=16, scoring_hidden=8)
+
+
+def _shaping(text: str, coef: float = 1.0, cap: int = 10) -> tuple[PushCellShaping, BoxPushCore]:
+    layout = build_layout(scenario_from_ascii(text, "close", 20))
+    core = BoxPushCore(layout, n_envs=1, mode="close", max_steps=20)
+    return PushCellShaping(layout.walls, core.potential, coef, cap), core
+
+
+def _cost(shaping: PushCellShaping, agents: list[tuple[int, int]], boxes: list[tuple[int, int]]) -> float:
+    agent_pos = np.array([agents], np.int16)
+    box_pos = np.array([boxes], np.int16)
+    return float(-shaping.potential(agent_pos, box_pos, np.zeros((1, len(boxes)), bool))[0] / shaping.coef)
+
+
+def test_push_cells_lie_behind_the_box() -> None:
+    assert push_cells(3, 4, 0) == (5, 4, 5, 5)  # up: below
+    assert push_cells(3, 4, 1) == (2, 4, 2, 5)  # down: above
+    assert push_cells(3, 4, 2) == (3, 6, 4, 6)  # left: to the right
+    assert push_cells(3, 4, 3) == (3, 3, 4, 3)  # right: to the left
+
+
+def test_cost_is_the_walking_distance_of_the_best_pair_to_the_push_cells() -> None:
+    shaping, core = _shaping(ROOM)
+    box = tuple(int(v) for v in core.state().box_pos[0, 0])
+    assert box == (3, 4) and shaping.best_dir[box] == 0  # push up: cells (5, 4) and (5, 5)
+    assert _cost(shaping, [(5, 4), (5, 5)], [box]) == 0
+    assert _cost(shaping, [(5, 5), (5, 4)], [box]) == 0  # either agent may take either cell
+    # (6, 2) -> (5, 4): 3 steps; (6, 6) -> (5, 5): 2 steps
+    assert _cost(shaping, [(6, 2), (6, 6)], [box]) == 5
+    # around the box: (2, 4) is above it, 3 + 1 ... the search walks around the footprint, not through it
+    assert _cost(shaping, [(2, 3), (5, 5)], [box]) == 4  # (2,3) -> (3,3) -> (4,3) -> (5,3) -> (5,4)
+
+
+def test_cost_is_capped_and_delivered_boxes_cost_nothing() -> None:
+    shaping, _ = _shaping(ROOM, cap=2)
+    assert _cost(shaping, [(1, 1), (1, 7)], [(3, 4)]) == 4  # both beyond the cap: 2 + 2
+    delivered = shaping.potential(np.array([[[1, 1], [1, 7]]], np.int16), np.array([[[3, 4]]], np.int16),
+                                  np.ones((1, 1), bool))
+    assert delivered[0] == 0
+
+
+def test_two_boxes_do_not_share_a_pusher() -> None:
+    text = """
+##########
+#G.......#
+#........#
+#.BB..BB.#
+#.BB..BB.#
+#........#
+#A.A.A.A.#
+##########
+"""
+    shaping, core = _shaping(text)
+    boxes = [tuple(int(v) for v in b) for b in core.state().box_pos[0]]
+    cells = [push_cells(r, c, int(shaping.best_dir[r, c])) for r, c in boxes]
+    agents = [cells[0][:2], cells[0][2:], cells[1][:2], cells[1][2:]]
+    assert _cost(shaping, agents, boxes) == 0
+    # with only two agents, the second box finds no free pair: it costs the cap twice
+    assert _cost(shaping, agents[:2], boxes) == 2 * shaping.cap
+
+
+def test_shaped_rewards_are_the_potential_difference_of_each_step() -> None:
+    # One push from the goal: random play terminates some episodes, truncation ends the others.
+    text = """
+########
+#..G...#
+#..BB..#
+#..BB..#
+#..AA..#
+#......#
+########
+"""
+    scenario = scenario_from_ascii(text, "close", 6)
+    gamma = 0.9
+    settings = RolloutSettings(n_envs=16, rollout_length=24, seed=3, map_seed=0, gamma=gamma,
+                               exploration=ExplorationConfig(shaping_coef=0.5))
+    worker = RolloutWorker(0, scenario, settings, MODEL, GroupingConfig(mode=GroupingMode.SINGLE))
+    plain_worker = RolloutWorker(0, scenario, RolloutSettings(n_envs=16, rollout_length=24, seed=3, map_seed=0),
+                                 MODEL, GroupingConfig(mode=GroupingMode.SINGLE))
+    plain_worker.set_weights(worker.policy.state_bytes(0))
+    worker.set_weights(worker.policy.state_bytes(0))
+    batch, plain = worker.rollout(), plain_worker.rollout()
+    assert np.array_equal(plain.actions, batch.actions)  # shaping changes rewards, never the play
+    phi = np.stack([worker.shaping.potential(batch.agent_pos[t], batch.box_pos[t], batch.delivered[t])
+                    for t in range(batch.steps + 1)])  # [T + 1, E]
+    shaping = batch.reward - plain.reward
+    inside = ~(batch.terminated | batch.truncated)
+    expected = gamma * phi[1:] - phi[:-1]
+    assert np.allclose(shaping[inside], expected[inside], atol=1e-5)
+    assert batch.terminated.any()
+    assert np.allclose(shaping[batch.terminated], -phi[:-1][batch.terminated], atol=1e-5)  # Phi(terminal) = 0
+    assert np.allclose(batch.episodes.returns.sum(), plain.episodes.returns.sum())  # reported returns: the env's
+
+
+def test_placement_near_boxes_respects_the_radius_and_the_rules() -> None:
+    layout = build_layout(scenario_from_ascii(ROOM, "close", 20))
+    core = BoxPushCore(layout, n_envs=1, mode="close", max_steps=20)
+    shaping = PushCellShaping(layout.walls, core.potential, 1.0)
+    rng = np.random.default_rng(0)
+    state = core.snapshot(0)
+    for radius in (0, 1, 3):
+        for _ in range(20):
+            agents = place_near_boxes(state, layout.walls, shaping.best_dir, radius, rng)
+            assert len({tuple(a) for a in agents}) == 2 and not layout.walls[agents[:, 0], agents[:, 1]].any()
+            cells = np.array([[5, 4], [5, 5]])
+            dist = np.abs(agents[:, None, :] - cells[None]).sum(-1)  # [agent, cell]
+            assert min(dist[0, 0] + dist[1, 1], dist[0, 1] + dist[1, 0]) <= 2 * radius
+            assert not ((agents[:, 0] >= 3) & (agents[:, 0] <= 4) & (agents[:, 1] >= 4) & (agents[:, 1] <= 5)).any()
+    assert {tuple(a) for a in place_near_boxes(state, layout.walls, shaping.best_dir, 0, rng)} == {(5, 4), (5, 5)}
+
+
+def test_curriculum_radius_grows_with_success_until_the_scenario_distribution() -> None:
+    scenario = get_scenario("close-1b2a-10")
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=4, mode="close", max_steps=scenario.max_steps)
+    config = ExplorationConfig(curriculum=True, start_radius=0, radius_growth=4, promote_success=0.5,
+                               promote_window=8, scenario_fraction=0.0)
+    best = PushCellShaping(core.layout.walls, core.potential, 1.0).best_dir
+    curriculum = StartCurriculum(config, core, best, seed=0)
+    ids = np.arange(4)
+    curriculum.restart(ids)
+    assert curriculum.from_curriculum.all() and curriculum.radius == 0
+    curriculum.record(ids, np.zeros(4, bool))
+    curriculum.record(ids, np.zeros(4, bool))
+    assert curriculum.radius == 0  # failures do not promote
+    radii = []
+    while curriculum.active:
+        curriculum.restart(ids)
+        curriculum.record(ids, np.ones(4, bool))
+        radii.append(curriculum.radius)
+        assert len(radii) < 100
+    assert radii == sorted(radii) and radii[-1] >= curriculum.max_radius
+    curriculum.restart(ids)
+    assert not curriculum.from_curriculum.any()  # from now on every start is the scenario's own
+
+
+def test_exploration_config_is_validated() -> None:
+    with pytest.raises(ConfigError, match="shaping_coef"):
+        ExplorationConfig(shaping_coef=-1.0)
+    with pytest.raises(ConfigError, match="promote_success"):
+        ExplorationConfig(promote_success=0.0)

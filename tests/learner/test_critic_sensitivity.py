@@ -1,0 +1,80 @@
+"""The critic's Q_tot must see the joint action (docs/LEARNING.md, "The critic was blind to the joint action").
+
+On a tiny close map the two agents start right below a box. A lone push leaves every entity in place,
+exactly like ``stay``, and costs -0.5: so Q_tot(push, stay) - Q_tot(stay, stay) = -0.5 exactly. A few
+critic-only updates on random play must learn that; without the anchor of the group values (and with the
+critic reading detached encodings), the mixer's state-only terms fit the return and the difference stays
+near 0, which is what the second test pins down.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from actors.rollout import RolloutSettings, RolloutWorker
+from env_server.scenarios import scenario_from_ascii
+from learner.config import GroupingConfig, GroupingMode, LossConfig, ModelConfig
+from learner.policy import Policy
+from learner.train_config import LearnerConfig
+from learner.update import Learner, _forward, _Rows
+
+TINY_CLOSE = """
+########
+#..G...#
+#......#
+#..BB..#
+#..BB..#
+#..AA..#
+#......#
+########
+"""
+MODEL = ModelConfig(embed_dim=32, num_heads=2, env_cnn_channels=(8, 16), box_cnn_channels=(4, 8), mixer_hidden=16,
+                    state_dim=32, scoring_hidden=8)
+GROUPING = GroupingConfig(mode=GroupingMode.SINGLE)
+UP, STAY = 1, 0
+
+
+def _push_gap(learner: Learner, batch) -> float:
+    """Mean over both agents of Q_tot(lone push up) - Q_tot(stay, stay) at the start state (row 0, copy 0)."""
+    data = _Rows.of(batch)
+    rows = np.array([0])
+    learner.policy.eval()
+    with torch.no_grad():
+        def q_tot(a0: int, a1: int) -> float:
+            return float(_forward(learner.policy, data, rows, torch.tensor([a0, a1]), True).q_tot[0])
+
+        stay = q_tot(STAY, STAY)
+        gap = 0.5 * ((q_tot(UP, STAY) - stay) + (q_tot(STAY, UP) - stay))
+    learner.policy.train()
+    return gap
+
+
+def _train_critic(loss: LossConfig, learner_config: LearnerConfig, updates: int) -> float:
+    torch.manual_seed(0)
+    scenario = scenario_from_ascii(TINY_CLOSE, "close", 12)
+    worker = RolloutWorker(0, scenario, RolloutSettings(n_envs=32, rollout_length=16, seed=5, map_seed=0), MODEL,
+                           GROUPING)
+    learner = Learner(Policy(MODEL, GROUPING, seed=0), learner_config, loss, seed=0)
+    for _ in range(updates):  # critic-only updates: the actor's logits are not trained (warm-up)
+        worker.set_weights(learner.weights())
+        learner.update(worker.rollout())
+    fresh = RolloutWorker(1, scenario, RolloutSettings(n_envs=1, rollout_length=1, seed=9, map_seed=0), MODEL, GROUPING)
+    return _push_gap(learner, fresh.rollout())  # a fresh worker's row 0 is the start state
+
+
+WARM = LearnerConfig(actor_warmup_updates=1000, critic_epochs=4, epochs=1, minibatches=2,
+                     critic_trains_encoder=True, target_update_rate=0.1)
+
+
+def test_critic_learns_that_a_lone_push_costs_half_a_point() -> None:
+    gap = _train_critic(LossConfig(), WARM, updates=12)
+    assert -0.8 < gap < -0.3, gap
+
+
+def test_without_the_anchor_and_encoder_gradients_the_critic_is_blind() -> None:
+    blind = dataclasses.replace(WARM, critic_trains_encoder=False)
+    gap = _train_critic(LossConfig(anchor_coef=0.0), blind, updates=12)
+    assert abs(gap) < 0.2, gap
