@@ -73,6 +73,13 @@ class LearnerConfig:
     """Let the TD and decomposition gradients reach the shared observation and group encoders
     (False: the encoders are shaped by the actor and the auxiliary loss; the critic reads detached codes)."""
 
+    replay_batches: int = 0
+    """Recent batches kept for extra critic steps (0 = no replay; ``learner.critic_replay``)."""
+    replay_steps: int = 0
+    """Critic-only minibatch steps on replayed rows after each update (one-step greedy targets)."""
+    replay_rewarded_fraction: float = 0.25
+    """Fraction of each replayed minibatch drawn from rewarded transitions (pushes that moved a box)."""
+
     @property
     def passes(self) -> int:
         """Passes over each batch: the larger of epochs and critic_epochs."""
@@ -93,6 +100,11 @@ class LearnerConfig:
             (self.critic_epochs >= 0, f"critic_epochs must be >= 0, got {self.critic_epochs}"),
             (self.actor_warmup_updates >= 0, f"actor_warmup_updates must be >= 0, got {self.actor_warmup_updates}"),
             (self.threads >= 1, f"threads must be >= 1, got {self.threads}"),
+            (self.replay_batches >= 0, f"replay_batches must be >= 0, got {self.replay_batches}"),
+            (self.replay_steps >= 0, f"replay_steps must be >= 0, got {self.replay_steps}"),
+            (self.replay_steps == 0 or self.replay_batches > 0, "replay_steps > 0 needs replay_batches > 0"),
+            (0.0 <= self.replay_rewarded_fraction <= 1.0,
+             f"replay_rewarded_fraction must lie in [0, 1], got {self.replay_rewarded_fraction}"),
         )
         for ok, message in checks:
             if not ok:

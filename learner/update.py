@@ -36,6 +36,7 @@ import torch
 from learner.advantages import gae, lambda_returns, n_step_returns, normalise_advantages, sequential_advantages
 from learner.batch import TrajectoryBatch
 from learner.config import LossConfig, ReturnTarget
+from learner.critic_replay import CriticReplay
 from learner.grouping import GroupAssignment, GroupIndex, build_group_index
 from learner.losses import (
     anchor_loss,
@@ -214,6 +215,7 @@ class Learner:
         self.version = 0
         self.updates = 0
         self.rng = np.random.default_rng(seed)
+        self.replay = CriticReplay(config.replay_batches, seed + 101) if config.replay_batches else None
 
     # ------------------------------------------------------------------ update
 
@@ -274,6 +276,13 @@ class Learner:
                 for name, value in parts.items():
                     totals[name] = totals.get(name, 0.0) + float(value.detach())
                 count += 1
+        if self.replay is not None:
+            self.replay.add(batch)
+            rows_per_step = max(1, steps * n_envs // self.config.minibatches)
+            for _ in range(self.config.replay_steps):
+                for name, value in self._replay_step(rows_per_step).items():
+                    totals[f"replay_{name}"] = totals.get(f"replay_{name}", 0.0) + float(value) * count / max(
+                        1, self.config.replay_steps)
         update_target(self.target, self.policy, self.config.target_update_rate)
         self.version += 1
         self.updates += 1
@@ -281,6 +290,38 @@ class Learner:
         losses["q_tot_mean"] = float(q_tot_now.mean())
         losses["return_target_mean"] = float(returns.mean())
         return UpdateStats(self.version, lag, False, time.perf_counter() - start, batch.agent_steps, losses)
+
+    def _replay_step(self, n_rows: int) -> dict[str, torch.Tensor]:
+        """One critic-only step on replayed rows against one-step greedy targets of the target networks."""
+        assert self.replay is not None
+        sample = self.replay.sample(n_rows, self.config.replay_rewarded_fraction)
+        batch, rows = sample.batch, sample.rows
+        n_envs, n_agents = batch.n_envs, batch.actions.shape[2]
+        data = _Rows.of(batch)
+        reward = torch.from_numpy(batch.reward.reshape(-1)[rows])
+        terminated = torch.from_numpy(batch.terminated.reshape(-1)[rows])
+        truncated = torch.from_numpy(batch.truncated.reshape(-1)[rows])
+        with torch.no_grad():
+            following = greedy_next_q_tot(self.target, data, rows + n_envs)
+            if bool(truncated.any()):  # the next row is a new episode: bootstrap from the truncated state
+                following = torch.where(truncated, greedy_next_q_tot(self.target, data, rows), following)
+            target = reward + self.loss.gamma * (~terminated).float() * following
+        agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
+        actions = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))[agents]
+        fwd = _forward(self.policy, data, rows, actions, self.config.critic_trains_encoder)
+        greedy = self.config.decomposition_target is DecompositionTarget.GREEDY
+        parts = {
+            "td": td_loss(fwd.q_tot, target),
+            "anchor": anchor_loss(fwd.q_group, fwd.group_env, target),
+            "decomposition": recursive_decomposition_loss(fwd.q_taken, fwd.q_max if greedy else fwd.values, fwd.mask),
+        }
+        total = (self.loss.td_coef * parts["td"] + self.loss.anchor_coef * parts["anchor"]
+                 + self.loss.decomposition_coef * parts["decomposition"])
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], self.config.max_grad_norm)
+        self.optimizer.step()
+        return {name: value.detach() for name, value in parts.items()}
 
     def _returns(
         self, reward: torch.Tensor, next_values: torch.Tensor, terminated: torch.Tensor, episode_end: torch.Tensor

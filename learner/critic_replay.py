@@ -1,0 +1,71 @@
+"""A bounded replay of recent trajectory batches for extra critic steps (sample reuse on the critic side).
+
+In close cooperation the rewarded joint pushes are rare (a few per 1024-step batch under random play),
+and an on-policy critic that sees each batch once does not rank the joint push first before the actor
+commits (docs/LEARNING.md). The learner keeps the last ``capacity`` batches and, after each update, takes
+extra critic-only steps on state rows drawn from them, a fraction of the rows from the *rewarded* ones
+(team reward above ``REWARDED``: the pushes that moved a box). The targets are one-step greedy targets
+r + gamma Q_tot'(s', greedy joint action) of the current target networks, which are valid for
+transitions of any behaviour policy (Q-learning), unlike the TD(lambda) returns of the on-policy pass.
+
+Memory is bounded by ``capacity`` batches (each about 2.2 MB for 2 agents x 1024 env steps).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from learner.batch import TrajectoryBatch
+
+REWARDED = 0.5
+"""Team reward above which a transition counts as rewarded (a push that moved a box: +1, a delivery +11;
+the shaping terms and the -0.5 lone-push penalty stay below)."""
+
+
+@dataclass(frozen=True)
+class ReplaySample:
+    """State rows of one stored batch to take a critic step on."""
+
+    batch: TrajectoryBatch
+    """The stored batch."""
+    rows: np.ndarray
+    """int64 [R] sorted distinct state rows r = t * E + e of that batch (t < T)."""
+
+
+class CriticReplay:
+    """The last ``capacity`` batches and, for each, its rewarded rows."""
+
+    def __init__(self, capacity: int, seed: int = 0) -> None:
+        if capacity < 1:
+            raise ValueError(f"replay capacity must be >= 1, got {capacity}")
+        self.capacity = capacity
+        self._batches: deque[tuple[TrajectoryBatch, np.ndarray]] = deque(maxlen=capacity)
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return len(self._batches)
+
+    def add(self, batch: TrajectoryBatch) -> None:
+        """Store ``batch`` (the oldest one goes when the replay is full)."""
+        rewarded = np.flatnonzero(batch.reward.reshape(-1) > REWARDED)  # rows t * E + e
+        self._batches.append((batch, rewarded))
+
+    @property
+    def rewarded_rows(self) -> int:
+        """Rewarded rows held in all stored batches."""
+        return sum(len(r) for _, r in self._batches)
+
+    def sample(self, n_rows: int, rewarded_fraction: float) -> ReplaySample:
+        """Up to ``n_rows`` distinct rows of one stored batch chosen uniformly; about ``rewarded_fraction`` of
+        them from its rewarded rows (drawn with replacement, so repeats merge), the rest uniform."""
+        if not self._batches:
+            raise ValueError("the replay is empty")
+        batch, rewarded = self._batches[int(self.rng.integers(len(self._batches)))]
+        total = batch.steps * batch.n_envs
+        n_rewarded = int(round(n_rows * rewarded_fraction)) if len(rewarded) else 0
+        picked = [self.rng.choice(rewarded, size=n_rewarded)] if n_rewarded else []
+        picked.append(self.rng.choice(total, size=min(n_rows - n_rewarded, total), replace=False))
+        return ReplaySample(batch, np.unique(np.concatenate(picked)).astype(np.int64))
