@@ -25,17 +25,18 @@ from learner.config import ConfigError
 class ExplorationConfig:
     """Training-side exploration aids (docs/LEARNING.md); the task's rules, rewards and evaluation stay the paper's."""
 
-    shaping_coef: float = 0.0
+    shaping_coef: float = 0.1
     """Weight of the potential-based shaping towards the push cells (0 = off; ``actors.shaping``)."""
     shaping_cap: int = 10
     """Walking distance beyond which the shaping no longer sees an agent (bounds its search)."""
-    curriculum: bool = False
+    curriculum: bool = True
     """Start training episodes near the boxes, widening the radius with the measured success."""
     start_radius: int = 0
-    """First curriculum radius: Manhattan distance of each starting agent to its push cell."""
-    radius_growth: int = 2
+    """First curriculum radius: each curriculum start draws a radius r uniformly in 0..radius and puts each
+    pushing agent within Manhattan distance r of its push cell."""
+    radius_growth: int = 1
     """Radius added each time the curriculum episodes reach ``promote_success``."""
-    promote_success: float = 0.7
+    promote_success: float = 0.6
     """Success rate over the last ``promote_window`` curriculum episodes that widens the radius."""
     promote_window: int = 64
     """Curriculum episodes the success rate is measured over (the window restarts after each promotion)."""
@@ -114,7 +115,8 @@ class StartCurriculum:
 
     @property
     def active(self) -> bool:
-        return self.config.curriculum and self.radius < self.max_radius
+        # A map with fixed agent starts (ASCII arenas) has a one-point start distribution: nothing to widen.
+        return self.config.curriculum and self.core.layout.agents is None and self.radius < self.max_radius
 
     def restart(self, env_ids: np.ndarray) -> None:
         """Re-place the agents of the copies ``env_ids``, just reset by the core, for curriculum starts."""
@@ -125,7 +127,9 @@ class StartCurriculum:
             if self.rng.random() < self.config.scenario_fraction:
                 continue
             state = self.core.snapshot(int(e))
-            agents = place_near_boxes(state, self.core.layout.walls, self.best_dir, self.radius, self.rng)
+            # A radius drawn up to the current one: the easy starts stay in the mix while harder ones come in.
+            radius = int(self.rng.integers(0, self.radius + 1))
+            agents = place_near_boxes(state, self.core.layout.walls, self.best_dir, radius, self.rng)
             self.core.restore(int(e), EnvState(agents, state.box_pos, state.delivered, state.last_action, state.t))
             self.from_curriculum[e] = True
 

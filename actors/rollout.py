@@ -44,8 +44,9 @@ class RolloutSettings:
     """Fraction of (copy, step) pairs of a batch that end a probe window (0 = no probe requests)."""
     probe_window: int = 8
     """W: steps per probe window, at most (a window never crosses an episode start or the batch start)."""
-    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
-    """Shaping and start curriculum of the training episodes (evaluation never uses them)."""
+    exploration: ExplorationConfig = field(default_factory=lambda: ExplorationConfig(shaping_coef=0.0, curriculum=False))
+    """Shaping and start curriculum of the training episodes (off unless given: a run passes its
+    ``explore`` config, see ``actors.run_config.rollout_settings``; evaluation never uses them)."""
     gamma: float = 0.99
     """Discount of the shaping term F = gamma Phi(s') - Phi(s) (the learner's gamma)."""
 

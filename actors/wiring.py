@@ -315,7 +315,7 @@ def run_training(
             ray.get(pending_save)
         checkpoint(block=True)
         final_version, final_weights = ray.get(learner.weights.remote())
-        run_dir.write_policy(final_weights)
+        run_dir.write_policy(_with_run_config(final_weights, config))
         final = eval_task.remote(ray.put(final_weights), scenario, config.map_seed, config.limits.eval_episodes, EVAL_SEED)
         progress.last_eval = ray.get(final)
         run_dir.append_eval(progress.last_eval, progress.env_steps, elapsed_before + time.monotonic() - start)
@@ -349,3 +349,15 @@ def _report(
     if on_progress is not None:
         on_progress(progress)
 
+
+def _with_run_config(weights: bytes, config: RunConfig) -> bytes:
+    """The final policy weights with the run's config in their metadata (what ``policies/*.safetensors`` ship)."""
+    import json
+
+    from actors.run_config import run_config_dict
+    from learner.policy import Policy
+
+    policy, version = Policy.from_bytes(weights, config.grouping, config.seed)
+    extra = {"run_config": json.dumps(run_config_dict(config), default=str), "scenario": config.scenario,
+             "map_seed": str(config.map_seed)}
+    return policy.state_bytes(version, extra)

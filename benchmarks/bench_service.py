@@ -116,40 +116,57 @@ def service(config: RunConfig, seconds: float) -> tuple[float, list[tuple[float,
     return (s1 - s0) / (t1 - t0), samples, progress
 
 
+def measure(label: str, config: RunConfig, seconds: float) -> dict[str, object]:
+    """Learner alone, rollout alone and the whole service for one config (Ray already started)."""
+    print(f"[{label}] {config.rollout.num_workers} rollout workers x {config.rollout.envs_per_worker} copies x "
+          f"{config.rollout.length} steps, {config.probe.num_workers} probe workers, learner passes "
+          f"{config.learner.passes} + {config.learner.replay_steps} replay steps", flush=True)
+    learner_rate = learner_alone(config, seconds)
+    print(f"[{label}] learner alone : {learner_rate:10.0f} agent-steps/s", flush=True)
+    rollout_rate = rollout_alone(config, seconds)
+    print(f"[{label}] rollout alone : {rollout_rate:10.0f} agent-steps/s", flush=True)
+    service_rate, samples, progress = service(config, seconds)
+    slower = min(learner_rate, rollout_rate)
+    print(f"[{label}] service       : {service_rate:10.0f} agent-steps/s consumed by the learner")
+    print(f"[{label}] service / slower part = {service_rate / slower:.2f} (target >= 0.70); "
+          f"mean policy lag {progress.policy_lag:.2f}")
+    print(f"[{label}] object store during the service run (s, MiB, objects): "
+          + ", ".join(f"({t:.0f}, {m:.0f}, {o})" for t, m, o in samples), flush=True)
+    return {"learner_alone": learner_rate, "rollout_alone": rollout_rate, "service": service_rate,
+            "ratio": service_rate / slower, "policy_lag": progress.policy_lag, "object_store": samples}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="close-2b4a-30")
     parser.add_argument("--seconds", type=float, default=60.0, help="measuring time of each part")
+    parser.add_argument("--config", type=Path, help="run config YAML (default: the built-in defaults)")
+    parser.add_argument("--baseline", type=Path,
+                        help="a second run config YAML measured first in the same run, for a side-by-side ratio")
     parser.add_argument("--set", action="append", default=[], dest="settings", metavar="KEY=VALUE")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
-    config = load_run_config(None, [f"scenario={args.scenario}", "limits.env_steps=1000000000",
-                                    "limits.eval_every=0", "limits.checkpoint_every=1000000", *args.settings])
+    fixed = [f"scenario={args.scenario}", "limits.env_steps=1000000000", "limits.eval_every=0",
+             "limits.checkpoint_every=1000000"]
+    config = load_run_config(args.config, [*fixed, *args.settings])
     print(f"machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} CPUs, "
-          f"torch {torch.__version__}, ray {ray.__version__}")
-    print(f"scenario {args.scenario}: {config.rollout.num_workers} rollout workers x {config.rollout.envs_per_worker} "
-          f"copies x {config.rollout.length} steps, {config.probe.num_workers} probe workers")
-    learner_rate = learner_alone(config, args.seconds)
-    print(f"learner alone : {learner_rate:10.0f} agent-steps/s", flush=True)
+          f"torch {torch.__version__}, ray {ray.__version__}; scenario {args.scenario}")
+    results: dict[str, object] = {"scenario": args.scenario, "machine": platform.machine(), "cpus": os.cpu_count()}
     start_ray(config.cluster)
     try:
-        rollout_rate = rollout_alone(config, args.seconds)
-        print(f"rollout alone : {rollout_rate:10.0f} agent-steps/s", flush=True)
-        service_rate, samples, progress = service(config, args.seconds)
+        if args.baseline is not None:
+            results["baseline"] = measure("baseline", load_run_config(args.baseline, [*fixed, *args.settings]),
+                                          args.seconds)
+        results["config"] = measure("config", config, args.seconds)
     finally:
         stop_ray()
-    slower = min(learner_rate, rollout_rate)
-    print(f"service       : {service_rate:10.0f} agent-steps/s consumed by the learner")
-    print(f"service / slower part = {service_rate / slower:.2f} (target >= 0.70); mean policy lag {progress.policy_lag:.2f}")
-    print("object store during the service run (s, MiB, objects): "
-          + ", ".join(f"({t:.0f}, {m:.0f}, {o})" for t, m, o in samples))
+    if args.baseline is not None:
+        base, new = results["baseline"], results["config"]
+        print(f"config / baseline: learner alone {new['learner_alone'] / base['learner_alone']:.2f}x, "
+              f"service {new['service'] / base['service']:.2f}x")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({
-            "scenario": args.scenario, "learner_alone": learner_rate, "rollout_alone": rollout_rate,
-            "service": service_rate, "ratio": service_rate / slower, "policy_lag": progress.policy_lag,
-            "object_store": samples, "machine": platform.machine(), "cpus": os.cpu_count(),
-        }, indent=2))
+        args.out.write_text(json.dumps(results, indent=2))
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from learner.config_io import (
 __all__ = [
     "ConfigError",
     "GroupingConfig",
+    "AdvantageForm",
     "GroupingMode",
     "LossConfig",
     "ModelConfig",
@@ -150,14 +151,36 @@ class ReturnTarget(enum.Enum):
     """n-step returns with n = n_step."""
 
 
+class AdvantageForm(enum.Enum):
+    """Which advantage the actor's PPO loss uses (docs/LEARNING.md, the ablation table)."""
+
+    CRITIC = "critic"
+    """The paper's A^m = Q^m - V^m from the group critic alone."""
+    GAE = "gae"
+    """GAE of the team reward against the value head (MAPPO, MAT)."""
+    MIX = "mix"
+    """alpha A_GAE + (1 - alpha) (Q^m - V^m), alpha = advantage_mix."""
+    SEQUENTIAL = "sequential"
+    """Q^m - V^m for the leaders of a group (m < k), GAE for its last decider (m = k, and lone agents).
+    With the greedy decomposition target a leader's Q^m assumes that the later agents answer its action
+    best, which is what overcomes relative overgeneralisation; the last decider faces no later agent of
+    its group, so the real returns teach it directly, in the batch that saw them."""
+
+
 @dataclass(frozen=True)
 class LossConfig:
     """Coefficients and targets of the SOS-MARL losses (DESIGN.md 3.4)."""
 
     clip_eps: float = 0.2
     """PPO clip range epsilon of the per-agent ratio (paper eq. 2)."""
-    entropy_coef: float = 0.01
-    """Weight of the entropy bonus (subtracted from the actor loss)."""
+    entropy_coef: float = 0.03
+    """Weight of the entropy bonus (subtracted from the actor loss) at the first update."""
+    entropy_coef_final: float = 0.002
+    """Entropy weight reached after ``entropy_decay_updates`` updates, linearly (< 0: no schedule, the
+    weight stays ``entropy_coef``). A high start keeps the team exploring until the critic has seen joint
+    pushes; the decay lets the policy sharpen on what it learned."""
+    entropy_decay_updates: int = 200
+    """Updates over which the entropy weight moves from ``entropy_coef`` to ``entropy_coef_final``."""
     gamma: float = 0.99
     """Discount factor of the TD targets."""
     target: ReturnTarget = ReturnTarget.LAMBDA
@@ -176,12 +199,16 @@ class LossConfig:
     """Weight of the affect-score MSE."""
     related_coef: float = 1.0
     """Weight of the related-score MSE."""
-    normalise_advantages: bool = True
-    """Normalise each advantage (critic and GAE) to zero mean, unit std over the valid agents of a minibatch."""
-    advantage_mix: float = 1.0
-    """Weight alpha of the return-based advantage in the actor's: A = alpha A_GAE + (1 - alpha) (Q^m - V^m).
-    0 = the paper's critic-only A^m = Q^m - V^m; 1 = GAE on the real rewards with the value head as
-    baseline (as MAPPO and MAT), so rewards and penalties reach the actor in the batch that saw them."""
+    normalise_advantages: bool = False
+    """Normalise each advantage (critic and GAE) to zero mean, unit std over the valid agents of a minibatch.
+    Off by default: with a nearly flat critic, normalisation turns its small systematic preference for
+    keeping away from boxes (a lone push costs -0.5) into unit-size steps, and the policy collapses onto
+    avoidance within a few dozen updates (measured, docs/LEARNING.md); unnormalised steps stay as small as
+    the value differences until the joint pushes show up."""
+    advantage: AdvantageForm = AdvantageForm.SEQUENTIAL
+    """The actor's advantage (see AdvantageForm)."""
+    advantage_mix: float = 0.5
+    """alpha of ``advantage: mix``: A = alpha A_GAE + (1 - alpha) (Q^m - V^m)."""
     gae_lambda: float = 0.95
     """lambda of the GAE advantage (MAPPO's and MAT's default)."""
     value_coef: float = 0.5
@@ -190,12 +217,23 @@ class LossConfig:
     """Weight of the VDN-style anchor (sum of a state's Q_g -> the TD target of Q_tot), which keeps the group
     values, and so the critic's advantage, sensitive to the joint action (docs/LEARNING.md)."""
 
+    def entropy_weight(self, updates: int) -> float:
+        """The entropy weight at update number ``updates`` (the schedule above)."""
+        if self.entropy_coef_final < 0:
+            return self.entropy_coef
+        if self.entropy_decay_updates == 0:
+            return self.entropy_coef_final
+        frac = min(1.0, updates / self.entropy_decay_updates)
+        return self.entropy_coef + frac * (self.entropy_coef_final - self.entropy_coef)
+
     def __post_init__(self) -> None:
         _require(0.0 < self.clip_eps < 1.0, f"clip_eps must lie in (0, 1), got {self.clip_eps}")
         _require(0.0 <= self.gamma <= 1.0, f"gamma must lie in [0, 1], got {self.gamma}")
         _require(0.0 <= self.td_lambda <= 1.0, f"td_lambda must lie in [0, 1], got {self.td_lambda}")
         _require(self.n_step >= 1, f"n_step must be >= 1, got {self.n_step}")
         _require(0.0 <= self.advantage_mix <= 1.0, f"advantage_mix must lie in [0, 1], got {self.advantage_mix}")
+        _require(self.entropy_decay_updates >= 0,
+                 f"entropy_decay_updates must be >= 0, got {self.entropy_decay_updates}")
         _require(0.0 <= self.gae_lambda <= 1.0, f"gae_lambda must lie in [0, 1], got {self.gae_lambda}")
         for name in (
             "entropy_coef",

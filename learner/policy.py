@@ -303,8 +303,9 @@ class Policy(nn.Module):
 
     # ---- weights -------------------------------------------------------------------------------
 
-    def state_bytes(self, version: int) -> bytes:
-        """The weights as safetensors bytes, tagged with ``version`` and the model config."""
+    def state_bytes(self, version: int, extra_metadata: dict[str, str] | None = None) -> bytes:
+        """The weights as safetensors bytes, tagged with ``version``, the model config and ``extra_metadata``
+        (e.g. the run config of a shipped policy, under ``run_config``)."""
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         metadata = {
             "format": WEIGHTS_FORMAT,
@@ -312,6 +313,7 @@ class Policy(nn.Module):
             "policy_version": str(int(version)),
             "model_config": json.dumps(to_dict(self.model_config)),
             "grouping_config": json.dumps(to_dict(self.grouping_config)),
+            **(extra_metadata or {}),
         }
         return safetensors.torch.save(tensors, metadata=metadata)
 
@@ -344,6 +346,11 @@ class Policy(nn.Module):
             )
         self.load_state_dict({k: v.to(self.device) for k, v in tensors.items()})
         return int(metadata["policy_version"])
+
+    @staticmethod
+    def metadata_of(data: bytes) -> dict[str, str]:
+        """The metadata of saved policy weights (format, versions, configs, anything extra)."""
+        return _read_metadata(data)
 
     @classmethod
     def from_bytes(cls, data: bytes, grouping: GroupingConfig | None = None, seed: int = 0) -> tuple[Policy, int]:

@@ -36,8 +36,9 @@ class LearnerConfig:
     """Adam learning rate of actor, critic, mixer and encoders."""
     scoring_lr: float = 1e-3
     """Adam learning rate of the affect and related scoring nets."""
-    epochs: int = 4
-    """Passes over each batch."""
+    epochs: int = 2
+    """Passes over each batch (2: the learner is the bottleneck on 2 cores and fresh batches are cheap; the
+    critic gets its extra passes from the replay instead, docs/LEARNING.md)."""
     minibatches: int = 2
     """Minibatches per pass (split by environment states, each holding whole groups)."""
     max_grad_norm: float = 10.0
@@ -58,7 +59,7 @@ class LearnerConfig:
     """Agent windows kept in the label replay."""
     threads: int = 1
     """torch intra-op threads of the learner process."""
-    decomposition_target: DecompositionTarget = DecompositionTarget.EXPECTED
+    decomposition_target: DecompositionTarget = DecompositionTarget.GREEDY
     """Target of Q^m for m < k (see DecompositionTarget)."""
     critic_epochs: int = 0
     """Passes of the critic-side losses (TD, decomposition, auxiliary) over each batch; the actor's PPO and
@@ -69,13 +70,13 @@ class LearnerConfig:
     """Updates at the start of training during which the actor is not trained (no PPO, no entropy term):
     the critic, mixer and encoders first fit Q under the initial, near-uniform exploration policy, so the
     first policy-gradient steps follow a critic that has seen rewarded joint actions instead of its noise."""
-    critic_trains_encoder: bool = False
+    critic_trains_encoder: bool = True
     """Let the TD and decomposition gradients reach the shared observation and group encoders
     (False: the encoders are shaped by the actor and the auxiliary loss; the critic reads detached codes)."""
 
-    replay_batches: int = 0
+    replay_batches: int = 16
     """Recent batches kept for extra critic steps (0 = no replay; ``learner.critic_replay``)."""
-    replay_steps: int = 0
+    replay_steps: int = 4
     """Critic-only minibatch steps on replayed rows after each update (one-step greedy targets)."""
     replay_rewarded_fraction: float = 0.25
     """Fraction of each replayed minibatch drawn from rewarded transitions (pushes that moved a box)."""

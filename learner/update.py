@@ -35,7 +35,7 @@ import torch
 
 from learner.advantages import gae, lambda_returns, n_step_returns, normalise_advantages, sequential_advantages
 from learner.batch import TrajectoryBatch
-from learner.config import LossConfig, ReturnTarget
+from learner.config import AdvantageForm, LossConfig, ReturnTarget
 from learner.critic_replay import CriticReplay
 from learner.grouping import GroupAssignment, GroupIndex, build_group_index
 from learner.losses import (
@@ -302,9 +302,8 @@ class Learner:
         terminated = torch.from_numpy(batch.terminated.reshape(-1)[rows])
         truncated = torch.from_numpy(batch.truncated.reshape(-1)[rows])
         with torch.no_grad():
-            following = greedy_next_q_tot(self.target, data, rows + n_envs)
-            if bool(truncated.any()):  # the next row is a new episode: bootstrap from the truncated state
-                following = torch.where(truncated, greedy_next_q_tot(self.target, data, rows), following)
+            # After a truncation the next row is a new episode: bootstrap from the truncated state itself.
+            following = greedy_next_q_tot(self.target, data, np.where(truncated.numpy(), rows, rows + n_envs))
             target = reward + self.loss.gamma * (~terminated).float() * following
         agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
         actions = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))[agents]
@@ -354,7 +353,7 @@ class Learner:
         adv_critic, adv_gae = advantages[global_ids], gae_adv[global_ids]
         if cfg.normalise_advantages:
             adv_critic, adv_gae = normalise_advantages(adv_critic, mask), normalise_advantages(adv_gae, mask)
-        adv = cfg.advantage_mix * adv_gae + (1.0 - cfg.advantage_mix) * adv_critic
+        adv = _actor_advantage(cfg, adv_critic, adv_gae, mask)
         log_prob = action_log_prob(fwd.logits, fwd.actions)
         weight = rho[global_ids]
         actor = ppo_clip_loss(log_prob, old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
@@ -370,7 +369,7 @@ class Learner:
         aux = aux_state_loss(fwd.aux, aux_target, mask)
         actor_on = float(train_actor)
         total = (
-            actor_on * (actor - cfg.entropy_coef * entropy)
+            actor_on * (actor - cfg.entropy_weight(self.updates) * entropy)
             + cfg.td_coef * td
             + cfg.anchor_coef * anchor
             + cfg.value_coef * value
@@ -408,6 +407,20 @@ class Learner:
         self.updates = int(state["updates"])  # type: ignore[arg-type]
         self.rng = _rng_from_state(state["rng"])  # type: ignore[arg-type]
         torch.set_rng_state(state["torch_rng"])  # type: ignore[arg-type]
+
+
+def _actor_advantage(cfg: LossConfig, critic: torch.Tensor, returns: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The actor's advantage [G, K] from the critic's Q^m - V^m and the GAE one (both [G, K], mask [G, K])."""
+    form = cfg.advantage
+    if form is AdvantageForm.CRITIC:
+        return critic
+    if form is AdvantageForm.GAE:
+        return returns
+    if form is AdvantageForm.MIX:
+        return cfg.advantage_mix * returns + (1.0 - cfg.advantage_mix) * critic
+    last = torch.zeros_like(mask)  # SEQUENTIAL: the last valid position of each group decides last
+    last.scatter_(1, (mask.long().sum(1, keepdim=True) - 1).clamp(min=0), True)
+    return torch.where(last & mask, returns, critic)
 
 
 def _scatter_flat(values_gk: torch.Tensor, fwd: _Forward, size: int) -> torch.Tensor:

@@ -33,13 +33,25 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
                         help=f"episodes to play (default {DEFAULT_EPISODES})")
     parser.add_argument("--seed", type=int, default=EVAL_SEED, metavar="S",
                         help=f"seed of the evaluation episodes (default {EVAL_SEED}, disjoint from training seeds)")
-    parser.add_argument("--map-seed", type=int, default=0, metavar="S",
-                        help="seed of the scenario's map (default 0, the training runs' default map_seed)")
+    parser.add_argument("--map-seed", type=int, default=None, metavar="S",
+                        help="seed of the scenario's map (default: the map the policy was trained on, from its "
+                        "metadata, else 0)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
                         help="override a scenario field, e.g. --set max_steps=500 (repeatable)")
     parser.add_argument("--sample", action="store_true", help="sample actions from the policy instead of greedy play")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     return NAME
+
+
+def trained_map_seed(checkpoint: Path) -> int:
+    """The map seed recorded in a policy's metadata by ``sosmarl train`` (0 when it carries none)."""
+    from learner.policy import Policy
+
+    weights = checkpoint / "policy.safetensors" if checkpoint.is_dir() else checkpoint
+    try:
+        return int(Policy.metadata_of(weights.read_bytes()).get("map_seed", 0))
+    except (OSError, ValueError):
+        return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,10 +63,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
-    if args.seed < 0 or args.map_seed < 0:
+    if args.seed < 0 or (args.map_seed is not None and args.map_seed < 0):
         raise UserError(f"--seed and --map-seed must be >= 0, got {args.seed} and {args.map_seed}")
     scenario = apply_overrides(get_scenario(args.scenario), args.settings)
     policy = load_policy(args.checkpoint)
+    if args.map_seed is None:
+        args.map_seed = trained_map_seed(args.checkpoint)
     torch.set_num_threads(1)
     result = evaluate_policy(policy, -1, scenario, args.map_seed, args.episodes, seed=args.seed, greedy=not args.sample)
     summary = {"checkpoint": str(args.checkpoint), "scenario": scenario.name, "greedy": not args.sample,

@@ -100,7 +100,7 @@ def test_shaped_rewards_are_the_potential_difference_of_each_step() -> None:
     scenario = scenario_from_ascii(text, "close", 6)
     gamma = 0.9
     settings = RolloutSettings(n_envs=16, rollout_length=24, seed=3, map_seed=0, gamma=gamma,
-                               exploration=ExplorationConfig(shaping_coef=0.5))
+                               exploration=ExplorationConfig(shaping_coef=0.5, curriculum=False))
     worker = RolloutWorker(0, scenario, settings, MODEL, GroupingConfig(mode=GroupingMode.SINGLE))
     plain_worker = RolloutWorker(0, scenario, RolloutSettings(n_envs=16, rollout_length=24, seed=3, map_seed=0),
                                  MODEL, GroupingConfig(mode=GroupingMode.SINGLE))

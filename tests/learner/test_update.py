@@ -97,15 +97,17 @@ def test_both_stale_policies_and_nstep_targets_run(stale: StalePolicy) -> None:
 
 
 def test_resumed_learner_makes_the_same_next_update() -> None:
+    # The critic replay is not checkpointed (docs/SERVICE.md: it refills from the next batches), so the
+    # bit-identical next update holds without it.
     worker = _worker()
-    a = _learner()
+    a = _learner(replay_batches=0, replay_steps=0)
     worker.set_weights(a.weights())
     b1, b2 = worker.rollout(), worker.rollout()
     a.update(b1)
     buffer = io.BytesIO()
     torch.save(a.state_dict(), buffer)
     buffer.seek(0)
-    b = _learner()
+    b = _learner(replay_batches=0, replay_steps=0)
     b.load_state_dict(torch.load(buffer, weights_only=True))
     sa, sb = a.update(b2), b.update(b2)
     assert sa.version == sb.version == 2

@@ -1,0 +1,13 @@
+# The recipe of the smoke arena (README main job; picked up by `sosmarl train --scenario arena-1b2a-10`).
+# The learning settings are the defaults (docs/LEARNING.md); what is set here fits a two-agent task on 2 cores.
+scenario: arena-1b2a-10
+grouping:
+  mode: single        # two agents: one group, the sequential decision over both (auto needs trained scorers)
+probe:
+  num_workers: 0      # single grouping reads no affect/related scores: no labels to make
+rollout:
+  num_workers: 1      # one worker outruns the learner ~6x on 2 cores (docs/LEARNING.md)
+limits:
+  eval_every: 5
+  eval_episodes: 20
+  checkpoint_every: 20

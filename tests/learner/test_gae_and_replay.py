@@ -1,0 +1,121 @@
+"""GAE against a slow reference, the actor's advantage forms, the anchor and value losses, the critic replay."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from learner.advantages import gae
+from learner.batch import EpisodeStats, TrajectoryBatch
+from learner.config import AdvantageForm, ConfigError, LossConfig
+from learner.critic_replay import CriticReplay
+from learner.losses import anchor_loss, value_loss
+from learner.train_config import LearnerConfig
+from learner.update import _actor_advantage
+
+
+def _gae_reference(rewards, values, terminated, truncated, gamma, lam):
+    """One copy and one agent at a time, straight from the definition."""
+    steps, n_envs = terminated.shape
+    out = np.zeros(rewards.shape, np.float64)
+    for idx in np.ndindex(*rewards.shape[1:]):
+        e = idx[0]
+        running = 0.0
+        for t in reversed(range(steps)):
+            if terminated[t, e]:
+                nxt, running = 0.0, 0.0
+            elif truncated[t, e]:
+                nxt, running = values[(t, *idx)], 0.0
+            else:
+                nxt = values[(t + 1, *idx)]
+            delta = rewards[(t, *idx)] + gamma * nxt - values[(t, *idx)]
+            running = delta + gamma * lam * running
+            out[(t, *idx)] = running
+    return out
+
+
+@pytest.mark.parametrize("shape", [(7, 3), (9, 4, 2)])
+def test_gae_matches_the_reference(shape: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(0)
+    steps, n_envs = shape[:2]
+    rewards = rng.normal(size=shape).astype(np.float32)
+    values = rng.normal(size=(steps + 1, *shape[1:])).astype(np.float32)
+    terminated = rng.random((steps, n_envs)) < 0.15
+    truncated = (rng.random((steps, n_envs)) < 0.15) & ~terminated
+    got = gae(torch.from_numpy(rewards), torch.from_numpy(values), torch.from_numpy(terminated),
+              torch.from_numpy(truncated), 0.9, 0.8)
+    assert np.allclose(got.numpy(), _gae_reference(rewards, values, terminated, truncated, 0.9, 0.8), atol=1e-5)
+
+
+def test_gae_by_hand() -> None:
+    # r = (1, 0), V = (0.5, 0.25, 2), gamma = 0.5, lambda = 1: delta = (1 + 0.125 - 0.5, 0 + 1 - 0.25)
+    got = gae(torch.tensor([[1.0], [0.0]]), torch.tensor([[0.5], [0.25], [2.0]]), torch.zeros(2, 1, dtype=torch.bool),
+              torch.zeros(2, 1, dtype=torch.bool), 0.5, 1.0)
+    assert torch.allclose(got[:, 0], torch.tensor([0.625 + 0.5 * 0.75, 0.75]))
+
+
+def test_sequential_advantage_takes_gae_for_the_last_decider_only() -> None:
+    critic = torch.full((2, 3), -1.0)
+    returns = torch.full((2, 3), 5.0)
+    mask = torch.tensor([[True, True, True], [True, False, False]])
+    out = _actor_advantage(LossConfig(advantage=AdvantageForm.SEQUENTIAL), critic, returns, mask)
+    assert out.tolist() == [[-1.0, -1.0, 5.0], [5.0, -1.0, -1.0]]  # a lone agent is its group's last decider
+    assert torch.equal(_actor_advantage(LossConfig(advantage=AdvantageForm.CRITIC), critic, returns, mask), critic)
+    assert torch.equal(_actor_advantage(LossConfig(advantage=AdvantageForm.GAE), critic, returns, mask), returns)
+    mixed = _actor_advantage(LossConfig(advantage=AdvantageForm.MIX, advantage_mix=0.25), critic, returns, mask)
+    assert torch.allclose(mixed, torch.full((2, 3), 0.25 * 5 - 0.75))
+
+
+def test_anchor_loss_sums_the_groups_of_each_state() -> None:
+    q_group = torch.tensor([1.0, 2.0, 4.0])
+    group_env = torch.tensor([0, 0, 1])
+    assert float(anchor_loss(q_group, group_env, torch.tensor([3.0, 5.0]))) == pytest.approx((0 + 1) / 2)
+
+
+def test_value_loss_ignores_padding() -> None:
+    values = torch.tensor([[1.0, 9.0]])
+    assert float(value_loss(values, torch.tensor([[3.0, 0.0]]), torch.tensor([[True, False]]))) == 4.0
+
+
+def _batch(steps: int, n_envs: int, rewarded: list[tuple[int, int]]) -> TrajectoryBatch:
+    n, m = 2, 1
+    reward = np.zeros((steps, n_envs), np.float32)
+    for t, e in rewarded:
+        reward[t, e] = 1.0
+    z = np.zeros
+    return TrajectoryBatch(
+        grid=z((steps + 1, n_envs, n, 9, 11, 11), np.uint8), box_mask=z((steps + 1, n_envs, n, 3), bool),
+        agent_pos=z((steps + 1, n_envs, n, 2), np.int16), last_action=z((steps + 1, n_envs, n), np.int8),
+        box_pos=z((steps + 1, n_envs, m, 2), np.int16), delivered=z((steps + 1, n_envs, m), bool),
+        potential=z((steps + 1, n_envs, m), np.int32), group_id=z((steps + 1, n_envs, n), np.int64),
+        order=z((steps + 1, n_envs, n), np.int64), actions=z((steps, n_envs, n), np.int64),
+        log_prob=z((steps, n_envs, n), np.float32), reward=reward, terminated=z((steps, n_envs), bool),
+        truncated=z((steps, n_envs), bool), policy_version=0, worker_id=0, height=10, width=10,
+        episodes=EpisodeStats.empty(),
+    )
+
+
+def test_replay_is_bounded_and_oversamples_rewarded_rows() -> None:
+    replay = CriticReplay(3, seed=0)
+    for i in range(5):
+        replay.add(_batch(8, 4, [(2, 1)] if i == 4 else []))
+    assert len(replay) == 3  # the two oldest batches went
+    assert replay.rewarded_rows == 1
+    hits = 0
+    for _ in range(60):
+        sample = replay.sample(6, 0.5)
+        assert len(sample.rows) <= 6 and np.all(np.diff(sample.rows) > 0)
+        assert sample.rows.min() >= 0 and sample.rows.max() < 8 * 4
+        hits += int(sample.batch.reward.reshape(-1)[sample.rows].max() > 0)
+    # the rewarded batch is drawn a third of the time, and then its one rewarded row always comes
+    assert 10 <= hits <= 35
+    with pytest.raises(ValueError):
+        CriticReplay(0)
+
+
+def test_replay_settings_are_validated() -> None:
+    with pytest.raises(ConfigError, match="replay_batches"):
+        LearnerConfig(replay_steps=2, replay_batches=0)
+    with pytest.raises(ConfigError, match="replay_rewarded_fraction"):
+        LearnerConfig(replay_rewarded_fraction=1.5)
