@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from actors.curriculum import ExplorationConfig, StartCurriculum, place_near_boxes
 from actors.rollout import RolloutSettings, RolloutWorker
@@ -99,10 +100,11 @@ def test_shaped_rewards_are_the_potential_difference_of_each_step() -> None:
 """
     scenario = scenario_from_ascii(text, "close", 6)
     gamma = 0.9
-    settings = RolloutSettings(n_envs=16, rollout_length=24, seed=3, map_seed=0, gamma=gamma,
+    torch.manual_seed(0)  # the policy's initial weights: near-uniform play, whatever tests ran before
+    settings = RolloutSettings(n_envs=64, rollout_length=24, seed=3, map_seed=0, gamma=gamma,
                                exploration=ExplorationConfig(shaping_coef=0.5, curriculum=False))
     worker = RolloutWorker(0, scenario, settings, MODEL, GroupingConfig(mode=GroupingMode.SINGLE))
-    plain_worker = RolloutWorker(0, scenario, RolloutSettings(n_envs=16, rollout_length=24, seed=3, map_seed=0),
+    plain_worker = RolloutWorker(0, scenario, RolloutSettings(n_envs=64, rollout_length=24, seed=3, map_seed=0),
                                  MODEL, GroupingConfig(mode=GroupingMode.SINGLE))
     plain_worker.set_weights(worker.policy.state_bytes(0))
     worker.set_weights(worker.policy.state_bytes(0))
