@@ -78,7 +78,9 @@ class LearnerConfig:
     """Recent batches kept for extra critic steps (0 = no replay; ``learner.critic_replay``)."""
     replay_steps: int = 4
     """Critic-only minibatch steps on replayed rows after each update (one-step greedy targets)."""
-    replay_rewarded_fraction: float = 0.25
+    replay_rows: int = 256
+    """State rows (environment copies x steps) per replayed minibatch."""
+    replay_rewarded_fraction: float = 0.5
     """Fraction of each replayed minibatch drawn from rewarded transitions (pushes that moved a box)."""
 
     @property
@@ -103,6 +105,7 @@ class LearnerConfig:
             (self.threads >= 1, f"threads must be >= 1, got {self.threads}"),
             (self.replay_batches >= 0, f"replay_batches must be >= 0, got {self.replay_batches}"),
             (self.replay_steps >= 0, f"replay_steps must be >= 0, got {self.replay_steps}"),
+            (self.replay_rows >= 1, f"replay_rows must be >= 1, got {self.replay_rows}"),
             (self.replay_steps == 0 or self.replay_batches > 0, "replay_steps > 0 needs replay_batches > 0"),
             (0.0 <= self.replay_rewarded_fraction <= 1.0,
              f"replay_rewarded_fraction must lie in [0, 1], got {self.replay_rewarded_fraction}"),

@@ -278,9 +278,8 @@ class Learner:
                 count += 1
         if self.replay is not None:
             self.replay.add(batch)
-            rows_per_step = max(1, steps * n_envs // self.config.minibatches)
             for _ in range(self.config.replay_steps):
-                for name, value in self._replay_step(rows_per_step).items():
+                for name, value in self._replay_step(self.config.replay_rows).items():
                     totals[f"replay_{name}"] = totals.get(f"replay_{name}", 0.0) + float(value) * count / max(
                         1, self.config.replay_steps)
         update_target(self.target, self.policy, self.config.target_update_rate)
