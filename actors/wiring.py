@@ -69,7 +69,7 @@ class Progress:
 
     def as_dict(self) -> dict[str, Any]:
         data = {k: v for k, v in self.__dict__.items() if k != "last_eval"}
-        data["eval"] = None if self.last_eval is None else self.last_eval.__dict__
+        data["eval"] = None if self.last_eval is None else self.last_eval.summary()
         return data
 
 

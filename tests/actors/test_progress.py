@@ -1,0 +1,25 @@
+"""The progress record of a run (metrics.jsonl) stays plain JSON once an evaluation has per-episode arrays."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from actors.evaluation import EvalResult
+from actors.run_dir import RunDirectory
+from actors.wiring import Progress
+
+
+def test_progress_with_an_evaluation_is_json(tmp_path) -> None:
+    result = EvalResult(3, 4, 0.5, 0.5, 1.0, 20.0, np.array([True, False, True, False]),
+                        np.array([1.0, 0.0, 1.0, 0.0], np.float32), np.array([10, 30, 12, 30], np.int32))
+    progress = Progress()
+    progress.last_eval = result
+    record = json.loads(json.dumps(progress.as_dict(), default=float))
+    assert record["eval"]["success_rate"] == 0.5 and record["eval"]["mean_steps_to_finish"] == 11.0
+    run_dir = RunDirectory(tmp_path / "run")
+    run_dir.root.mkdir()
+    run_dir.append_metrics(progress.as_dict())
+    run_dir.append_eval(result, 100, 2.0)
+    assert run_dir.read_jsonl("eval.jsonl")[0]["success_ci95"][1] > 0.5
