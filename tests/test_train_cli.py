@@ -39,3 +39,17 @@ def test_config_file_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     bad.write_text("rollout:\n  num_workerz: 2\n")
     assert main(["train", "--config", str(bad), "--run-dir", str(tmp_path / "r")]) == 2
     assert "num_workerz" in capsys.readouterr().err
+
+
+def test_a_scenario_recipe_is_picked_up_from_configs() -> None:
+    from actors.run_config import load_run_config
+    from learner.config import GroupingMode
+    from sosmarl.commands.train_cmd import CONFIG_DIR, scenario_config
+
+    path = scenario_config("arena-1b2a-10")
+    assert path == CONFIG_DIR / "arena-1b2a-10.yaml"
+    config = load_run_config(path, ["limits.minutes=1"])
+    assert config.scenario == "arena-1b2a-10" and config.grouping.mode is GroupingMode.SINGLE
+    assert scenario_config("close-300b600a-300") is None  # no recipe: the defaults
+    for recipe in CONFIG_DIR.glob("*.yaml"):  # every shipped recipe loads and names its own scenario
+        assert load_run_config(recipe, []).scenario == recipe.stem
