@@ -3,7 +3,7 @@
 On a tiny close map the two agents start right below a box. A lone push leaves every entity in place,
 exactly like ``stay``, and costs -0.5: so Q_tot(push, stay) - Q_tot(stay, stay) = -0.5 exactly. Critic-only
 updates on random play move the gap there with the default learner (the VDN anchor of the group values,
-TD reaching the encoders, the critic replay): about -0.2 after 30 updates, on its way (measured). Without
+TD reaching the encoders, the critic replay): -0.09 after 30 updates and -0.28 after 45 (measured). Without
 them (the old settings) the mixer's state-only terms fit the return and the gap stays at 0: the second test
 pins that down, so that the first one can fail.
 """
@@ -67,12 +67,12 @@ def _train_critic(loss: LossConfig, learner_config: LearnerConfig, updates: int)
 
 
 WARM = LearnerConfig(actor_warmup_updates=1000)  # the default learner, critic-only (the actor is not trained)
-UPDATES = 30
+UPDATES = 45
 
 
 def test_critic_learns_that_a_lone_push_is_worse_than_stay() -> None:
     gap = _train_critic(LossConfig(), WARM, updates=UPDATES)
-    assert -0.8 < gap < -0.1, gap
+    assert -0.8 < gap < -0.15, gap
 
 
 def test_without_the_anchor_encoder_gradients_and_replay_the_critic_is_blind() -> None:
