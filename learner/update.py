@@ -74,6 +74,18 @@ class UpdateStats:
 
 
 @dataclass(frozen=True)
+class _RowInputs:
+    """The agents of some state rows, grouped: the start of every forward pass."""
+
+    rows: torch.Tensor  # int64 [R] state rows
+    gi: GroupIndex
+    index: torch.Tensor  # int64 [G, K] flat agent ids within the rows
+    mask: torch.Tensor  # bool [G, K]
+    grid: torch.Tensor  # uint8 [R * N, C, 11, 11]
+    box_mask: torch.Tensor  # bool [R * N, x]
+
+
+@dataclass(frozen=True)
 class _Rows:
     """Torch views of a batch with (t, e) flattened into state rows r = t * E + e (T + 1 rows)."""
 
@@ -112,6 +124,15 @@ class _Rows:
         """Group index over the agents of ``rows`` (flat agent b = position in rows * N + i)."""
         gid, order = self.group_id[rows], self.order[rows]
         return build_group_index(GroupAssignment(gid, order, np.zeros(gid.shape, np.float32)))
+
+    def inputs(self, rows: np.ndarray) -> _RowInputs:
+        """What every pass over the agents of state ``rows`` starts from: groups and flat observations."""
+        rows_t = torch.from_numpy(rows)
+        gi = self.groups(rows)
+        return _RowInputs(
+            rows=rows_t, gi=gi, index=torch.from_numpy(gi.index), mask=torch.from_numpy(gi.mask),
+            grid=self.grid[rows_t].flatten(0, 1), box_mask=self.box_mask[rows_t].flatten(0, 1),
+        )
 
     def entities(self, rows: torch.Tensor) -> EntitySets:
         return entity_sets(
@@ -152,20 +173,16 @@ def _forward(
     policy: Policy, data: _Rows, rows: np.ndarray, actions_flat: torch.Tensor, critic_trains_encoder: bool = False
 ) -> _Forward:
     """Teacher-forced pass of ``policy`` over the agents of state ``rows`` with taken actions [len(rows)*N]."""
-    rows_t = torch.from_numpy(rows)
-    gi = data.groups(rows)
-    index = torch.from_numpy(gi.index)
-    mask = torch.from_numpy(gi.mask)
-    grid = data.grid[rows_t].flatten(0, 1)  # [B, C, 11, 11]
-    box_mask = data.box_mask[rows_t].flatten(0, 1)  # [B, x]
+    x = data.inputs(rows)
+    gi, index, mask = x.gi, x.index, x.mask
     actions = actions_flat[index].masked_fill(~mask, 0)  # [G, K]
-    ev = policy.evaluate(grid, box_mask, index, mask, actions, critic_trains_encoder=critic_trains_encoder)
+    ev = policy.evaluate(x.grid, x.box_mask, index, mask, actions, critic_trains_encoder=critic_trains_encoder)
     q_taken = taken_q(ev.q, actions)
     values = expected_q(ev.q, torch.softmax(ev.logits, dim=-1))
     q_group = group_q(q_taken, mask)  # [G]: Q_g = Q^k
     critic_memory = ev.encoded if critic_trains_encoder else ev.encoded.detach()
     group_env = torch.from_numpy(gi.group_env)
-    q_tot = policy.mix(q_group, critic_memory, mask, group_env, data.entities(rows_t))
+    q_tot = policy.mix(q_group, critic_memory, mask, group_env, data.entities(x.rows))
     q_max = ev.q.max(dim=-1).values
     return _Forward(gi, index, mask, actions, ev.logits, q_taken, values, q_max, q_tot, q_group, group_env,
                     ev.value, ev.aux, ev.encoded)
@@ -174,28 +191,22 @@ def _forward(
 @torch.no_grad()
 def _state_values(policy: Policy, data: _Rows, rows: np.ndarray) -> torch.Tensor:
     """Value head V [len(rows) * N] of every agent of state ``rows`` (flat agent layout)."""
-    rows_t = torch.from_numpy(rows)
-    gi = data.groups(rows)
-    index = torch.from_numpy(gi.index)
-    mask = torch.from_numpy(gi.mask)
-    value = policy.state_values(data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1), index, mask)
+    x = data.inputs(rows)
+    value = policy.state_values(x.grid, x.box_mask, x.index, x.mask)
     out = torch.zeros(len(rows) * data.grid.shape[1])
-    out[index[mask]] = value[mask]
+    out[x.index[x.mask]] = value[x.mask]
     return out
 
 
 @torch.no_grad()
 def greedy_next_q_tot(target: Policy, data: _Rows, rows: np.ndarray) -> torch.Tensor:
     """Q̄_tot [len(rows)] at the greedy sequential joint action of the target networks."""
-    rows_t = torch.from_numpy(rows)
-    gi = data.groups(rows)
-    index = torch.from_numpy(gi.index)
-    mask = torch.from_numpy(gi.mask)
-    codes = target.obs_encoder(data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1))
-    encoded = target.group_encoder(codes[index], mask)  # [G, K, d]
-    actions, q_all = target.critic.greedy_decode(encoded, mask)
-    q_group = group_q(taken_q(q_all, actions), mask)
-    return target.mix(q_group, encoded, mask, torch.from_numpy(gi.group_env), data.entities(rows_t))
+    x = data.inputs(rows)
+    codes = target.obs_encoder(x.grid, x.box_mask)
+    encoded = target.group_encoder(codes[x.index], x.mask)  # [G, K, d]
+    actions, q_all = target.critic.greedy_decode(encoded, x.mask)
+    q_group = group_q(taken_q(q_all, actions), x.mask)
+    return target.mix(q_group, encoded, x.mask, torch.from_numpy(x.gi.group_env), data.entities(x.rows))
 
 
 class Learner:
@@ -269,23 +280,21 @@ class Learner:
                     data, rows, n_agents, actions_flat, advantages, gae_adv, value_targets, old_log_prob, rho,
                     returns.reshape(-1), box_feats, train_actor,
                 )
-                self.optimizer.zero_grad(set_to_none=True)
-                parts["total"].backward()
-                torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], self.config.max_grad_norm)
-                self.optimizer.step()
+                self._optimise(parts["total"])
                 for name, value in parts.items():
                     totals[name] = totals.get(name, 0.0) + float(value.detach())
                 count += 1
+        losses = {name: value / count for name, value in totals.items()}
         if self.replay is not None:
             self.replay.add(batch)
+            replayed: dict[str, float] = {}
             for _ in range(self.config.replay_steps):
                 for name, value in self._replay_step(self.config.replay_rows).items():
-                    totals[f"replay_{name}"] = totals.get(f"replay_{name}", 0.0) + float(value) * count / max(
-                        1, self.config.replay_steps)
+                    replayed[name] = replayed.get(name, 0.0) + float(value) / self.config.replay_steps
+            losses.update({f"replay_{name}": value for name, value in replayed.items()})
         update_target(self.target, self.policy, self.config.target_update_rate)
         self.version += 1
         self.updates += 1
-        losses = {name: value / count for name, value in totals.items()}
         losses["q_tot_mean"] = float(q_tot_now.mean())
         losses["return_target_mean"] = float(returns.mean())
         return UpdateStats(self.version, lag, False, time.perf_counter() - start, batch.agent_steps, losses)
@@ -307,19 +316,29 @@ class Learner:
         agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
         actions = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))[agents]
         fwd = _forward(self.policy, data, rows, actions, self.config.critic_trains_encoder)
+        parts = self._critic_losses(fwd, target)
+        self._optimise(self._critic_total(parts))
+        return {name: value.detach() for name, value in parts.items()}
+
+    def _critic_losses(self, fwd: _Forward, target: torch.Tensor) -> dict[str, torch.Tensor]:
+        """TD of Q_tot, the anchor of the group values (both towards ``target`` [len(rows)]) and the decomposition."""
         greedy = self.config.decomposition_target is DecompositionTarget.GREEDY
-        parts = {
+        return {
             "td": td_loss(fwd.q_tot, target),
             "anchor": anchor_loss(fwd.q_group, fwd.group_env, target),
             "decomposition": recursive_decomposition_loss(fwd.q_taken, fwd.q_max if greedy else fwd.values, fwd.mask),
         }
-        total = (self.loss.td_coef * parts["td"] + self.loss.anchor_coef * parts["anchor"]
-                 + self.loss.decomposition_coef * parts["decomposition"])
+
+    def _critic_total(self, parts: dict[str, torch.Tensor]) -> torch.Tensor:
+        cfg = self.loss
+        return cfg.td_coef * parts["td"] + cfg.anchor_coef * parts["anchor"] + cfg.decomposition_coef * parts["decomposition"]
+
+    def _optimise(self, total: torch.Tensor) -> None:
+        """One Adam step of the main networks on ``total`` with global gradient clipping."""
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], self.config.max_grad_norm)
         self.optimizer.step()
-        return {name: value.detach() for name, value in parts.items()}
 
     def _returns(
         self, reward: torch.Tensor, next_values: torch.Tensor, terminated: torch.Tensor, episode_end: torch.Tensor
@@ -357,26 +376,19 @@ class Learner:
         weight = rho[global_ids]
         actor = ppo_clip_loss(log_prob, old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
         entropy = entropy_bonus(fwd.logits, mask)
-        row_returns = returns[torch.from_numpy(rows)]
-        td = td_loss(fwd.q_tot, row_returns)
-        anchor = anchor_loss(fwd.q_group, fwd.group_env, row_returns)
+        critic = self._critic_losses(fwd, returns[torch.from_numpy(rows)])
         value = value_loss(fwd.value, value_targets[global_ids], mask)
-        greedy = self.config.decomposition_target is DecompositionTarget.GREEDY
-        decomposition = recursive_decomposition_loss(fwd.q_taken, fwd.q_max if greedy else fwd.values, mask)
         pos = data.agent_pos[torch.from_numpy(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
         aux_target = aux_state_targets(pos, box_feats[global_ids], mask)
         aux = aux_state_loss(fwd.aux, aux_target, mask)
         actor_on = float(train_actor)
         total = (
             actor_on * (actor - cfg.entropy_weight(self.updates) * entropy)
-            + cfg.td_coef * td
-            + cfg.anchor_coef * anchor
+            + self._critic_total(critic)
             + cfg.value_coef * value
-            + cfg.decomposition_coef * decomposition
             + cfg.aux_coef * aux
         )
-        return {"total": total, "actor": actor, "entropy": entropy, "td": td, "anchor": anchor, "value": value,
-                "decomposition": decomposition, "aux": aux}
+        return {"total": total, "actor": actor, "entropy": entropy, **critic, "value": value, "aux": aux}
 
     # ------------------------------------------------------------------ weights and state
 
