@@ -103,10 +103,9 @@ def place_near_boxes(
 class StartCurriculum:
     """The radius schedule and the re-placement of freshly reset copies (one per rollout worker)."""
 
-    def __init__(self, config: ExplorationConfig, core: BoxPushCore, best_dir: np.ndarray, seed: int) -> None:
+    def __init__(self, config: ExplorationConfig, core: BoxPushCore, seed: int) -> None:
         self.config = config
         self.core = core
-        self.best_dir = best_dir
         self.radius = config.start_radius
         self.max_radius = core.layout.height + core.layout.width  # beyond it every free cell is within reach
         self.rng = np.random.default_rng(seed)
@@ -129,7 +128,7 @@ class StartCurriculum:
             state = self.core.snapshot(int(e))
             # A radius drawn up to the current one: the easy starts stay in the mix while harder ones come in.
             radius = int(self.rng.integers(0, self.radius + 1))
-            agents = place_near_boxes(state, self.core.layout.walls, self.best_dir, radius, self.rng)
+            agents = place_near_boxes(state, self.core.layout.walls, self.core.best_push_dir, radius, self.rng)
             self.core.restore(int(e), EnvState(agents, state.box_pos, state.delivered, state.last_action, state.t))
             self.from_curriculum[e] = True
 

@@ -77,13 +77,10 @@ class RolloutWorker:
         )
         explore = settings.exploration
         self.shaping = (
-            PushCellShaping(layout.walls, self.core.potential, explore.shaping_coef, explore.shaping_cap)
-            if explore.shaping_coef > 0 or explore.curriculum else None
+            PushCellShaping(layout.walls, self.core.best_push_dir, explore.shaping_coef, explore.shaping_cap)
+            if explore.shaping_coef > 0 else None
         )
-        self.curriculum = StartCurriculum(
-            explore, self.core, self.shaping.best_dir if self.shaping is not None else np.zeros((0, 0), np.int8),
-            seed=settings.seed + 7919,
-        )
+        self.curriculum = StartCurriculum(explore, self.core, seed=settings.seed + 7919)
         if self.curriculum.active:
             self.curriculum.restart(np.arange(settings.n_envs))
         self._phi = self._potential()  # [E] Phi of each copy's current state
@@ -99,7 +96,7 @@ class RolloutWorker:
 
     def _potential(self) -> np.ndarray:
         """float32 [E]: the shaping potential of every copy's current state (zeros without shaping)."""
-        if self.shaping is None or self.settings.exploration.shaping_coef == 0:
+        if self.shaping is None:
             return np.zeros(self.core.n_envs, np.float32)
         state = self.core.state()
         return self.shaping.potential(state.agent_pos, state.box_pos, state.delivered)

@@ -22,9 +22,6 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from env_server.constants import UNREACHABLE
-from env_server.window import best_push_directions
-
 
 @numba.njit(cache=True)
 def _bounded_bfs(
@@ -69,6 +66,32 @@ def push_cells(r: int, c: int, k: int) -> tuple[int, int, int, int]:
 
 
 @numba.njit(cache=True)
+def _mark_boxes(blocked: np.ndarray, box_pos: np.ndarray, delivered: np.ndarray, value: bool) -> None:
+    """Set the footprints of the undelivered boxes of one copy (box_pos [M, 2], delivered [M]) to ``value``."""
+    for b in range(box_pos.shape[0]):
+        if not delivered[b]:
+            r, c = box_pos[b, 0], box_pos[b, 1]
+            blocked[r, c] = blocked[r, c + 1] = blocked[r + 1, c] = blocked[r + 1, c + 1] = value
+
+
+@numba.njit(cache=True)
+def _agent_distances(
+    blocked: np.ndarray, r0: int, c0: int, cap: int, agent_pos: np.ndarray, used: np.ndarray,
+    dist: np.ndarray, queue_r: np.ndarray, queue_c: np.ndarray,
+) -> np.ndarray:
+    """int32 [N]: capped walking distance of each agent not ``used`` to (r0, c0) (cap for the used ones);
+    ``dist`` is all ``cap`` before and after."""
+    visited = _bounded_bfs(blocked, r0, c0, cap, dist, queue_r, queue_c)
+    out = np.full(agent_pos.shape[0], cap, dtype=np.int32)
+    for i in range(agent_pos.shape[0]):
+        if not used[i]:
+            out[i] = dist[agent_pos[i, 0], agent_pos[i, 1]]
+    for q in range(visited):
+        dist[queue_r[q], queue_c[q]] = cap
+    return out
+
+
+@numba.njit(cache=True)
 def push_cell_costs(
     walls: np.ndarray,
     best_dir: np.ndarray,
@@ -83,45 +106,25 @@ def push_cell_costs(
     delivered bool [E, M].
     """
     n_envs, n_agents = agent_pos.shape[0], agent_pos.shape[1]
-    n_boxes = box_pos.shape[1]
     h, w = walls.shape
-    blocked = walls.copy()
-    dist1 = np.full((h, w), cap, dtype=np.int32)
-    dist2 = np.full((h, w), cap, dtype=np.int32)
+    blocked = walls.copy()  # box cells are never walls: marking and unmarking them restores ``walls``
+    dist = np.full((h, w), cap, dtype=np.int32)
     queue_r = np.empty(h * w, dtype=np.int32)
     queue_c = np.empty(h * w, dtype=np.int32)
     used = np.zeros(n_agents, dtype=np.bool_)
     out = np.zeros(n_envs, dtype=np.float32)
     for e in range(n_envs):
-        for b in range(n_boxes):
-            if not delivered[e, b]:
-                r, c = box_pos[e, b, 0], box_pos[e, b, 1]
-                blocked[r, c] = blocked[r, c + 1] = blocked[r + 1, c] = blocked[r + 1, c + 1] = True
+        _mark_boxes(blocked, box_pos[e], delivered[e], True)
         used[:] = False
         total = 0.0
-        for b in range(n_boxes):
-            if delivered[e, b]:
-                continue
+        for b in range(box_pos.shape[1]):
             r, c = box_pos[e, b, 0], box_pos[e, b, 1]
-            k = best_dir[r, c]
+            k = -1 if delivered[e, b] else best_dir[r, c]
             if k < 0:
                 continue
             r1, c1, r2, c2 = push_cells(r, c, k)
-            v1 = _bounded_bfs(blocked, r1, c1, cap, dist1, queue_r, queue_c)
-            # The first search's cells are listed in queue_*[:v1]; read them before the second search reuses it.
-            a1 = np.full(n_agents, cap, dtype=np.int32)
-            a2 = np.full(n_agents, cap, dtype=np.int32)
-            for i in range(n_agents):
-                if not used[i]:
-                    a1[i] = dist1[agent_pos[e, i, 0], agent_pos[e, i, 1]]
-            for q in range(v1):
-                dist1[queue_r[q], queue_c[q]] = cap
-            v2 = _bounded_bfs(blocked, r2, c2, cap, dist2, queue_r, queue_c)
-            for i in range(n_agents):
-                if not used[i]:
-                    a2[i] = dist2[agent_pos[e, i, 0], agent_pos[e, i, 1]]
-            for q in range(v2):
-                dist2[queue_r[q], queue_c[q]] = cap
+            a1 = _agent_distances(blocked, r1, c1, cap, agent_pos[e], used, dist, queue_r, queue_c)
+            a2 = _agent_distances(blocked, r2, c2, cap, agent_pos[e], used, dist, queue_r, queue_c)
             # best i != j of a1[i] + a2[j] among the agents still free
             best, best_i, best_j = 2 * cap, -1, -1
             for i in range(n_agents):
@@ -130,31 +133,24 @@ def push_cell_costs(
                 for j in range(n_agents):
                     if j == i or used[j]:
                         continue
-                    s = a1[i] + a2[j]
-                    if s < best:
-                        best, best_i, best_j = s, i, j
+                    if a1[i] + a2[j] < best:
+                        best, best_i, best_j = a1[i] + a2[j], i, j
             if best_i >= 0:
                 used[best_i] = True
                 used[best_j] = True
             total += best
         out[e] = total
-        for b in range(n_boxes):
-            if not delivered[e, b]:
-                r, c = box_pos[e, b, 0], box_pos[e, b, 1]
-                blocked[r, c] = walls[r, c]
-                blocked[r, c + 1] = walls[r, c + 1]
-                blocked[r + 1, c] = walls[r + 1, c]
-                blocked[r + 1, c + 1] = walls[r + 1, c + 1]
+        _mark_boxes(blocked, box_pos[e], delivered[e], False)
     return out
 
 
 class PushCellShaping:
     """Phi(s) of the module docstring for one map; ``potential`` takes E copies at once."""
 
-    def __init__(self, walls: np.ndarray, box_potential: np.ndarray, coef: float, cap: int = 10) -> None:
+    def __init__(self, walls: np.ndarray, best_dir: np.ndarray, coef: float, cap: int = 10) -> None:
+        """walls bool [H, W]; best_dir int8 [H, W], the map's ``BoxPushCore.best_push_dir``."""
         self.walls = np.ascontiguousarray(walls, dtype=np.bool_)
-        potential = np.asarray(box_potential)
-        self.best_dir = best_push_directions(self.walls, np.where(potential >= UNREACHABLE, UNREACHABLE, potential))
+        self.best_dir = best_dir
         self.coef = float(coef)
         self.cap = int(cap)
 

@@ -355,9 +355,7 @@ def _with_run_config(weights: bytes, config: RunConfig) -> bytes:
     import json
 
     from actors.run_config import run_config_dict
-    from learner.policy import Policy
+    from learner.policy import with_metadata
 
-    policy, version = Policy.from_bytes(weights, config.grouping, config.seed)
-    extra = {"run_config": json.dumps(run_config_dict(config), default=str), "scenario": config.scenario,
-             "map_seed": str(config.map_seed)}
-    return policy.state_bytes(version, extra)
+    return with_metadata(weights, {"run_config": json.dumps(run_config_dict(config), default=str),
+                                   "scenario": config.scenario, "map_seed": str(config.map_seed)})

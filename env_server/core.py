@@ -109,6 +109,7 @@ class BoxPushCore:
         self.potential = box_potential(layout.walls, layout.goal_mask)  # int32 [H, W]
         self.potential.setflags(write=False)
         self._best_dir = best_push_directions(layout.walls, self.potential)  # int8 [H, W]
+        self._best_dir.setflags(write=False)
         self._empty_grid = np.full((h + 2 * _PAD, w + 2 * _PAD), grid.WALL, dtype=np.int32)
         self._empty_grid[_PAD : _PAD + h, _PAD : _PAD + w][~layout.walls] = grid.EMPTY
         self._walls_pad = (self._empty_grid == grid.WALL).astype(np.uint8)  # uint8 [Hp, Wp]
@@ -153,6 +154,12 @@ class BoxPushCore:
     def n_channels(self) -> int:
         """Observation channels C = 3 + 2x."""
         return 3 + 2 * self.obs_boxes
+
+    @property
+    def best_push_dir(self) -> np.ndarray:
+        """int8 [H, W] (read-only): direction k (action - 1) of each anchor's best push, -1 where none
+        (``env_server.window.best_push_directions``; what the observation's box maps show)."""
+        return self._best_dir
 
     @property
     def steps(self) -> np.ndarray:

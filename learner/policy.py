@@ -102,6 +102,12 @@ def _read_metadata(data: bytes) -> dict[str, str]:
     return metadata
 
 
+def with_metadata(data: bytes, extra: dict[str, str]) -> bytes:
+    """Saved policy weights with ``extra`` entries added to their metadata (the tensors are copied as they are)."""
+    metadata = {**_read_metadata(data), **extra}
+    return safetensors.torch.save(safetensors.torch.load(data), metadata=metadata)
+
+
 class Policy(nn.Module):
     """Every SOS-MARL network plus the grouping procedure; see the module docstring."""
 
@@ -303,9 +309,9 @@ class Policy(nn.Module):
 
     # ---- weights -------------------------------------------------------------------------------
 
-    def state_bytes(self, version: int, extra_metadata: dict[str, str] | None = None) -> bytes:
-        """The weights as safetensors bytes, tagged with ``version``, the model config and ``extra_metadata``
-        (e.g. the run config of a shipped policy, under ``run_config``)."""
+    def state_bytes(self, version: int) -> bytes:
+        """The weights as safetensors bytes, tagged with ``version`` and the model config
+        (``with_metadata`` adds more, e.g. the run config of a run's final policy)."""
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         metadata = {
             "format": WEIGHTS_FORMAT,
@@ -313,7 +319,6 @@ class Policy(nn.Module):
             "policy_version": str(int(version)),
             "model_config": json.dumps(to_dict(self.model_config)),
             "grouping_config": json.dumps(to_dict(self.grouping_config)),
-            **(extra_metadata or {}),
         }
         return safetensors.torch.save(tensors, metadata=metadata)
 

@@ -31,7 +31,7 @@ MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_
 def _shaping(text: str, coef: float = 1.0, cap: int = 10) -> tuple[PushCellShaping, BoxPushCore]:
     layout = build_layout(scenario_from_ascii(text, "close", 20))
     core = BoxPushCore(layout, n_envs=1, mode="close", max_steps=20)
-    return PushCellShaping(layout.walls, core.potential, coef, cap), core
+    return PushCellShaping(layout.walls, core.best_push_dir, coef, cap), core
 
 
 def _cost(shaping: PushCellShaping, agents: list[tuple[int, int]], boxes: list[tuple[int, int]]) -> float:
@@ -124,18 +124,18 @@ def test_shaped_rewards_are_the_potential_difference_of_each_step() -> None:
 def test_placement_near_boxes_respects_the_radius_and_the_rules() -> None:
     layout = build_layout(scenario_from_ascii(ROOM, "close", 20))
     core = BoxPushCore(layout, n_envs=1, mode="close", max_steps=20)
-    shaping = PushCellShaping(layout.walls, core.potential, 1.0)
+    best_dir = core.best_push_dir
     rng = np.random.default_rng(0)
     state = core.snapshot(0)
     for radius in (0, 1, 3):
         for _ in range(20):
-            agents = place_near_boxes(state, layout.walls, shaping.best_dir, radius, rng)
+            agents = place_near_boxes(state, layout.walls, best_dir, radius, rng)
             assert len({tuple(a) for a in agents}) == 2 and not layout.walls[agents[:, 0], agents[:, 1]].any()
             cells = np.array([[5, 4], [5, 5]])
             dist = np.abs(agents[:, None, :] - cells[None]).sum(-1)  # [agent, cell]
             assert min(dist[0, 0] + dist[1, 1], dist[0, 1] + dist[1, 0]) <= 2 * radius
             assert not ((agents[:, 0] >= 3) & (agents[:, 0] <= 4) & (agents[:, 1] >= 4) & (agents[:, 1] <= 5)).any()
-    assert {tuple(a) for a in place_near_boxes(state, layout.walls, shaping.best_dir, 0, rng)} == {(5, 4), (5, 5)}
+    assert {tuple(a) for a in place_near_boxes(state, layout.walls, best_dir, 0, rng)} == {(5, 4), (5, 5)}
 
 
 def test_curriculum_radius_grows_with_success_until_the_scenario_distribution() -> None:
@@ -143,8 +143,7 @@ def test_curriculum_radius_grows_with_success_until_the_scenario_distribution() 
     core = BoxPushCore(build_layout(scenario, 0), n_envs=4, mode="close", max_steps=scenario.max_steps)
     config = ExplorationConfig(curriculum=True, start_radius=0, radius_growth=4, promote_success=0.5,
                                promote_window=8, scenario_fraction=0.0)
-    best = PushCellShaping(core.layout.walls, core.potential, 1.0).best_dir
-    curriculum = StartCurriculum(config, core, best, seed=0)
+    curriculum = StartCurriculum(config, core, seed=0)
     ids = np.arange(4)
     curriculum.restart(ids)
     assert curriculum.from_curriculum.all() and curriculum.radius == 0
