@@ -2,10 +2,13 @@
 
 In close cooperation a random team almost never lines two agents up behind a box (about one joint push
 per 140k env steps on ``close-2b4a-30``), and the lone-push penalty then teaches the team to avoid boxes.
-The curriculum starts training episodes with the agents near the push cells of the boxes and widens the
-start radius as the team succeeds, until the starts are the scenario's own distribution. Boxes always
-start where the scenario puts them. Like the shaping (``actors.shaping``), it lives on the rollout side:
-every algorithm gets the same, and evaluation never uses it.
+The curriculum is a reverse curriculum (Florensa et al. 2017, "Reverse Curriculum Generation"): at level R
+a training episode starts with every box at most R + 1 pushes from a goal and two agents per box within
+Manhattan radius r <= R of its push cells; R grows as the team succeeds, until the starts are the
+scenario's own distribution. Level 0 is the fixed arena's task (one push, pushers in place), which the
+team learns in seconds; each level then asks for a little more of the push sequence and of the approach.
+Like the shaping (``actors.shaping``), it lives on the rollout side: every algorithm gets the same, and
+evaluation never uses it.
 """
 
 from __future__ import annotations
@@ -32,14 +35,21 @@ class ExplorationConfig:
     curriculum: bool = True
     """Start training episodes near the boxes, widening the radius with the measured success."""
     start_radius: int = 0
-    """First curriculum radius: each curriculum start draws a radius r uniformly in 0..radius and puts each
+    """First curriculum level R: each curriculum start draws a radius r uniformly in 0..R and puts each
     pushing agent within Manhattan distance r of its push cell."""
+    move_boxes: bool = True
+    """Curriculum starts also move each box to an anchor drawn uniformly among those at most R + 1 pushes
+    from a goal (the reverse curriculum); False: boxes start where the scenario puts them and only the
+    agents are placed near them."""
     radius_growth: int = 1
     """Radius added each time the curriculum episodes reach ``promote_success``."""
     promote_success: float = 0.6
     """Success rate over the last ``promote_window`` curriculum episodes that widens the radius."""
-    promote_window: int = 64
-    """Curriculum episodes the success rate is measured over (the window restarts after each promotion)."""
+    promote_window: int = 32
+    """Curriculum episodes the success rate is measured over (the window restarts after each promotion).
+    32: with the reverse curriculum the early levels are mastered within seconds, and a shorter window
+    promotes sooner (measured: the whole curriculum done within 6-8 minutes on ``close-1b2a-10``, where 64
+    had reached level 4-5 after 5 minutes)."""
     scenario_fraction: float = 0.2
     """Fraction of training episodes that start from the scenario's own distribution while the curriculum runs."""
 
@@ -57,6 +67,32 @@ class ExplorationConfig:
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
+
+
+def place_boxes_near_goals(
+    state: EnvState, walls: np.ndarray, potential: np.ndarray, best_dir: np.ndarray, max_pushes: int,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """New box anchors int16 [M, 2]: each undelivered box at an anchor drawn uniformly among the free ones
+    whose potential is in 1..``max_pushes`` and that have a valid best push; a box for which no such anchor
+    is free keeps its anchor. The agents are placed afterwards (``place_near_boxes``), so they are ignored
+    here; boxes never overlap each other."""
+    candidate = (potential >= 1) & (potential <= max_pushes) & (best_dir >= 0)  # [H, W] anchors
+    taken = walls.copy()
+    boxes = state.box_pos.copy()
+    live = ~state.delivered
+    for (r, c) in boxes[live]:
+        taken[r : r + 2, c : c + 2] = True
+    for b in np.flatnonzero(live):
+        r, c = boxes[b]
+        taken[r : r + 2, c : c + 2] = False  # the box's own cells are free for itself
+        blocked = taken[:-1, :-1] | taken[1:, :-1] | taken[:-1, 1:] | taken[1:, 1:]  # [H-1, W-1]
+        free = np.argwhere(candidate[:-1, :-1] & ~blocked)
+        if len(free):
+            r, c = free[rng.integers(len(free))]
+            boxes[b] = (r, c)
+        taken[r : r + 2, c : c + 2] = True
+    return boxes.astype(np.int16)
 
 
 def place_near_boxes(
@@ -126,9 +162,13 @@ class StartCurriculum:
             if self.rng.random() < self.config.scenario_fraction:
                 continue
             state = self.core.snapshot(int(e))
+            walls, best_dir = self.core.layout.walls, self.core.best_push_dir
+            if self.config.move_boxes:
+                boxes = place_boxes_near_goals(state, walls, self.core.potential, best_dir, self.radius + 1, self.rng)
+                state = EnvState(state.agent_pos, boxes, state.delivered, state.last_action, state.t)
             # A radius drawn up to the current one: the easy starts stay in the mix while harder ones come in.
             radius = int(self.rng.integers(0, self.radius + 1))
-            agents = place_near_boxes(state, self.core.layout.walls, self.core.best_push_dir, radius, self.rng)
+            agents = place_near_boxes(state, walls, best_dir, radius, self.rng)
             self.core.restore(int(e), EnvState(agents, state.box_pos, state.delivered, state.last_action, state.t))
             self.from_curriculum[e] = True
 

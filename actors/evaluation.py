@@ -13,14 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from actors.eval_seed import EVAL_SEED
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
 from learner.policy import Policy
 
-EVAL_SEED = 2_000_003
-"""Default seed of evaluation episodes: training workers seed their copies with seed * 1000 + worker + 1
-(well below it for any seed a user picks) and spawn per-copy streams from it, so no evaluation episode
-repeats a training one."""
+__all__ = ["EVAL_SEED", "EvalResult", "evaluate_policy", "evaluate_weights", "mean_interval", "wilson_interval"]
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:

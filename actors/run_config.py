@@ -11,12 +11,15 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from actors.curriculum import ExplorationConfig
 from actors.probe_types import ProbeConfig
-from actors.rollout import RolloutSettings
 from learner.config import ConfigError, GroupingConfig, LossConfig, ModelConfig, load_yaml, to_dict
 from learner.train_config import LearnerConfig
+
+if TYPE_CHECKING:  # the rollout worker pulls in torch; reading a config must not
+    from actors.rollout import RolloutSettings
 
 
 class Algorithm(enum.Enum):
@@ -184,6 +187,8 @@ class RunConfig:
 
 def rollout_settings(config: RunConfig, seed: int, probe_fraction: float | None = None) -> RolloutSettings:
     """The settings of one rollout worker of ``config`` with its own ``seed``."""
+    from actors.rollout import RolloutSettings
+
     return RolloutSettings(
         n_envs=config.rollout.envs_per_worker,
         rollout_length=config.rollout.length,

@@ -13,14 +13,16 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from actors.evaluation import EvalResult
 from actors.run_config import RunConfig, load_run_config, run_config_dict
 from learner.checkpoint import atomic_write_bytes
 from learner.config import ConfigError
+
+if TYPE_CHECKING:  # evaluation pulls in the policy and torch; the run directory is read before them
+    from actors.evaluation import EvalResult
 
 
 @dataclass(frozen=True)

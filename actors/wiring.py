@@ -35,7 +35,7 @@ from actors.run_config import RunConfig
 from actors.run_dir import RunDirectory
 from env_server.scenarios import Scenario, apply_overrides, get_scenario
 from learner.batch import EpisodeStats
-from learner.checkpoint import checkpoint_path, latest_checkpoint, prune_checkpoints
+from learner.checkpoint import checkpoint_path, prune_checkpoints
 
 
 class LearnerDiedError(RuntimeError):
@@ -121,20 +121,21 @@ def run_training(
     config: RunConfig,
     run_dir: RunDirectory,
     *,
-    resume: bool = False,
+    resume_from: Path | None = None,
     on_progress: Callable[[Progress], None] | None = None,
     stop: threading.Event | None = None,
 ) -> Progress:
     """Train until a limit is reached or ``stop`` is set; always ends with a checkpoint.
 
-    Ray must already be initialised (``actors.cluster.start_ray``).
+    Ray must already be initialised (``actors.cluster.start_ray``). ``resume_from``: the learner checkpoint to
+    continue from (``learner.checkpoint.readable_checkpoint`` picks it), None for a fresh run.
     """
     stop = stop or threading.Event()
     scenario = resolve_scenario(config)
     metrics = RunMetrics()
     if config.cluster.metrics_port:
         metrics.serve(config.cluster.metrics_port)
-    ckpt = latest_checkpoint(run_dir.checkpoints) if resume else None
+    ckpt = resume_from
 
     names = ActorNames(run_dir.root.name)
     store = weight_store_actor().options(name=names.store).remote()

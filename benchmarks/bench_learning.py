@@ -18,7 +18,7 @@ Usage::
     python benchmarks/bench_learning.py --map tiny.txt --max-steps 30 --minutes 3 --out /tmp/tiny \\
         --set grouping.mode=single --set learner.critic_epochs=12
 
-writes ``OUT.json`` (config, machine, curve) and ``OUT.png`` (success and reach
+writes ``OUT.json`` (config, machine, curve), ``OUT.safetensors`` (the final policy) and ``OUT.png`` (success and reach
 vs env steps and vs wall time) and prints one line per evaluation.
 """
 
@@ -77,8 +77,11 @@ def _scenario(args: argparse.Namespace, config: RunConfig) -> Scenario:
     return apply_overrides(get_scenario(config.scenario), config.scenario_set)
 
 
-def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: float) -> list[CurvePoint]:
-    """Train for ``minutes`` of wall time; returns the evaluation curve (first point before any update)."""
+def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: float,
+          save: Path | None = None) -> list[CurvePoint]:
+    """Train for ``minutes`` of wall time; returns the evaluation curve (first point before any update).
+
+    With ``save``, the final policy is written there (safetensors weights, as the service's policy file)."""
     torch.set_num_threads(config.learner.threads)
     torch.manual_seed(config.seed)
     uses_scores = config.grouping.mode is GroupingMode.AUTO and config.probe.num_workers > 0
@@ -140,6 +143,9 @@ def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: f
             next_eval += eval_seconds
     if not curve or curve[-1].updates != learner.updates:
         evaluate()
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        learner.policy.save(save, learner.version)
     return curve
 
 
@@ -184,8 +190,8 @@ def main(argv: list[str] | None = None) -> int:
                "torch_threads": config.learner.threads, "python": platform.python_version(),
                "torch": torch.__version__}
     print(f"scenario {scenario.name} ({scenario.mode.value}, T={scenario.max_steps}); machine {machine}", flush=True)
-    curve = train(config, scenario, args.minutes, args.eval_seconds)
     out = Path(args.out)
+    curve = train(config, scenario, args.minutes, args.eval_seconds, save=out.with_suffix(".safetensors"))
     out.parent.mkdir(parents=True, exist_ok=True)
     best = max((p.success_rate for p in curve), default=0.0)
     first = next((p for p in curve if p.success_rate >= 0.9), None)

@@ -63,9 +63,11 @@ def load_ascii(path: str | Path) -> Layout:
     """Read and parse an ASCII map file."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise BoxPushError(f"cannot read map file {str(path)!r}: {err.strerror}") from None
+    except UnicodeDecodeError:
+        raise BoxPushError(f"map file {str(path)!r} is not a text file (an ASCII map of # . A B G)") from None
     return parse_ascii(text)
 
 

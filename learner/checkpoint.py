@@ -17,8 +17,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import torch
-
 CHECKPOINT_PATTERN = re.compile(r"^ckpt_(\d{9})\.pt$")
 
 
@@ -44,6 +42,8 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def save_checkpoint(payload: dict[str, Any], path: str | Path) -> Path:
     """Save a weights-only payload atomically; returns the final path."""
+    import torch  # here, not at import: the run directory's writers are used before torch is needed
+
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     path = Path(path)
@@ -53,6 +53,8 @@ def save_checkpoint(payload: dict[str, Any], path: str | Path) -> Path:
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Load a checkpoint with ``weights_only=True`` (no code is ever unpickled)."""
+    import torch
+
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
@@ -77,6 +79,33 @@ def latest_checkpoint(directory: str | Path) -> Path | None:
         return None
     found = sorted(p for p in directory.iterdir() if CHECKPOINT_PATTERN.match(p.name))
     return found[-1] if found else None
+
+
+def readable_checkpoint(directory: str | Path) -> tuple[Path | None, list[str]]:
+    """The newest checkpoint in ``directory`` that loads, and one line per newer one that did not.
+
+    A crash cannot tear a checkpoint (they are written atomically), but a disk fault or a copy can:
+    resume then falls back to the previous complete checkpoint instead of failing. Raises
+    CheckpointError, naming the files, when checkpoints exist and none of them loads.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        return None, []
+    found = sorted((p for p in directory.iterdir() if CHECKPOINT_PATTERN.match(p.name)), reverse=True)
+    skipped: list[str] = []
+    for path in found:
+        try:
+            payload = load_checkpoint(path)
+        except CheckpointError as err:
+            skipped.append(str(err))
+            continue
+        if "learner" not in payload or "counters" not in payload:
+            skipped.append(f"checkpoint {str(path)!r} is not a learner checkpoint of this service")
+            continue
+        return path, skipped
+    if skipped:
+        raise CheckpointError(f"no readable checkpoint in {str(directory)!r}: {'; '.join(skipped)}")
+    return None, []
 
 
 def prune_checkpoints(directory: str | Path, keep: int) -> None:

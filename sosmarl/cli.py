@@ -7,8 +7,11 @@ one-line ``error: ...`` on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
-from collections.abc import Callable, Sequence
+import tempfile
+from collections.abc import Callable, MutableMapping, Sequence
+from pathlib import Path
 
 from env_server.errors import BoxPushError
 from learner.config_io import ConfigError
@@ -29,7 +32,41 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, Callable[[argpar
     return parser, handlers
 
 
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _writable(folder: Path) -> bool:
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
+def configure_numba_cache(environ: MutableMapping[str, str], source_root: Path = PROJECT_ROOT) -> str | None:
+    """Point numba's kernel cache at a writable folder when the source tree is not writable; returns it.
+
+    numba caches compiled kernels beside their source files; for a user who cannot write the source tree
+    (an installed copy, a shared checkout) its fallbacks can fail with "cannot cache function". An explicit
+    ``NUMBA_CACHE_DIR`` is kept; otherwise the user's cache folder, else a private temporary folder.
+    Must run before numba is imported (``main`` calls it first).
+    """
+    if environ.get("NUMBA_CACHE_DIR") or _writable(source_root / "env_server"):
+        return None
+    base = Path(environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    for folder in (base / "sosmarl" / "numba", Path(tempfile.gettempdir()) / f"sosmarl-numba-{os.getuid()}"):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if _writable(folder):
+            environ["NUMBA_CACHE_DIR"] = str(folder)
+            return str(folder)
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    configure_numba_cache(os.environ)
     parser, handlers = _build_parser()
     args = parser.parse_args(argv)
     try:

@@ -18,7 +18,7 @@ DEFAULT_EPISODES = 100
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> str:
-    from actors.evaluation import EVAL_SEED
+    from actors.eval_seed import EVAL_SEED
 
     parser = subparsers.add_parser(
         NAME,

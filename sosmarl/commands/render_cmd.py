@@ -17,6 +17,7 @@ import numpy as np
 
 from env_server.constants import NUM_ACTIONS
 from sosmarl.errors import UserError
+from sosmarl.preflight import check_output_file
 
 if TYPE_CHECKING:
     from env_server.pz_env import BoxPushParallelEnv
@@ -85,8 +86,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--cell-size must be >= 1, got {args.cell_size}")
     if not args.fps > 0:
         raise UserError(f"--fps must be positive, got {args.fps}")
-    if not out.parent.is_dir():  # checked before the rollout, not after it
-        raise UserError(f"cannot write {str(out)!r}: directory {str(out.parent)!r} does not exist")
+    check_output_file(out, "--out")  # before the rollout, not after it
     scenario = resolve_scenario(args.scenario, ascii_map=args.map, mode=args.mode)
     scenario = apply_overrides(scenario, args.settings)
     env = _env(scenario, args.seed if args.map_seed is None else args.map_seed, args.seed)
@@ -116,17 +116,52 @@ def _env(scenario: Scenario, map_seed: int, seed: int) -> BoxPushParallelEnv:
 
 
 def load_policy(path: Path) -> SosPolicy:
-    """A trained policy from a weights file or a run directory (its ``policy.safetensors``)."""
+    """A trained policy from a weights file, a run directory (its ``policy.safetensors``, else its newest
+    checkpoint: a run still in progress) or a learner checkpoint ``RUN_DIR/checkpoints/ckpt_*.pt``."""
+    from learner.checkpoint import CHECKPOINT_PATTERN, latest_checkpoint
     from learner.config import ConfigError
     from learner.policy import Policy as SosPolicy
 
-    weights = path / "policy.safetensors" if path.is_dir() else path
+    if path.is_dir():
+        weights = path / "policy.safetensors"
+        if not weights.is_file():
+            newest = latest_checkpoint(path / "checkpoints")
+            if newest is None:
+                raise UserError(f"{str(path)!r} holds neither policy.safetensors nor checkpoints/ckpt_*.pt")
+            return _checkpoint_policy(newest)
+    else:
+        weights = path
     if not weights.is_file():
         raise UserError(f"no policy weights at {str(weights)!r} (give a policy.safetensors file or a run directory)")
+    if CHECKPOINT_PATTERN.match(weights.name) or weights.suffix == ".pt":
+        return _checkpoint_policy(weights)
     try:
         policy, _version = SosPolicy.load(weights)
     except ConfigError as err:
         raise UserError(str(err)) from None
+    return policy
+
+
+def _checkpoint_policy(path: Path) -> SosPolicy:
+    """The policy inside a learner checkpoint; its networks' sizes come from the run's ``config.yaml``."""
+    from actors.run_config import load_run_config
+    from learner.checkpoint import CheckpointError, load_checkpoint
+    from learner.config import ConfigError
+    from learner.policy import Policy as SosPolicy
+
+    config_path = path.resolve().parent.parent / "config.yaml"
+    if not config_path.is_file():
+        raise UserError(f"{str(path)!r} is a learner checkpoint outside its run directory (no "
+                        f"{str(config_path)!r} beside its folder): give the run directory or its policy.safetensors")
+    try:
+        config = load_run_config(config_path)
+        state = load_checkpoint(path)["learner"]["policy"]
+        policy = SosPolicy(config.model, config.grouping, seed=config.seed)
+        policy.load_state_dict(state)
+    except (CheckpointError, ConfigError) as err:
+        raise UserError(str(err)) from None
+    except (KeyError, TypeError, RuntimeError) as err:
+        raise UserError(f"{str(path)!r} is not a learner checkpoint of this service ({type(err).__name__})") from None
     return policy
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -13,6 +14,8 @@ from typing import TYPE_CHECKING
 from sosmarl.errors import UserError
 
 if TYPE_CHECKING:
+    from actors.run_config import RunConfig
+    from actors.run_dir import RunDirectory
     from actors.wiring import Progress
 
 NAME = "train"
@@ -64,6 +67,34 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     return extra
 
 
+def _resume_checkpoint(run_dir: RunDirectory) -> Path | None:
+    """The checkpoint a resumed run starts from: the newest that loads, with a warning for each skipped one."""
+    from learner.checkpoint import CheckpointError, readable_checkpoint
+
+    try:
+        path, skipped = readable_checkpoint(run_dir.checkpoints)
+    except CheckpointError as err:
+        raise UserError(str(err)) from None
+    for reason in skipped:
+        print(f"warning: {reason}; resuming from an earlier checkpoint", file=sys.stderr)
+    if path is not None and skipped:
+        print(f"warning: resuming from {path}", file=sys.stderr)
+    return path
+
+
+def check_cluster_requests(config: RunConfig) -> None:
+    """On a joined cluster, the learner's GPU request must exist there (a local run checked it before Ray)."""
+    import ray
+
+    from sosmarl import preflight
+
+    if config.cluster.learner_num_gpus > 0:
+        preflight.check_cluster_resources(
+            ray.cluster_resources(), {"GPU": config.cluster.learner_num_gpus},
+            config.cluster.address or os.environ.get("RAY_ADDRESS", "local"),
+        )
+
+
 def _print_progress(progress: Progress) -> None:
     ev = progress.last_eval
     eval_text = f" eval {ev.success_rate:.0%}/{ev.reach_rate:.0%}" if ev is not None else ""
@@ -78,14 +109,16 @@ def _print_progress(progress: Progress) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from actors.cluster import start_ray, stop_ray
+    # Everything a user can get wrong is checked before torch and Ray are imported (they take seconds).
     from actors.run_config import load_run_config
     from actors.run_dir import RunDirectory
-    from actors.wiring import LearnerDiedError, resolve_scenario, run_training
+    from env_server.scenarios import apply_overrides, get_scenario
+    from sosmarl import preflight
 
     if args.resume is not None:
         if args.config is not None or args.run_dir is not None:
             raise UserError("--resume takes the config and run directory of the run; drop --config/--run-dir")
+        preflight.check_run_directory(args.resume, "--resume")
         run_dir = RunDirectory(args.resume)
         config = run_dir.load_config(_overrides(args))
     else:
@@ -99,9 +132,20 @@ def run(args: argparse.Namespace) -> int:
         config = load_run_config(config_path, _overrides(args))
         stamp = time.strftime("%Y%m%d-%H%M%S")
         run_dir = RunDirectory(args.run_dir or Path("runs") / f"{config.scenario}-{stamp}")
+        preflight.check_run_directory(run_dir.root)
         if run_dir.config_path.exists():
             raise UserError(f"{str(run_dir.root)!r} already holds a run; use --resume {run_dir.root} to continue it")
-    resolve_scenario(config)  # a bad scenario or override fails here, before Ray starts
+    apply_overrides(get_scenario(config.scenario), config.scenario_set)  # a bad scenario or override fails here
+    if args.gif is not None:
+        preflight.check_output_file(args.gif, "--gif", ".gif")
+    preflight.check_port_free(config.cluster.metrics_port, "cluster.metrics_port")
+    if not (config.cluster.address or os.environ.get("RAY_ADDRESS")):
+        preflight.check_local_gpus(config.cluster.learner_num_gpus)
+    resume_from = _resume_checkpoint(run_dir) if args.resume is not None else None
+
+    from actors.cluster import start_ray, stop_ray
+    from actors.wiring import LearnerDiedError, resolve_scenario, run_training
+
     run_dir.create(config)
     print(f"run directory: {run_dir.root}", file=sys.stderr)
 
@@ -109,8 +153,9 @@ def run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         start_ray(config.cluster)
+        check_cluster_requests(config)
         try:
-            progress = run_training(config, run_dir, resume=args.resume is not None, on_progress=_print_progress, stop=stop)
+            progress = run_training(config, run_dir, resume_from=resume_from, on_progress=_print_progress, stop=stop)
         except LearnerDiedError as err:
             print(f"\nerror: the learner died ({err.__class__.__name__}); continue with "
                   f"`sosmarl train --resume {run_dir.root}`", file=sys.stderr)

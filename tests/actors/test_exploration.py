@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from actors.curriculum import ExplorationConfig, StartCurriculum, place_near_boxes
+from actors.curriculum import ExplorationConfig, StartCurriculum, place_boxes_near_goals, place_near_boxes
 from actors.rollout import RolloutSettings, RolloutWorker
 from actors.shaping import PushCellShaping, push_cells
 from env_server.core import BoxPushCore
 from env_server.scenarios import build_layout, get_scenario, scenario_from_ascii
+from env_server.state import EnvState
 from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig
 
 # The goal is above the box: its best push is up, so the push cells are the two cells below it.
@@ -136,6 +137,58 @@ def test_placement_near_boxes_respects_the_radius_and_the_rules() -> None:
             assert min(dist[0, 0] + dist[1, 1], dist[0, 1] + dist[1, 0]) <= 2 * radius
             assert not ((agents[:, 0] >= 3) & (agents[:, 0] <= 4) & (agents[:, 1] >= 4) & (agents[:, 1] <= 5)).any()
     assert {tuple(a) for a in place_near_boxes(state, layout.walls, best_dir, 0, rng)} == {(5, 4), (5, 5)}
+
+
+# Two boxes, one goal: the reverse curriculum must move both to anchors close to it without overlaps.
+TWO_BOX_ROOM = """
+##########
+#........#
+#.BB..G..#
+#.BB.....#
+#........#
+#.....BB.#
+#.A...BB.#
+#.A......#
+##########
+"""
+
+
+def test_box_placement_draws_free_anchors_within_the_push_budget() -> None:
+    layout = build_layout(scenario_from_ascii(TWO_BOX_ROOM, "close", 20))
+    core = BoxPushCore(layout, n_envs=1, mode="close", max_steps=20)
+    potential, best_dir = core.potential, core.best_push_dir
+    rng = np.random.default_rng(0)
+    state = core.snapshot(0)
+    seen: set[tuple[int, int]] = set()
+    for budget in (1, 2, 4):
+        for _ in range(30):
+            boxes = place_boxes_near_goals(state, layout.walls, potential, best_dir, budget, rng)
+            pots = potential[boxes[:, 0], boxes[:, 1]]
+            assert ((pots >= 1) & (pots <= budget)).all() and (best_dir[boxes[:, 0], boxes[:, 1]] >= 0).all()
+            cells = {(int(r) + dr, int(c) + dc) for r, c in boxes for dr in (0, 1) for dc in (0, 1)}
+            assert len(cells) == 8 and not any(layout.walls[cell] for cell in cells)  # no overlap, no wall
+            seen.update(tuple(b) for b in boxes.tolist())
+    assert len(seen) > 4  # drawn, not fixed
+    gone = EnvState(state.agent_pos, state.box_pos, np.array([True, False]), state.last_action, 0)
+    moved = place_boxes_near_goals(gone, layout.walls, potential, best_dir, 1, rng)
+    assert tuple(moved[0]) == tuple(state.box_pos[0])  # a delivered box is left alone
+
+
+def test_reverse_curriculum_level_zero_is_one_push_with_the_pushers_in_place() -> None:
+    scenario = get_scenario("close-1b2a-10")
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=16, mode="close", max_steps=scenario.max_steps)
+    curriculum = StartCurriculum(ExplorationConfig(scenario_fraction=0.0), core, seed=3)
+    curriculum.restart(np.arange(16))
+    state = core.state()
+    boxes = state.box_pos[:, 0]
+    assert (core.potential[boxes[:, 0], boxes[:, 1]] == 1).all()
+    for e in range(16):
+        r, c = boxes[e]
+        r1, c1, r2, c2 = push_cells(int(r), int(c), int(core.best_push_dir[r, c]))
+        assert {tuple(a) for a in state.agent_pos[e].tolist()} == {(r1, c1), (r2, c2)}
+    # One joint push in the best direction delivers every box.
+    actions = np.array([[core.best_push_dir[r, c] + 1] * 2 for r, c in boxes])
+    assert core.step(actions).success.all()
 
 
 def test_curriculum_radius_grows_with_success_until_the_scenario_distribution() -> None:

@@ -11,7 +11,7 @@ import ray
 from actors.run_config import RunConfig, load_run_config
 from actors.run_dir import RunDirectory
 from actors.wiring import ActorNames, LearnerDiedError, Progress, run_training
-from learner.checkpoint import latest_checkpoint, load_checkpoint
+from learner.checkpoint import latest_checkpoint, load_checkpoint, readable_checkpoint
 
 TINY = [
     "scenario=close-1b2a-10",
@@ -40,7 +40,8 @@ def _run(tmp_path: Path, name: str, config: RunConfig, **kwargs: object) -> tupl
             hook(p)
 
     stop = kwargs.get("stop")
-    progress = run_training(config, run_dir, on_progress=record, resume=bool(kwargs.get("resume", False)),
+    resume_from = readable_checkpoint(run_dir.checkpoints)[0] if kwargs.get("resume") else None
+    progress = run_training(config, run_dir, on_progress=record, resume_from=resume_from,
                             stop=stop if isinstance(stop, threading.Event) else None)
     return progress, run_dir, seen
 

@@ -1,0 +1,81 @@
+"""Checks of a command's inputs that must fail before anything is trained, started or imported heavily.
+
+Each check raises :class:`sosmarl.errors.UserError` with one line naming the input and what would be
+accepted; none imports torch or Ray except where the check is about them (a GPU request).
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import socket
+from pathlib import Path
+
+from sosmarl.errors import UserError
+
+
+def check_output_file(path: Path, flag: str, suffix: str | None = None) -> None:
+    """``path`` can be written: its folder exists and is writable, and it is not a folder itself."""
+    if suffix is not None and path.suffix.lower() != suffix:
+        raise UserError(f"{flag} {str(path)!r} must end in {suffix}")
+    if path.is_dir():
+        raise UserError(f"{flag} {str(path)!r} is a directory; give a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise UserError(f"{flag} {str(path)!r}: the folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UserError(f"{flag} {str(path)!r}: the folder {str(parent)!r} is not writable")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise UserError(f"{flag} {str(path)!r} exists and is not writable")
+
+
+def check_run_directory(path: Path, flag: str = "--run-dir") -> None:
+    """``path`` is (or can become) a run directory: not a file, inside a writable folder."""
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{flag} {str(path)!r} is a file, not a directory")
+    existing = path
+    while not existing.exists():  # the nearest folder that exists must let us create the rest
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UserError(f"{flag} {str(path)!r}: {str(existing)!r} is a file, not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UserError(f"{flag} {str(path)!r}: {str(existing)!r} is not writable")
+
+
+def check_port_free(port: int, setting: str, host: str = "127.0.0.1") -> None:
+    """Nothing listens on ``host:port`` yet (``port`` 0 means "off" and passes)."""
+    if port == 0:
+        return
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+        except OSError as err:
+            why = "is in use" if err.errno == errno.EADDRINUSE else f"cannot be bound ({err.strerror})"
+            raise UserError(f"{setting}={port}: port {port} on {host} {why}; pick another one or 0 (off)") from None
+
+
+def check_local_gpus(requested: float, setting: str = "cluster.learner_num_gpus") -> None:
+    """A GPU request of a local run can be met by torch on this machine (imports torch only when asked)."""
+    if requested <= 0:
+        return
+    import torch
+
+    if not torch.cuda.is_available():
+        raise UserError(
+            f"{setting}={requested:g}, but torch {torch.__version__} sees no CUDA GPU on this machine "
+            "(the set-up installs the CPU build; docs/SERVICE.md says how to get a CUDA build)"
+        )
+    if requested > torch.cuda.device_count():
+        raise UserError(f"{setting}={requested:g}, but this machine has {torch.cuda.device_count()} CUDA GPU(s)")
+
+
+def check_cluster_resources(available: dict[str, float], requests: dict[str, float], address: str) -> None:
+    """Every resource a run's actors ask for is in the cluster's total (``ray.cluster_resources()``)."""
+    for name, amount in requests.items():
+        if amount > 0 and available.get(name, 0.0) < amount:
+            raise UserError(
+                f"the run asks for {amount:g} {name} but the Ray cluster at {address} has "
+                f"{available.get(name, 0.0):g}; lower the request (e.g. --set cluster.learner_num_gpus=0) "
+                "or add nodes that have it"
+            )
