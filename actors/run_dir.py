@@ -65,6 +65,17 @@ class RunDirectory:
     def write_metrics(self, exposition: bytes) -> None:
         atomic_write_bytes(self.root / "metrics.prom", exposition)
 
+    def drop_records_after(self, updates: int, env_steps: int) -> None:
+        """Keep only the metrics records up to ``updates`` and the evaluations up to ``env_steps``
+        (a resume from a checkpoint taken there); each file is rewritten atomically."""
+        for name, key, last in (("metrics.jsonl", "updates", updates), ("eval.jsonl", "env_steps", env_steps)):
+            path = self.root / name
+            if not path.is_file():
+                continue
+            kept = [r for r in self.read_jsonl(name) if int(r.get(key, 0)) <= last]
+            text = "".join(json.dumps(r, default=float, sort_keys=True) + "\n" for r in kept)
+            atomic_write_bytes(path, text.encode())
+
     def read_jsonl(self, name: str) -> list[dict[str, Any]]:
         path = self.root / name
         if not path.is_file():

@@ -141,6 +141,9 @@ def run_training(
     store = weight_store_actor().options(name=names.store).remote()
     learner = learner_actor(config).options(name=names.learner).remote(config, None if ckpt is None else str(ckpt))
     counters = ray.get(learner.counters_at_start.remote())
+    if ckpt is not None:
+        # A crashed driver may have logged updates past its last checkpoint: the resumed run logs them again.
+        run_dir.drop_records_after(int(counters.get("updates", 0)), int(counters.get("env_steps", 0)))
     version, weights = ray.get(learner.weights.remote())
     weights_ref = ray.put(weights)
     ray.get(store.publish.remote(version, [weights_ref]))
@@ -217,9 +220,15 @@ def run_training(
             if config.limits.minutes and time.monotonic() - start >= 60.0 * config.limits.minutes:
                 break
             waitables = list(in_flight) + ([update[0]] if update else []) + ([evaluation] if evaluation else [])
+            waitables += [pending_save] if pending_save is not None else []
             ready, _ = ray.wait(waitables, num_returns=1, timeout=0.5)
             for ref in ready:
-                if ref in in_flight:
+                if ref is pending_save:
+                    # Prune as soon as a checkpoint is complete: never more than keep_checkpoints stay behind.
+                    ray.get(pending_save)
+                    prune_checkpoints(run_dir.checkpoints, config.limits.keep_checkpoints)
+                    pending_save = None
+                elif ref in in_flight:
                     i = in_flight.pop(ref)
                     batch_ref = batch_of.pop(ref)
                     try:

@@ -43,10 +43,11 @@ def row(label: str, files: list[Path]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("items", nargs=argparse.REMAINDER, help="--label NAME FILE.json ... (repeatable)")
-    args = parser.parse_args(argv)
-    variants = _variants(args.items)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     usage="%(prog)s --label NAME FILE.json [FILE.json ...] [--label NAME ...]")
+    # The --label groups are read by hand: argparse cannot collect repeated "--label NAME files..." groups.
+    _, items = parser.parse_known_args(argv)
+    variants = _variants(items)
     if not variants:
         raise SystemExit("error: no --label given")
     print("| variant | seeds | reached 90% | best greedy success | final greedy success | median time to 90% |")

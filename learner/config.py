@@ -86,6 +86,9 @@ class ModelConfig:
     """Entity-set pooling of the global-state encoder."""
     scoring_hidden: int = 32
     """Hidden width of the affect GRU and of the related-score MLP."""
+    mask_wall_moves: bool = True
+    """Mask moves into a wall out of the actor's choices and out of the critic's max over actions
+    (``learner.networks.action_mask``): they are no-ops, and a greedy policy that picks one loops forever."""
 
     def __post_init__(self) -> None:
         for name in ("embed_dim", "num_heads", "mlp_ratio", "obs_boxes", "mixer_hidden", "state_dim", "scoring_hidden"):

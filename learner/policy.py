@@ -29,6 +29,7 @@ from torch import nn
 
 from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig, from_dict, to_dict
 from learner.grouping import GroupAssignment, build_group_index, group_agents, neighbour_pairs, random_scores
+from learner.networks.action_mask import wall_moves_allowed
 from learner.networks.actor import SequentialActor
 from learner.networks.critic import GroupCritic, expected_q, taken_q
 from learner.networks.group_encoder import GroupEncoder
@@ -79,6 +80,8 @@ class GroupEvaluation:
     value: torch.Tensor
     """[G, K]: the value head's V(o_g)_m, the state value of the team return seen from agent m's encoding
     (the baseline of the return-based advantage, as MAT reads it off its encoder)."""
+    allowed: torch.Tensor | None
+    """bool [G, K, A]: the available actions (``ModelConfig.mask_wall_moves``), None when every action is."""
 
 
 def _as_tensor(x: np.ndarray | torch.Tensor, device: torch.device) -> torch.Tensor:
@@ -245,7 +248,8 @@ class Policy(nn.Module):
         index = _as_tensor(gi.index, device)  # [G, K]
         member = _as_tensor(gi.mask, device)  # [G, K]
         memory = self.group_encoder(codes[index], member)  # [G, K, d]
-        decision = self.actor.act(memory, member, greedy=greedy, generator=self._generator(device))
+        allowed = self.available_actions(grid_t.reshape(batch, *grid_t.shape[-3:]), index)
+        decision = self.actor.act(memory, member, greedy=greedy, generator=self._generator(device), allowed=allowed)
         rows = _as_tensor(gi.agent_group, device)  # [B]
         cols = _as_tensor(gi.agent_order, device)  # [B]
         values = q_taken = None
@@ -282,14 +286,23 @@ class Policy(nn.Module):
         codes = self.obs_encoder(grid, box_mask)  # [B, d]
         encoded = self.group_encoder(codes[index], mask)  # [G, K, d]
         critic_memory = encoded if critic_trains_encoder else encoded.detach()
+        allowed = self.available_actions(grid, index)
         return GroupEvaluation(
             codes=codes,
             encoded=encoded,
-            logits=self.actor(encoded, mask, actions),
+            logits=self.actor(encoded, mask, actions, allowed),
             q=self.critic(critic_memory, mask, actions),
             aux=self.group_encoder.reconstruct(encoded),
             value=self.value_head(encoded)[..., 0],
+            allowed=allowed,
         )
+
+    def available_actions(self, grid: torch.Tensor, index: torch.Tensor) -> torch.Tensor | None:
+        """bool [G, K, A] available actions of the agents ``index`` [G, K] of the flat batch grid [B, C, 11, 11]
+        (None when ``mask_wall_moves`` is off)."""
+        if not self.model_config.mask_wall_moves:
+            return None
+        return wall_moves_allowed(grid)[index]
 
     def state_values(self, grid: torch.Tensor, box_mask: torch.Tensor, index: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """The value head alone: grid [B, C, 11, 11], box_mask [B, x], index/mask [G, K] -> V [G, K]."""

@@ -47,6 +47,7 @@ from learner.losses import (
     td_loss,
     value_loss,
 )
+from learner.networks.action_mask import mask_logits
 from learner.networks.actor import action_log_prob
 from learner.networks.critic import expected_q, group_q, taken_q
 from learner.networks.mixer import make_target, update_target
@@ -183,7 +184,7 @@ def _forward(
     critic_memory = ev.encoded if critic_trains_encoder else ev.encoded.detach()
     group_env = torch.from_numpy(gi.group_env)
     q_tot = policy.mix(q_group, critic_memory, mask, group_env, data.entities(x.rows))
-    q_max = ev.q.max(dim=-1).values
+    q_max = mask_logits(ev.q, ev.allowed).max(dim=-1).values  # over the available actions only
     return _Forward(gi, index, mask, actions, ev.logits, q_taken, values, q_max, q_tot, q_group, group_env,
                     ev.value, ev.aux, ev.encoded)
 
@@ -204,7 +205,7 @@ def greedy_next_q_tot(target: Policy, data: _Rows, rows: np.ndarray) -> torch.Te
     x = data.inputs(rows)
     codes = target.obs_encoder(x.grid, x.box_mask)
     encoded = target.group_encoder(codes[x.index], x.mask)  # [G, K, d]
-    actions, q_all = target.critic.greedy_decode(encoded, x.mask)
+    actions, q_all = target.critic.greedy_decode(encoded, x.mask, target.available_actions(x.grid, x.index))
     q_group = group_q(taken_q(q_all, actions), x.mask)
     return target.mix(q_group, encoded, x.mask, torch.from_numpy(x.gi.group_env), data.entities(x.rows))
 

@@ -53,3 +53,42 @@ def test_a_scenario_recipe_is_picked_up_from_configs() -> None:
     assert scenario_config("close-300b600a-300") is None  # no recipe: the defaults
     for recipe in CONFIG_DIR.glob("*.yaml"):  # every shipped recipe loads and names its own scenario
         assert load_run_config(recipe, []).scenario == recipe.stem
+
+
+TINY_RUN = [
+    "--set", "model.embed_dim=16", "--set", "model.env_cnn_channels=[4, 8]", "--set", "model.box_cnn_channels=[4, 8]",
+    "--set", "model.state_dim=16", "--set", "model.mixer_hidden=8", "--set", "model.scoring_hidden=8",
+    "--set", "rollout.envs_per_worker=4", "--set", "rollout.length=8", "--set", "limits.eval_episodes=2",
+    "--set", "limits.checkpoint_every=1000", "--set", "cluster.num_cpus=2",
+]
+
+
+def test_sigterm_stops_a_run_with_a_final_checkpoint(tmp_path: Path) -> None:
+    """`ray job stop` sends SIGTERM: the run ends like Ctrl-C, with its final checkpoint and policy, exit 143."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sosmarl", "train", "--scenario", "arena-1b2a-10", "--minutes", "10",
+         "--run-dir", str(run_dir), *TINY_RUN],
+        cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        deadline = time.monotonic() + 180
+        metrics = run_dir / "metrics.jsonl"
+        while time.monotonic() < deadline and proc.poll() is None:
+            if metrics.is_file() and len(metrics.read_text().splitlines()) >= 3:
+                break
+            time.sleep(0.5)
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 143
+    assert (run_dir / "policy.safetensors").is_file()
+    assert list((run_dir / "checkpoints").glob("ckpt_*.pt"))  # the final one: the periodic ones are 1000 apart

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from learner.config import ModelConfig
+from learner.networks.action_mask import mask_logits
 from learner.networks.decoder import CausalDecoder
 
 
@@ -38,9 +39,12 @@ class SequentialActor(nn.Module):
         self.decoder = CausalDecoder(config)
         self.head = nn.Linear(config.embed_dim, config.num_actions)
 
-    def forward(self, memory: torch.Tensor, mask: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Teacher-forced logits [G, K, A] from memory [G, K, d], mask [G, K], actions [G, K]."""
-        return self.head(self.decoder(memory, mask, actions))
+    def forward(
+        self, memory: torch.Tensor, mask: torch.Tensor, actions: torch.Tensor, allowed: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Teacher-forced logits [G, K, A] from memory [G, K, d], mask [G, K], actions [G, K]; ``allowed``
+        bool [G, K, A] masks unavailable actions (None: all available)."""
+        return mask_logits(self.head(self.decoder(memory, mask, actions)), allowed)
 
     def act(
         self,
@@ -49,8 +53,10 @@ class SequentialActor(nn.Module):
         *,
         greedy: bool,
         generator: torch.Generator | None = None,
+        allowed: torch.Tensor | None = None,
     ) -> ActorOutput:
-        """Decode K positions of memory [G, K, d] autoregressively (KV cache: O(K) attention per step)."""
+        """Decode K positions of memory [G, K, d] autoregressively (KV cache: O(K) attention per step);
+        ``allowed`` bool [G, K, A] masks unavailable actions (None: all available)."""
         cache = self.decoder.start(memory, mask)
         # Gumbel-max sampling: argmax(logits + Gumbel noise) is a draw from softmax(logits);
         # the noise of all K steps is drawn up front, so a step adds two ops, not six.
@@ -59,7 +65,7 @@ class SequentialActor(nn.Module):
         step_logits: list[torch.Tensor] = []
         prev: torch.Tensor | None = None
         for m in range(memory.shape[1]):
-            logits = self.head(self.decoder.step(cache, m, prev))  # [G, A]
+            logits = mask_logits(self.head(self.decoder.step(cache, m, prev)), None if allowed is None else allowed[:, m])
             prev = logits.argmax(dim=-1) if noise is None else (logits + noise[:, m]).argmax(dim=-1)
             # A padded position's draw feeds only later padded positions; it is zeroed below.
             choices.append(prev)

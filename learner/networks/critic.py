@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from learner.config import ModelConfig
+from learner.networks.action_mask import mask_logits
 from learner.networks.decoder import CausalDecoder
 
 
@@ -33,15 +34,18 @@ class GroupCritic(nn.Module):
         """Teacher-forced Q(o_g, a_{1:m-1}, .) for every position: [G, K, A]."""
         return self.head(self.decoder(memory, mask, actions))
 
-    def greedy_decode(self, memory: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Greedy sequential decoding: actions int64 [G, K] (0 where padded) and their Q [G, K, A]."""
+    def greedy_decode(
+        self, memory: torch.Tensor, mask: torch.Tensor, allowed: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Greedy sequential decoding: actions int64 [G, K] (0 where padded) and their Q [G, K, A]; the argmax
+        runs over the ``allowed`` actions only (bool [G, K, A], None: all)."""
         cache = self.decoder.start(memory, mask)
         choices: list[torch.Tensor] = []
         step_q: list[torch.Tensor] = []
         prev: torch.Tensor | None = None
         for m in range(memory.shape[1]):
             q = self.head(self.decoder.step(cache, m, prev))  # [G, A]
-            prev = q.argmax(dim=-1)
+            prev = mask_logits(q, None if allowed is None else allowed[:, m]).argmax(dim=-1)
             choices.append(prev)
             step_q.append(q)
         return torch.stack(choices, dim=1) * mask, torch.stack(step_q, dim=1)

@@ -34,7 +34,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
         NAME,
         help="train SOS-MARL on a scenario (local Ray cluster, or --address to join one)",
         description="Train on a scenario with rollout actors, a probe pool and a learner on Ray. Writes "
-        "checkpoints, metrics and the final policy under the run directory; Ctrl-C stops cleanly with a final checkpoint.",
+        "checkpoints, metrics and the final policy under the run directory; Ctrl-C or SIGTERM (`ray job stop`) stops cleanly with a final checkpoint (exit 130 / 143).",
     )
     parser.add_argument("--scenario", metavar="NAME", help="registry name (default: the config's, close-2b4a-30)")
     parser.add_argument("--config", type=Path, metavar="FILE.yaml",
@@ -150,7 +150,15 @@ def run(args: argparse.Namespace) -> int:
     print(f"run directory: {run_dir.root}", file=sys.stderr)
 
     stop = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    received: list[int] = []
+
+    def request_stop(signum: int, _frame: object) -> None:
+        # Ctrl-C and `ray job stop` (SIGTERM) end the run the same way: the update in flight finishes, then
+        # the final checkpoint and policy are written. The loop waits at most 0.5 s at a time, so it sees this.
+        received.append(signum)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         start_ray(config.cluster)
         check_cluster_requests(config)
@@ -161,7 +169,8 @@ def run(args: argparse.Namespace) -> int:
                   f"`sosmarl train --resume {run_dir.root}`", file=sys.stderr)
             return 1
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         stop_ray()
     ev = progress.last_eval
     print(file=sys.stderr)
@@ -174,4 +183,6 @@ def run(args: argparse.Namespace) -> int:
 
         render_checkpoint(run_dir.policy_path, resolve_scenario(config), config.map_seed, args.gif)
         print(f"rendered the trained policy to {args.gif}", file=sys.stderr)
-    return 130 if stop.is_set() else 0
+    if not received:
+        return 0
+    return 143 if received[0] == signal.SIGTERM else 130  # 128 + the signal, as a shell reports it

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -23,3 +24,17 @@ def test_progress_with_an_evaluation_is_json(tmp_path) -> None:
     run_dir.append_metrics(progress.as_dict())
     run_dir.append_eval(result, 100, 2.0)
     assert run_dir.read_jsonl("eval.jsonl")[0]["success_ci95"][1] > 0.5
+
+
+def test_resume_drops_the_records_past_the_checkpoint(tmp_path: Path) -> None:
+    from actors.run_config import load_run_config
+    from actors.run_dir import RunDirectory
+
+    run_dir = RunDirectory(tmp_path / "run")
+    run_dir.create(load_run_config(None))
+    for updates in range(1, 8):
+        run_dir.append_metrics({"updates": updates, "env_steps": 100 * updates})
+    (run_dir.root / "eval.jsonl").write_text("".join(f'{{"env_steps": {s}, "success_rate": 0.5}}\n' for s in (200, 400, 700)))
+    run_dir.drop_records_after(updates=4, env_steps=400)
+    assert [r["updates"] for r in run_dir.read_jsonl("metrics.jsonl")] == [1, 2, 3, 4]
+    assert [r["env_steps"] for r in run_dir.read_jsonl("eval.jsonl")] == [200, 400]

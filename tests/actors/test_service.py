@@ -52,7 +52,11 @@ def test_short_run_moves_data_weights_and_metrics(ray_cluster: object, tmp_path:
     config = _config("limits.env_steps=6400")
     stop = threading.Event()
 
+    over_kept = [0]  # progress reports that saw more checkpoints than kept
+
     def until_scored(p: Progress) -> None:
+        found = len(list((tmp_path / "short" / "checkpoints").glob("ckpt_*.pt")))
+        over_kept[0] += found > config.limits.keep_checkpoints
         if p.updates >= 10 and "affect_loss" in p.losses:
             stop.set()
 
@@ -77,6 +81,9 @@ def test_short_run_moves_data_weights_and_metrics(ray_cluster: object, tmp_path:
     ckpt = latest_checkpoint(run_dir.checkpoints)
     assert ckpt is not None and load_checkpoint(ckpt)["counters"]["updates"] == progress.updates
     assert len(list(run_dir.checkpoints.glob("ckpt_*.pt"))) <= config.limits.keep_checkpoints
+    # Pruned as soon as each checkpoint completes: one more than kept shows only in the moment before the
+    # driver sees it (pruning at the next checkpoint instead showed it for whole checkpoint intervals).
+    assert progress.updates >= 10 and over_kept[0] <= 2
 
 
 def test_killed_rollout_worker_is_replaced(ray_cluster: object, tmp_path: Path) -> None:
@@ -109,6 +116,10 @@ def test_killed_learner_resumes_from_its_checkpoint(ray_cluster: object, tmp_pat
     assert ckpt is not None  # the periodic checkpoint survived the crash, complete
     saved_updates = load_checkpoint(ckpt)["counters"]["updates"]
     assert saved_updates >= 2
+    logged = [r["updates"] for r in run_dir.read_jsonl("metrics.jsonl")]
+    assert logged[-1] > saved_updates  # the driver logged updates the checkpoint does not hold
     progress, _, seen = _run(tmp_path, "learner-kill", run_dir.load_config(), resume=True)
     assert seen[0].updates == saved_updates + 1  # counters continue from the checkpoint
     assert progress.env_steps >= 640
+    logged = [r["updates"] for r in run_dir.read_jsonl("metrics.jsonl")]
+    assert logged == sorted(set(logged))  # no update logged twice after the resume
