@@ -14,13 +14,19 @@ from pathlib import Path
 from sosmarl.errors import UserError
 
 
-def check_output_file(path: Path, flag: str, suffix: str | None = None) -> None:
-    """``path`` can be written: its folder exists and is writable, and it is not a folder itself."""
+def check_output_file(path: Path, flag: str, suffix: str | None = None, created: Path | None = None) -> None:
+    """``path`` can be written: its folder exists and is writable, and it is not a folder itself.
+
+    ``created``: a folder the command itself creates before it writes ``path`` (a run directory); a path
+    inside it passes when ``created`` can be made (``check_run_directory`` checks that).
+    """
     if suffix is not None and path.suffix.lower() != suffix:
         raise UserError(f"{flag} {str(path)!r} must end in {suffix}")
     if path.is_dir():
         raise UserError(f"{flag} {str(path)!r} is a directory; give a file name")
     parent = path.parent if str(path.parent) else Path(".")
+    if created is not None and not parent.exists() and parent.resolve().is_relative_to(created.resolve()):
+        return
     if not parent.is_dir():
         raise UserError(f"{flag} {str(path)!r}: the folder {str(parent)!r} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):

@@ -188,6 +188,7 @@ def render_checkpoint(path: Path, scenario: Scenario, map_seed: int, out: Path, 
     env = _env(scenario, map_seed, 0)
     policy = trained_policy(load_policy(path), len(env.possible_agents))
     frames = rollout_frames(env, policy, scenario.max_steps if steps is None else steps, seed=0)
+    out.parent.mkdir(parents=True, exist_ok=True)  # a folder inside the run directory may not exist yet
     if out.suffix.lower() == ".gif":
         save_gif(frames, out, fps=DEFAULT_FPS)
     else:

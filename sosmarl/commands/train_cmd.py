@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{str(run_dir.root)!r} already holds a run; use --resume {run_dir.root} to continue it")
     apply_overrides(get_scenario(config.scenario), config.scenario_set)  # a bad scenario or override fails here
     if args.gif is not None:
-        preflight.check_output_file(args.gif, "--gif", ".gif")
+        preflight.check_output_file(args.gif, "--gif", ".gif", created=run_dir.root)
     preflight.check_port_free(config.cluster.metrics_port, "cluster.metrics_port")
     if not (config.cluster.address or os.environ.get("RAY_ADDRESS")):
         preflight.check_local_gpus(config.cluster.learner_num_gpus)
@@ -161,6 +161,8 @@ def run(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         start_ray(config.cluster)
+        for sig in previous:  # ray.init installs its own SIGTERM handler (exit 15, no checkpoint): ours again
+            signal.signal(sig, request_stop)
         check_cluster_requests(config)
         try:
             progress = run_training(config, run_dir, resume_from=resume_from, on_progress=_print_progress, stop=stop)

@@ -53,6 +53,10 @@ def test_train_checks_the_gif_before_training(tmp_path: Path, capsys: pytest.Cap
     assert main(["train", "--run-dir", str(tmp_path / "run"), "--gif", str(tmp_path / "x.png")]) == 2
     _one_line_error(capsys, "must end in .gif")
     assert not (tmp_path / "run").exists()
+    # A GIF inside the run directory (the README's main job) is fine: the run creates that folder.
+    preflight.check_output_file(tmp_path / "run" / "sub" / "trained.gif", "--gif", ".gif", created=tmp_path / "run")
+    with pytest.raises(UserError, match="does not exist"):
+        preflight.check_output_file(tmp_path / "elsewhere" / "x.gif", "--gif", ".gif", created=tmp_path / "run")
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU: the request can be met")
