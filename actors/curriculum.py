@@ -158,11 +158,11 @@ class StartCurriculum:
         self.from_curriculum[env_ids] = False
         if not self.active:
             return
+        walls, best_dir = self.core.layout.walls, self.core.best_push_dir
         for e in env_ids:
             if self.rng.random() < self.config.scenario_fraction:
                 continue
             state = self.core.snapshot(int(e))
-            walls, best_dir = self.core.layout.walls, self.core.best_push_dir
             if self.config.move_boxes:
                 boxes = place_boxes_near_goals(state, walls, self.core.potential, best_dir, self.radius + 1, self.rng)
                 state = EnvState(state.agent_pos, boxes, state.delivered, state.last_action, state.t)

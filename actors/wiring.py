@@ -204,12 +204,16 @@ def run_training(
             "episodes": progress.episodes, "wall_seconds": elapsed_before + time.monotonic() - start,
         }
 
+    def saved(ref: Any) -> None:
+        """Wait for a checkpoint write, then prune: never more than keep_checkpoints stay behind."""
+        ray.get(ref)
+        prune_checkpoints(run_dir.checkpoints, config.limits.keep_checkpoints)
+
     def checkpoint(block: bool) -> Any:
         path = checkpoint_path(run_dir.checkpoints, progress.updates)
         ref = learner.save.remote(str(path), counters_now())
         if block:
-            ray.get(ref)
-            prune_checkpoints(run_dir.checkpoints, config.limits.keep_checkpoints)
+            saved(ref)
         return ref
 
     pending_save: Any = None
@@ -223,10 +227,8 @@ def run_training(
             waitables += [pending_save] if pending_save is not None else []
             ready, _ = ray.wait(waitables, num_returns=1, timeout=0.5)
             for ref in ready:
-                if ref is pending_save:
-                    # Prune as soon as a checkpoint is complete: never more than keep_checkpoints stay behind.
-                    ray.get(pending_save)
-                    prune_checkpoints(run_dir.checkpoints, config.limits.keep_checkpoints)
+                if ref is pending_save:  # prune as soon as a checkpoint is complete
+                    saved(pending_save)
                     pending_save = None
                 elif ref in in_flight:
                     i = in_flight.pop(ref)
@@ -277,8 +279,7 @@ def run_training(
                         progress.label_replay = report["label_replay"]
                         if progress.updates % config.limits.checkpoint_every == 0:
                             if pending_save is not None:
-                                ray.get(pending_save)
-                                prune_checkpoints(run_dir.checkpoints, config.limits.keep_checkpoints)
+                                saved(pending_save)
                             pending_save = checkpoint(block=False)
                         if config.limits.eval_every and progress.updates % config.limits.eval_every == 0 and evaluation is None:
                             evaluation = eval_task.remote(weights_ref, scenario, config.map_seed,
@@ -322,7 +323,7 @@ def run_training(
         if update is not None:
             ray.get(update[0])  # let the update in flight finish; its batch is not counted
         if pending_save is not None:
-            ray.get(pending_save)
+            saved(pending_save)
         checkpoint(block=True)
         final_version, final_weights = ray.get(learner.weights.remote())
         run_dir.write_policy(_with_run_config(final_weights, config))

@@ -118,7 +118,7 @@ def _env(scenario: Scenario, map_seed: int, seed: int) -> BoxPushParallelEnv:
 def load_policy(path: Path) -> SosPolicy:
     """A trained policy from a weights file, a run directory (its ``policy.safetensors``, else its newest
     checkpoint: a run still in progress) or a learner checkpoint ``RUN_DIR/checkpoints/ckpt_*.pt``."""
-    from learner.checkpoint import CHECKPOINT_PATTERN, latest_checkpoint
+    from learner.checkpoint import latest_checkpoint
     from learner.config import ConfigError
     from learner.policy import Policy as SosPolicy
 
@@ -133,7 +133,7 @@ def load_policy(path: Path) -> SosPolicy:
         weights = path
     if not weights.is_file():
         raise UserError(f"no policy weights at {str(weights)!r} (give a policy.safetensors file or a run directory)")
-    if CHECKPOINT_PATTERN.match(weights.name) or weights.suffix == ".pt":
+    if weights.suffix == ".pt":  # a learner checkpoint (ckpt_*.pt), not a policy file
         return _checkpoint_policy(weights)
     try:
         policy, _version = SosPolicy.load(weights)
