@@ -1,0 +1,357 @@
+"""Domain records <-> ``sosmarl.v1`` messages: the one module that touches the generated ``*_pb2`` types.
+
+Every ``*_to_pb`` has its ``*_from_pb``; ``tests/wire/test_convert.py``
+round-trips each pair. Decoding validates what a remote peer could get wrong
+(dtype, rank, byte count, expected sizes) and raises :class:`WireError`, which
+the servers answer with INVALID_ARGUMENT; the values themselves (action range,
+entities on the floor) are the domain's to check.
+
+Arrays travel as ``Array{dtype, shape, data}``: the raw little-endian C-order
+bytes, one copy each way instead of a varint per element.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from env_server.layout import Layout
+from env_server.remote_types import BranchCall, CopyCall, EnvInfo, EnvSpec, EnvView, ResetCall, StepCall
+from env_server.state import BranchResult, EnvState, GlobalState, Observation, StepResult
+from learner.grouping import GroupAssignment
+from learner.serving_types import ActInput, ActOutput, PolicyInfo
+from protos.sosmarl.v1 import array_pb2, env_pb2, policy_pb2
+
+DTYPES = ("uint8", "int8", "int16", "int32", "int64", "bool", "float32", "float64")
+"""The dtype names an Array may carry."""
+INTEGER = ("uint8", "int8", "int16", "int32", "int64")
+"""Dtypes accepted where the domain takes any integer array (actions, positions, ids)."""
+Shape = Sequence[int | None]
+"""An expected shape: None matches any size of that dimension."""
+
+
+class WireError(ValueError):
+    """A message that does not decode to a valid record (names the field and what was expected)."""
+
+
+# ---------------------------------------------------------------------------------------------- arrays
+
+
+def array_to_pb(value: np.ndarray) -> array_pb2.Array:
+    """An Array message of a numpy array (any layout, any byte order; sent C-ordered little-endian)."""
+    arr = np.asarray(value)
+    if arr.dtype.name not in DTYPES:
+        raise WireError(f"arrays of dtype {arr.dtype} cannot be sent; use one of {', '.join(DTYPES)}")
+    arr = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<"))
+    return array_pb2.Array(dtype=arr.dtype.name, shape=arr.shape, data=arr.tobytes())
+
+
+def array_from_pb(msg: array_pb2.Array, name: str, dtypes: Sequence[str], shape: Shape) -> np.ndarray:
+    """The (writable, owned) array of ``msg``, checked: dtype in ``dtypes``, shape matching, bytes complete."""
+    if msg.dtype not in dtypes:
+        raise WireError(f"{name}: dtype must be {' or '.join(dtypes)}, got {msg.dtype or 'nothing'!r}")
+    dims = tuple(int(d) for d in msg.shape)
+    if len(dims) != len(shape) or any(want is not None and d != want for d, want in zip(dims, shape)):
+        want_text = "[" + ", ".join("*" if d is None else str(d) for d in shape) + "]"
+        raise WireError(f"{name}: shape must be {want_text}, got {list(dims)}")
+    if any(d < 0 for d in dims):
+        raise WireError(f"{name}: negative dimension in shape {list(dims)}")
+    dtype = np.dtype(msg.dtype).newbyteorder("<")
+    if len(msg.data) != math.prod(dims) * dtype.itemsize:
+        raise WireError(f"{name}: {len(msg.data)} bytes do not hold {list(dims)} x {msg.dtype}")
+    arr = np.frombuffer(msg.data, dtype=dtype).reshape(dims)
+    return arr.astype(arr.dtype.newbyteorder("="), copy=True)  # owned and writable, as the core's records are
+
+
+def _optional_array(msg: Any, field: str, name: str, dtypes: Sequence[str], shape: Shape) -> np.ndarray | None:
+    return array_from_pb(getattr(msg, field), name, dtypes, shape) if msg.HasField(field) else None
+
+
+# ---------------------------------------------------------------------------------------------- env records
+
+
+def spec_to_pb(spec: EnvSpec) -> env_pb2.CreateRequest:
+    msg = env_pb2.CreateRequest(
+        mode=spec.mode, max_steps=spec.max_steps, seed=spec.seed, n_envs=spec.n_envs, map_seed=spec.map_seed,
+        obs_boxes=spec.obs_boxes, auto_reset=spec.auto_reset, overrides=list(spec.overrides),
+    )
+    if spec.ascii_map:
+        msg.ascii_map = spec.ascii_map
+    else:
+        msg.scenario = spec.scenario
+    return msg
+
+
+def spec_from_pb(msg: env_pb2.CreateRequest) -> EnvSpec:
+    source = msg.WhichOneof("source")
+    if source is None:
+        raise WireError("CreateRequest needs a scenario name or an ascii_map")
+    return EnvSpec(
+        scenario=msg.scenario, ascii_map=msg.ascii_map, mode=msg.mode, max_steps=msg.max_steps, seed=msg.seed,
+        n_envs=msg.n_envs, map_seed=msg.map_seed, obs_boxes=msg.obs_boxes, auto_reset=msg.auto_reset,
+        overrides=tuple(msg.overrides),
+    )
+
+
+def observation_to_pb(obs: Observation) -> env_pb2.Observation:
+    return env_pb2.Observation(grid=array_to_pb(obs.grid), box_mask=array_to_pb(obs.box_mask))
+
+
+def observation_from_pb(msg: env_pb2.Observation, e: int | None = None, n: int | None = None) -> Observation:
+    grid = array_from_pb(msg.grid, "observation.grid", ("uint8",), (e, n, None, None, None))
+    mask = array_from_pb(msg.box_mask, "observation.box_mask", ("bool",), (e, n, None))
+    return Observation(grid=grid, box_mask=mask)
+
+
+def global_state_to_pb(state: GlobalState) -> env_pb2.GlobalState:
+    return env_pb2.GlobalState(
+        agent_pos=array_to_pb(state.agent_pos), last_action=array_to_pb(state.last_action),
+        box_pos=array_to_pb(state.box_pos), delivered=array_to_pb(state.delivered),
+        potential=array_to_pb(state.potential), height=state.height, width=state.width,
+    )
+
+
+def global_state_from_pb(msg: env_pb2.GlobalState) -> GlobalState:
+    return GlobalState(
+        agent_pos=array_from_pb(msg.agent_pos, "state.agent_pos", ("int16",), (None, None, 2)),
+        last_action=array_from_pb(msg.last_action, "state.last_action", ("int8",), (None, None)),
+        box_pos=array_from_pb(msg.box_pos, "state.box_pos", ("int16",), (None, None, 2)),
+        delivered=array_from_pb(msg.delivered, "state.delivered", ("bool",), (None, None)),
+        potential=array_from_pb(msg.potential, "state.potential", ("int32",), (None, None)),
+        height=msg.height, width=msg.width,
+    )
+
+
+def view_to_pb(view: EnvView) -> env_pb2.StateReply:
+    return env_pb2.StateReply(
+        observation=observation_to_pb(view.observation), state=global_state_to_pb(view.state),
+        steps=array_to_pb(view.steps),
+    )
+
+
+def view_from_pb(msg: env_pb2.StateReply) -> EnvView:
+    return EnvView(
+        observation=observation_from_pb(msg.observation), state=global_state_from_pb(msg.state),
+        steps=array_from_pb(msg.steps, "steps", ("int32",), (None,)),
+    )
+
+
+def info_to_pb(info: EnvInfo, initial: EnvView) -> env_pb2.CreateReply:
+    layout = info.layout
+    msg = env_pb2.CreateReply(
+        env_id=info.env_id, scenario=info.scenario, mode=info.mode, max_steps=info.max_steps, n_envs=info.n_envs,
+        n_agents=layout.n_agents, n_boxes=layout.n_boxes, obs_boxes=info.obs_boxes, auto_reset=info.auto_reset,
+        walls=array_to_pb(layout.walls), goals=array_to_pb(layout.goals), potential=array_to_pb(info.potential),
+        best_push_dir=array_to_pb(info.best_push_dir), initial=view_to_pb(initial),
+    )
+    if layout.agents is not None:
+        msg.fixed_agents.CopyFrom(array_to_pb(layout.agents))
+    if layout.boxes is not None:
+        msg.fixed_boxes.CopyFrom(array_to_pb(layout.boxes))
+    return msg
+
+
+def info_from_pb(msg: env_pb2.CreateReply) -> tuple[EnvInfo, EnvView]:
+    walls = array_from_pb(msg.walls, "walls", ("bool",), (None, None))
+    grid_shape = walls.shape
+    layout = Layout(
+        walls=walls,
+        goals=array_from_pb(msg.goals, "goals", ("int16",), (None, 2)),
+        n_agents=msg.n_agents, n_boxes=msg.n_boxes,
+        agents=_optional_array(msg, "fixed_agents", "fixed_agents", ("int16",), (msg.n_agents, 2)),
+        boxes=_optional_array(msg, "fixed_boxes", "fixed_boxes", ("int16",), (msg.n_boxes, 2)),
+    )
+    info = EnvInfo(
+        env_id=msg.env_id, scenario=msg.scenario, mode=msg.mode, max_steps=msg.max_steps, n_envs=msg.n_envs,
+        obs_boxes=msg.obs_boxes, auto_reset=msg.auto_reset, layout=layout,
+        potential=array_from_pb(msg.potential, "potential", ("int32",), grid_shape),
+        best_push_dir=array_from_pb(msg.best_push_dir, "best_push_dir", ("int8",), grid_shape),
+    )
+    return info, view_from_pb(msg.initial)
+
+
+def reset_to_pb(call: ResetCall) -> env_pb2.ResetRequest:
+    msg = env_pb2.ResetRequest(env_id=call.env_id)
+    if call.seed is not None:
+        msg.seed = call.seed
+    if call.env_ids is not None:
+        msg.env_ids.CopyFrom(array_to_pb(np.asarray(call.env_ids, dtype=np.int64)))
+    return msg
+
+
+def reset_from_pb(msg: env_pb2.ResetRequest) -> ResetCall:
+    seed = msg.seed if msg.HasField("seed") else None
+    return ResetCall(msg.env_id, seed, _optional_array(msg, "env_ids", "env_ids", INTEGER, (None,)))
+
+
+def step_call_to_pb(call: StepCall) -> env_pb2.StepRequest:
+    return env_pb2.StepRequest(env_id=call.env_id, actions=array_to_pb(call.actions), observe=call.observe)
+
+
+def step_call_from_pb(msg: env_pb2.StepRequest) -> StepCall:
+    return StepCall(msg.env_id, array_from_pb(msg.actions, "actions", INTEGER, (None, None)), msg.observe)
+
+
+_STEP_FIELDS = (("reward", "float32"), ("terminated", "bool"), ("truncated", "bool"), ("success", "bool"),
+                ("reach_rate", "float32"), ("steps", "int32"))
+
+
+def step_result_to_pb(result: StepResult, after: EnvView | None, step_calls: int) -> env_pb2.StepReply:
+    msg = env_pb2.StepReply(step_calls=step_calls, **{f: array_to_pb(getattr(result, f)) for f, _ in _STEP_FIELDS})
+    if after is not None:
+        msg.after.CopyFrom(view_to_pb(after))
+    return msg
+
+
+def step_result_from_pb(msg: env_pb2.StepReply) -> tuple[StepResult, EnvView | None, int]:
+    result = StepResult(**{f: array_from_pb(getattr(msg, f), f, (dt,), (None,)) for f, dt in _STEP_FIELDS})
+    after = view_from_pb(msg.after) if msg.HasField("after") else None
+    return result, after, msg.step_calls
+
+
+def env_ref_to_pb(env_id: str) -> env_pb2.EnvRef:
+    return env_pb2.EnvRef(env_id=env_id)
+
+
+def env_ref_from_pb(msg: env_pb2.EnvRef) -> str:
+    return msg.env_id
+
+
+def env_state_to_pb(state: EnvState) -> env_pb2.EnvState:
+    return env_pb2.EnvState(
+        agent_pos=array_to_pb(state.agent_pos), box_pos=array_to_pb(state.box_pos),
+        delivered=array_to_pb(state.delivered), last_action=array_to_pb(state.last_action), t=state.t,
+    )
+
+
+def env_state_from_pb(msg: env_pb2.EnvState, n: int | None = None, m: int | None = None) -> EnvState:
+    """An EnvState; with ``n`` and ``m`` (the environment's agents and boxes) the shapes are checked too."""
+    return EnvState(
+        agent_pos=array_from_pb(msg.agent_pos, "state.agent_pos", INTEGER, (n, 2)),
+        box_pos=array_from_pb(msg.box_pos, "state.box_pos", INTEGER, (m, 2)),
+        delivered=array_from_pb(msg.delivered, "state.delivered", ("bool",), (m,)),
+        last_action=array_from_pb(msg.last_action, "state.last_action", INTEGER, (n,)),
+        t=msg.t,
+    )
+
+
+def copy_call_to_pb(call: CopyCall) -> env_pb2.SnapshotRequest | env_pb2.RestoreRequest:
+    if call.state is None:
+        return env_pb2.SnapshotRequest(env_id=call.env_id, copy=call.copy)
+    return env_pb2.RestoreRequest(env_id=call.env_id, copy=call.copy, state=env_state_to_pb(call.state))
+
+
+def copy_call_from_pb(
+    msg: env_pb2.SnapshotRequest | env_pb2.RestoreRequest, n: int | None = None, m: int | None = None
+) -> CopyCall:
+    state = env_state_from_pb(msg.state, n, m) if isinstance(msg, env_pb2.RestoreRequest) else None
+    return CopyCall(msg.env_id, msg.copy, state)
+
+
+def branch_call_to_pb(call: BranchCall) -> env_pb2.BranchRequest:
+    return env_pb2.BranchRequest(
+        env_id=call.env_id, state=env_state_to_pb(call.state), joint_actions=array_to_pb(call.joint_actions)
+    )
+
+
+def branch_call_from_pb(msg: env_pb2.BranchRequest, n: int | None = None, m: int | None = None) -> BranchCall:
+    return BranchCall(
+        msg.env_id, env_state_from_pb(msg.state, n, m),
+        array_from_pb(msg.joint_actions, "joint_actions", INTEGER, (None, n)),
+    )
+
+
+def branch_result_to_pb(result: BranchResult) -> env_pb2.BranchReply:
+    return env_pb2.BranchReply(
+        agent_pos=array_to_pb(result.agent_pos), box_pos=array_to_pb(result.box_pos),
+        delivered=array_to_pb(result.delivered), reward=array_to_pb(result.reward),
+    )
+
+
+def branch_result_from_pb(msg: env_pb2.BranchReply) -> BranchResult:
+    return BranchResult(
+        agent_pos=array_from_pb(msg.agent_pos, "agent_pos", ("int16",), (None, None, 2)),
+        box_pos=array_from_pb(msg.box_pos, "box_pos", ("int16",), (None, None, 2)),
+        delivered=array_from_pb(msg.delivered, "delivered", ("bool",), (None, None)),
+        reward=array_from_pb(msg.reward, "reward", ("float32",), (None,)),
+    )
+
+
+def empty_pb() -> env_pb2.Empty:
+    return env_pb2.Empty()
+
+
+# ---------------------------------------------------------------------------------------------- policy records
+
+
+def act_input_to_pb(request: ActInput) -> policy_pb2.ActRequest:
+    msg = policy_pb2.ActRequest(
+        grid=array_to_pb(request.grid), box_mask=array_to_pb(request.box_mask),
+        agent_pos=array_to_pb(request.agent_pos), greedy=request.greedy,
+    )
+    if request.hidden is not None:
+        msg.hidden.CopyFrom(array_to_pb(request.hidden))
+    return msg
+
+
+def act_input_from_pb(msg: policy_pb2.ActRequest, channels: int | None = None, x: int | None = None,
+                      hidden_size: int | None = None) -> ActInput:
+    """An ActInput; ``channels``, ``x``, ``hidden_size`` (the served policy's) are checked when given."""
+    pos = array_from_pb(msg.agent_pos, "agent_pos", INTEGER, (None, None, 2))
+    e, n = pos.shape[:2]
+    return ActInput(
+        grid=array_from_pb(msg.grid, "grid", ("uint8",), (e, n, channels, 11, 11)),
+        box_mask=array_from_pb(msg.box_mask, "box_mask", ("bool",), (e, n, x)),
+        agent_pos=pos.astype(np.int64),
+        hidden=_optional_array(msg, "hidden", "hidden", ("float32",), (e, n, hidden_size)),
+        greedy=msg.greedy,
+    )
+
+
+def act_output_to_pb(out: ActOutput) -> policy_pb2.ActReply:
+    return policy_pb2.ActReply(
+        actions=array_to_pb(out.actions), group_id=array_to_pb(out.groups.group_id),
+        order=array_to_pb(out.groups.order), sigma=array_to_pb(out.groups.sigma), hidden=array_to_pb(out.hidden),
+        policy_version=out.policy_version,
+    )
+
+
+def act_output_from_pb(msg: policy_pb2.ActReply) -> ActOutput:
+    actions = array_from_pb(msg.actions, "actions", ("int64",), (None, None))
+    e, n = actions.shape
+    groups = GroupAssignment(
+        group_id=array_from_pb(msg.group_id, "group_id", ("int64",), (e, n)),
+        order=array_from_pb(msg.order, "order", ("int64",), (e, n)),
+        sigma=array_from_pb(msg.sigma, "sigma", ("float32",), (e, n)),
+    )
+    hidden = array_from_pb(msg.hidden, "hidden", ("float32",), (e, n, None))
+    return ActOutput(actions=actions, groups=groups, hidden=hidden, policy_version=msg.policy_version)
+
+
+def policy_info_to_pb(info: PolicyInfo) -> policy_pb2.PolicyConfig:
+    return policy_pb2.PolicyConfig(
+        policy_version=info.policy_version, model_config_json=info.model_config_json,
+        grouping_config_json=info.grouping_config_json, source=info.source, obs_boxes=info.obs_boxes,
+        channels=info.channels, hidden_size=info.hidden_size,
+    )
+
+
+def policy_info_from_pb(msg: policy_pb2.PolicyConfig) -> PolicyInfo:
+    return PolicyInfo(
+        policy_version=msg.policy_version, model_config_json=msg.model_config_json,
+        grouping_config_json=msg.grouping_config_json, source=msg.source, obs_boxes=msg.obs_boxes,
+        channels=msg.channels, hidden_size=msg.hidden_size,
+    )
+
+
+def config_request_pb() -> policy_pb2.GetConfigRequest:
+    return policy_pb2.GetConfigRequest()
+
+
+ENV_SERVICE_NAME: str = env_pb2.DESCRIPTOR.services_by_name["EnvService"].full_name
+"""``sosmarl.v1.EnvService``: the name health checks and reflection know the environment service by."""
+POLICY_SERVICE_NAME: str = policy_pb2.DESCRIPTOR.services_by_name["PolicyService"].full_name
+"""``sosmarl.v1.PolicyService``."""
