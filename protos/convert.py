@@ -45,7 +45,7 @@ def array_to_pb(value: np.ndarray) -> array_pb2.Array:
     arr = np.asarray(value)
     if arr.dtype.name not in DTYPES:
         raise WireError(f"arrays of dtype {arr.dtype} cannot be sent; use one of {', '.join(DTYPES)}")
-    arr = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<"))
+    arr = np.asarray(arr, dtype=arr.dtype.newbyteorder("<"), order="C")  # (ascontiguousarray makes 0-d 1-d)
     return array_pb2.Array(dtype=arr.dtype.name, shape=arr.shape, data=arr.tobytes())
 
 
