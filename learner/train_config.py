@@ -74,6 +74,11 @@ class LearnerConfig:
     """Let the TD and decomposition gradients reach the shared observation and group encoders
     (False: the encoders are shaped by the actor and the auxiliary loss; the critic reads detached codes)."""
 
+    double_q: bool = False
+    """Double Q-learning targets (van Hasselt et al. 2016): the online critic decodes the greedy next joint
+    action and the target networks evaluate it, in the TD(lambda) and the replay targets alike; False: the
+    target critic's own greedy decoding (one pass fewer, but the max of its noise biases targets upwards)."""
+
     replay_batches: int = 16
     """Recent batches kept for extra critic steps (0 = no replay; ``learner.critic_replay``)."""
     replay_steps: int = 4

@@ -200,12 +200,22 @@ def _state_values(policy: Policy, data: _Rows, rows: np.ndarray) -> torch.Tensor
 
 
 @torch.no_grad()
-def greedy_next_q_tot(target: Policy, data: _Rows, rows: np.ndarray) -> torch.Tensor:
-    """Q̄_tot [len(rows)] at the greedy sequential joint action of the target networks."""
+def greedy_next_q_tot(target: Policy, data: _Rows, rows: np.ndarray, online: Policy | None = None) -> torch.Tensor:
+    """Q̄_tot [len(rows)] of the target networks at a greedy sequential joint action.
+
+    With ``online`` (double Q-learning, van Hasselt et al. 2016) the online critic picks the joint action
+    and the target networks evaluate it; without it the target critic both picks and evaluates (the max,
+    whose noise biases the targets upwards)."""
     x = data.inputs(rows)
     codes = target.obs_encoder(x.grid, x.box_mask)
     encoded = target.group_encoder(codes[x.index], x.mask)  # [G, K, d]
-    actions, q_all = target.critic.greedy_decode(encoded, x.mask, target.available_actions(x.grid, x.index))
+    allowed = target.available_actions(x.grid, x.index)
+    if online is None:
+        actions, q_all = target.critic.greedy_decode(encoded, x.mask, allowed)
+    else:
+        online_encoded = online.group_encoder(online.obs_encoder(x.grid, x.box_mask)[x.index], x.mask)
+        actions, _ = online.critic.greedy_decode(online_encoded, x.mask, allowed)
+        q_all = target.critic(encoded, x.mask, actions)  # [G, K, A], teacher-forced on the online choice
     q_group = group_q(taken_q(q_all, actions), x.mask)
     return target.mix(q_group, encoded, x.mask, torch.from_numpy(x.gi.group_env), data.entities(x.rows))
 
@@ -243,7 +253,7 @@ class Learner:
         behaviour = torch.from_numpy(batch.log_prob.reshape(-1))  # [T*E*N]
 
         with torch.no_grad():
-            next_q = greedy_next_q_tot(self.target, data, now_rows + n_envs).reshape(steps, n_envs)
+            next_q = greedy_next_q_tot(self.target, data, now_rows + n_envs, self._chooser).reshape(steps, n_envs)
             pre = _forward(self.policy, data, now_rows, actions_flat, self.config.critic_trains_encoder)
             q_tot_now = pre.q_tot.reshape(steps, n_envs)
             truncated = torch.from_numpy(batch.truncated)
@@ -300,6 +310,11 @@ class Learner:
         losses["return_target_mean"] = float(returns.mean())
         return UpdateStats(self.version, lag, False, time.perf_counter() - start, batch.agent_steps, losses)
 
+    @property
+    def _chooser(self) -> Policy | None:
+        """The networks that pick the greedy next joint action of the targets (None: the target's own max)."""
+        return self.policy if self.config.double_q else None
+
     def _replay_step(self, n_rows: int) -> dict[str, torch.Tensor]:
         """One critic-only step on replayed rows against one-step greedy targets of the target networks."""
         assert self.replay is not None
@@ -312,7 +327,9 @@ class Learner:
         truncated = torch.from_numpy(batch.truncated.reshape(-1)[rows])
         with torch.no_grad():
             # After a truncation the next row is a new episode: bootstrap from the truncated state itself.
-            following = greedy_next_q_tot(self.target, data, np.where(truncated.numpy(), rows, rows + n_envs))
+            following = greedy_next_q_tot(
+                self.target, data, np.where(truncated.numpy(), rows, rows + n_envs), self._chooser
+            )
             target = reward + self.loss.gamma * (~terminated).float() * following
         agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
         actions = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))[agents]

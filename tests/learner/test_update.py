@@ -158,3 +158,38 @@ def test_new_learner_options_are_validated() -> None:
         LearnerConfig(critic_epochs=-1)
     with pytest.raises(ConfigError, match="actor_warmup_updates"):
         LearnerConfig(actor_warmup_updates=-2)
+
+
+def test_double_q_targets_evaluate_the_online_choice_with_the_target_networks() -> None:
+    from learner.networks.critic import group_q, taken_q
+    from learner.update import _Rows, greedy_next_q_tot
+
+    learner = _learner()
+    batch = _worker().rollout()
+    data, rows = _Rows.of(batch), np.arange(batch.n_envs * 3)
+    # Identical online and target networks pick the same joint action: double Q changes nothing.
+    same = greedy_next_q_tot(learner.target, data, rows, learner.policy)
+    assert torch.allclose(same, greedy_next_q_tot(learner.target, data, rows), atol=1e-6)
+    # Different online networks: the target value of the joint action the online critic decodes greedily.
+    with torch.no_grad():
+        for p in learner.policy.parameters():
+            p.add_(0.5 * torch.randn_like(p))
+    x = data.inputs(rows)
+    with torch.no_grad():
+        online = learner.policy.group_encoder(learner.policy.obs_encoder(x.grid, x.box_mask)[x.index], x.mask)
+        allowed = learner.policy.available_actions(x.grid, x.index)
+        choice, _ = learner.policy.critic.greedy_decode(online, x.mask, allowed)
+        tgt = learner.target
+        memory = tgt.group_encoder(tgt.obs_encoder(x.grid, x.box_mask)[x.index], x.mask)
+        q = taken_q(tgt.critic(memory, x.mask, choice), choice)
+        expected = tgt.mix(group_q(q, x.mask), memory, x.mask, torch.from_numpy(x.gi.group_env), data.entities(x.rows))
+    double = greedy_next_q_tot(learner.target, data, rows, learner.policy)
+    assert torch.allclose(double, expected, atol=1e-6)
+    # ... and differs from the target's own greedy choice
+    assert not torch.allclose(double, greedy_next_q_tot(learner.target, data, rows), atol=1e-4)
+
+
+def test_double_q_updates_run() -> None:
+    learner = _learner(double_q=True)
+    stats = learner.update(_worker().rollout())
+    assert not stats.dropped and all(np.isfinite(v) for v in stats.losses.values())
