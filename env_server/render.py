@@ -16,8 +16,6 @@ only draws the overlay (lines, arrowheads, text) and writes the files.
 from __future__ import annotations
 
 import functools
-import os
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO
@@ -25,6 +23,7 @@ from typing import IO
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from env_server.atomic import atomic_write
 from env_server.constants import BOX_SIZE
 from env_server.errors import BoxPushError
 from env_server.layout import Layout
@@ -298,17 +297,9 @@ def _with_caption(image: Image.Image, caption: str) -> Image.Image:
 
 
 def _atomic_save(path: Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Write via ``write(file_object)`` to a temp file beside ``path``, then rename it over ``path``."""
+    """Write via ``write(file_object)`` with ``env_server.atomic``; a missing directory is an error here
+    (an image goes where its caller pointed, not into a directory made up on the way)."""
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
         raise BoxPushError(f"cannot write {str(path)!r}: directory {str(directory)!r} does not exist")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fp:
-            write(fp)
-        os.chmod(tmp_name, 0o644)  # mkstemp makes 0600 files; an image is meant to be shared
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, write, mode=0o644)  # mkstemp makes 0600 files; an image is meant to be shared

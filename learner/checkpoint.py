@@ -3,41 +3,31 @@
 A checkpoint is one ``torch.save`` file whose content is restricted to what
 ``torch.load(weights_only=True)`` accepts (tensors, dicts, lists, tuples,
 numbers, strings, booleans, None), so loading a file from an untrusted source
-can never run code. It is written to a temporary file in the same directory,
-flushed and fsync'ed, then moved over the destination with ``os.replace``: a
-reader sees either the old checkpoint or the new one, never half of one.
+can never run code. It is written with ``env_server.atomic.atomic_write_bytes``
+(temporary file, fsync, ``os.replace``; re-exported here for the run
+directory's writers): a reader sees either the old checkpoint or the new one,
+never half of one.
 """
 
 from __future__ import annotations
 
 import io
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from env_server.atomic import atomic_write_bytes
+
+__all__ = [
+    "CHECKPOINT_PATTERN", "CheckpointError", "atomic_write_bytes", "checkpoint_path", "latest_checkpoint",
+    "load_checkpoint", "prune_checkpoints", "readable_checkpoint", "save_checkpoint",
+]
 
 CHECKPOINT_PATTERN = re.compile(r"^ckpt_(\d{9})\.pt$")
 
 
 class CheckpointError(ValueError):
     """A checkpoint file is missing, unreadable or not one of ours."""
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file + fsync + rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
 
 
 def save_checkpoint(payload: dict[str, Any], path: str | Path) -> Path:
@@ -114,15 +104,3 @@ def prune_checkpoints(directory: str | Path, keep: int) -> None:
     found = sorted(p for p in directory.iterdir() if CHECKPOINT_PATTERN.match(p.name))
     for old in found[:-keep] if keep > 0 else []:
         old.unlink(missing_ok=True)
-
-
-def _fsync_dir(directory: Path) -> None:
-    # The rename itself must reach the disk, or a crash can lose a completed checkpoint.
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

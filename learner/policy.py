@@ -15,9 +15,7 @@ the model config; :meth:`Policy.from_bytes` rebuilds a policy from it alone.
 from __future__ import annotations
 
 import json
-import os
 import struct
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +25,7 @@ import safetensors.torch
 import torch
 from torch import nn
 
+from env_server.atomic import atomic_write_bytes
 from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig, from_dict, to_dict
 from learner.grouping import GroupAssignment, build_group_index, group_agents, neighbour_pairs, random_scores
 from learner.networks.action_mask import wall_moves_allowed
@@ -384,17 +383,8 @@ class Policy(nn.Module):
         return policy, policy.load_weights(data)
 
     def save(self, path: str | Path, version: int) -> None:
-        """Write the weights atomically (temporary file + rename) to ``path``."""
-        target = Path(path)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(self.state_bytes(version))
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        """Write the weights atomically (``env_server.atomic``: temporary file, fsync, rename) to ``path``."""
+        atomic_write_bytes(path, self.state_bytes(version))
 
     @classmethod
     def load(cls, path: str | Path, grouping: GroupingConfig | None = None, seed: int = 0) -> tuple[Policy, int]:
