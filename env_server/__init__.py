@@ -3,10 +3,13 @@
 Importing ``env_server`` (or one of its small modules such as
 ``env_server.constants``) loads nothing heavy: the names below are imported
 from their modules on first use, so the learner can read constants without
-pulling in PettingZoo, Gymnasium, Pillow or the numba kernels.
+pulling in PettingZoo, Pillow or the numba kernels. The one side effect is
+the ecosystem's: ``BoxPush-v0`` is registered with Gymnasium
+(``env_server.registration``; an id and an entry-point string, nothing is built).
 
     import env_server
     env = env_server.make_env("close-2b4a-30", seed=0)
+    env = gymnasium.make("BoxPush-v0", scenario="close-2b4a-30", seed=0)
 """
 
 from __future__ import annotations
@@ -14,12 +17,14 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from env_server.registration import register_envs
+
 if TYPE_CHECKING:
     from env_server.constants import ACTION_DELTAS, NUM_ACTIONS, WINDOW, Mode
     from env_server.core import BoxPushCore
     from env_server.errors import BoxPushError
     from env_server.factory import make_env
-    from env_server.gym_env import BoxPushGymEnv, register_envs
+    from env_server.gym_env import BoxPushGymEnv
     from env_server.layout import Layout
     from env_server.pz_env import BoxPushParallelEnv
     from env_server.render import render_state, save_gif, save_png
@@ -35,7 +40,6 @@ _HOME = {
     "BoxPushError": "env_server.errors",
     "make_env": "env_server.factory",
     "BoxPushGymEnv": "env_server.gym_env",
-    "register_envs": "env_server.gym_env",
     "Layout": "env_server.layout",
     "BoxPushParallelEnv": "env_server.pz_env",
     "render_state": "env_server.render",
@@ -54,7 +58,9 @@ _HOME = {
 }
 """Public name -> the module that defines it (PEP 562 lazy attributes)."""
 
-__all__ = sorted(_HOME)
+__all__ = sorted([*_HOME, "register_envs"])
+
+register_envs()
 
 
 def __getattr__(name: str) -> Any:

@@ -4,12 +4,11 @@ The action is the joint action, ``MultiDiscrete([5] * N)``; the observation is
 every agent's observation stacked, Dict ``grid`` uint8 [N, C, 11, 11] and
 ``box_mask`` int8 [N, x]; the reward is the team reward.
 
-Gymnasium 1.x has no plugin entry points (``load_plugin_envs`` went away in
-1.0), so the id must be registered before ``gymnasium.make``::
+Importing ``env_server`` registers the id (``env_server.registration``), so::
 
-    from env_server.gym_env import register_envs
-    register_envs()
+    import env_server
     env = gymnasium.make("BoxPush-v0", scenario="close-2b4a-30", seed=0)
+    env = gymnasium.make("env_server:BoxPush-v0", scenario="close-2b4a-30", seed=0)  # no import needed
 """
 
 from __future__ import annotations
@@ -24,9 +23,10 @@ from gymnasium import spaces
 from env_server.constants import NUM_ACTIONS, Mode
 from env_server.factory import DEFAULT_OBS_BOXES, make_env
 from env_server.pz_env import StepInfo, check_joint_actions
+from env_server.registration import ENV_ID, register_envs
 from env_server.scenarios import Scenario
 
-ENV_ID = "BoxPush-v0"
+__all__ = ["ENV_ID", "BoxPushGymEnv", "JointObs", "register_envs"]
 
 JointObs = dict[str, np.ndarray]
 
@@ -70,7 +70,7 @@ class BoxPushGymEnv(gymnasium.Env[JointObs, np.ndarray]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[JointObs, StepInfo]:
         super().reset(seed=seed)
         self.multi.begin_episode(seed)
-        return self._obs(), self.multi.episode_info()
+        return self._obs(), {}  # outcome keys only in step infos, as in the PettingZoo env (its reset)
 
     def step(self, action: np.ndarray) -> tuple[JointObs, float, bool, bool, StepInfo]:
         joint = check_joint_actions(action, len(self.multi.possible_agents))
@@ -83,9 +83,3 @@ class BoxPushGymEnv(gymnasium.Env[JointObs, np.ndarray]):
     def _obs(self) -> JointObs:
         grid, mask = self.multi.observe_joint()
         return {"grid": grid, "box_mask": mask}
-
-
-def register_envs() -> None:
-    """Register ``BoxPush-v0`` with Gymnasium; calling it again changes nothing."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="env_server.gym_env:BoxPushGymEnv")

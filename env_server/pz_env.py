@@ -94,10 +94,15 @@ class BoxPushParallelEnv(ParallelEnv[str, AgentObs, int]):
         return self.action_spaces[self._known(agent)]
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict[str, AgentObs], dict[str, StepInfo]]:
-        """Start an episode (placements from ``seed`` when given); ``options`` are accepted and unused."""
+        """Start an episode (placements from ``seed`` when given); ``options`` are accepted and unused.
+
+        The reset infos are empty dicts, as in PettingZoo's own envs: the outcome keys (``success``,
+        ``reach_rate``, ``steps``) belong to step infos. SuperSuit's vector envs merge the next
+        episode's reset info into the info of the step that ended an episode, so outcome keys here
+        would overwrite the delivering step's ``success True`` with the new episode's ``False``.
+        """
         self.begin_episode(seed)
-        info = self.episode_info()
-        return self._per_agent_obs(), {a: dict(info) for a in self.agents}
+        return self._per_agent_obs(), {a: {} for a in self.agents}
 
     def step(
         self, actions: dict[str, int]

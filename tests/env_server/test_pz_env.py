@@ -83,7 +83,7 @@ def test_observations_lie_in_their_spaces() -> None:
 def test_team_reward_truncation_and_infos() -> None:
     env = make_env(ascii_map=SMALL, max_steps=5)
     _, infos = env.reset()
-    assert infos["agent_0"] == {"success": False, "reach_rate": 0.0, "steps": 0}
+    assert infos == {"agent_0": {}, "agent_1": {}}  # the outcome keys are in step infos only
     for t in range(1, 6):
         obs, rewards, terms, truncs, infos = env.step({a: 0 for a in env.agents})
         assert set(obs) == set(rewards) == set(terms) == set(truncs) == set(infos) == {"agent_0", "agent_1"}
@@ -108,6 +108,18 @@ def test_delivery_terminates_with_success() -> None:
     assert infos["agent_2"] == {"success": True, "reach_rate": 1.0, "steps": 1}
     assert env.agents == [] and env.boxes_delivered().tolist() == [True]
     np.testing.assert_array_equal(env.agent_positions(), [[1, 6], [3, 2], [3, 3]])
+
+
+def test_the_outcome_survives_supersuits_info_merge() -> None:
+    # SuperSuit's vector env (PettingZoo -> SuperSuit -> Stable-Baselines3) resets an ended episode at
+    # once and merges the reset infos into the last step's: {**step_info, **reset_info} per agent.
+    env = make_env(ascii_map=TINY, max_steps=10)
+    env.reset()
+    _, _, terms, _, step_infos = env.step({"agent_0": 0, "agent_1": 1, "agent_2": 1})
+    assert all(terms.values())
+    _, reset_infos = env.reset()
+    merged = {a: {**step_infos[a], **reset_infos[a]} for a in env.possible_agents}
+    assert all(info == {"success": True, "reach_rate": 1.0, "steps": 1} for info in merged.values())
 
 
 def test_normal_mode_override() -> None:
@@ -239,13 +251,12 @@ def test_make_env_errors(args: tuple, kwargs: dict, message: str) -> None:
 
 
 def test_gym_env_registration_and_step() -> None:
-    register_envs()
-    register_envs()  # a second call is harmless
+    register_envs()  # importing env_server registered it already: a second call is harmless
     env = gymnasium.make(ENV_ID, scenario="close-2b4a-30", seed=0)
     obs, info = env.reset(seed=3)
     assert env.observation_space.contains(obs)
     assert obs["grid"].shape == (4, 9, 11, 11) and obs["box_mask"].shape == (4, 3)
-    assert info == {"success": False, "reach_rate": 0.0, "steps": 0}
+    assert info == {}  # outcome keys only in step infos, as in the PettingZoo env
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     assert isinstance(reward, float) and info["steps"] == 1 and not terminated and not truncated
     with pytest.raises(BoxPushError, match="shape"):
@@ -256,7 +267,6 @@ def test_gym_env_registration_and_step() -> None:
 
 
 def test_gym_env_passes_gymnasium_checker() -> None:
-    register_envs()
     env = gymnasium.make(ENV_ID, ascii_map=SMALL, max_steps=20, render_mode="rgb_array")
     assert isinstance(env.unwrapped, BoxPushGymEnv)
     with warnings.catch_warnings(record=True) as caught:
@@ -266,10 +276,28 @@ def test_gym_env_passes_gymnasium_checker() -> None:
 
 
 def test_importing_env_server_is_cheap() -> None:
+    # Registering BoxPush-v0 imports Gymnasium's registry (its one side effect), nothing of the env itself.
     code = (
-        "import sys, env_server, env_server.constants\n"
-        "heavy = [m for m in ('pettingzoo', 'gymnasium', 'PIL', 'numba', 'env_server.core') if m in sys.modules]\n"
+        "import sys, env_server, env_server.constants, gymnasium\n"
+        "heavy = [m for m in ('pettingzoo', 'PIL', 'numba', 'env_server.core', 'env_server.gym_env')"
+        " if m in sys.modules]\n"
         "assert not heavy, heavy\n"
+        f"assert {ENV_ID!r} in gymnasium.registry\n"
         "assert callable(env_server.make_env) and 'pettingzoo' in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=60)
+
+
+@pytest.mark.parametrize("make_id", [ENV_ID, f"env_server:{ENV_ID}"])
+def test_gymnasium_make_after_importing_the_package(make_id: str) -> None:
+    # A fresh interpreter: this process's registry has the id already. "env_server:BoxPush-v0" makes
+    # gymnasium import the package itself; the plain id needs ``import env_server`` first, as with ale_py.
+    prelude = "" if ":" in make_id else "import env_server\n"
+    code = (
+        "import warnings; warnings.simplefilter('error')\n"
+        f"{prelude}import gymnasium\n"
+        f"env = gymnasium.make({make_id!r}, scenario='close-2b4a-30', seed=0)\n"
+        "obs, info = env.reset(seed=1)\n"
+        "assert type(env.unwrapped).__name__ == 'BoxPushGymEnv' and info == {}\n"
+    )
+    subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=120)
