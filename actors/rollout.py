@@ -19,11 +19,13 @@ import torch
 from actors.curriculum import ExplorationConfig, StartCurriculum
 from actors.probe_types import ProbeRequest
 from actors.shaping import PushCellShaping
+from env_server.client import EnvClient, spec_for_scenario
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
 from learner.batch import EpisodeStats, TrajectoryBatch
 from learner.config import GroupingConfig, ModelConfig
 from learner.policy import Policy, PolicyOutput
+from protos.transport import ClientAuth
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,22 @@ class RolloutSettings:
     ``explore`` config, see ``actors.run_config.rollout_settings``; evaluation never uses them)."""
     gamma: float = 0.99
     """Discount of the shaping term F = gamma Phi(s') - Phi(s) (the learner's gamma)."""
+    env_address: str = ""
+    """host:port of an env server to step the copies on (``rollout.env_address``); empty = in-process."""
+    env_tls_ca: str = ""
+    """CA certificate (PEM file) for a TLS env server; empty = plaintext."""
+
+
+def _make_core(scenario: Scenario, settings: RolloutSettings, obs_boxes: int) -> BoxPushCore | EnvClient:
+    """The worker's E copies: in this process, or on the env server ``settings.env_address`` (same map, same
+    seeds: the remote copies step exactly as the local ones would)."""
+    # the worker resets finished copies itself, after reading their final state: no auto-reset
+    if settings.env_address:
+        spec = spec_for_scenario(scenario, n_envs=settings.n_envs, seed=settings.seed, map_seed=settings.map_seed,
+                                 obs_boxes=obs_boxes, auto_reset=False)
+        return EnvClient(settings.env_address, spec, auth=ClientAuth(tls_ca=settings.env_tls_ca))
+    return BoxPushCore(build_layout(scenario, settings.map_seed), n_envs=settings.n_envs, mode=scenario.mode,
+                       max_steps=scenario.max_steps, obs_boxes=obs_boxes, seed=settings.seed, auto_reset=False)
 
 
 class RolloutWorker:
@@ -65,16 +83,8 @@ class RolloutWorker:
         torch.set_num_threads(settings.threads)
         self.worker_id = worker_id
         self.settings = settings
-        layout = build_layout(scenario, settings.map_seed)
-        self.core = BoxPushCore(
-            layout,
-            n_envs=settings.n_envs,
-            mode=scenario.mode,
-            max_steps=scenario.max_steps,
-            obs_boxes=model.obs_boxes,
-            seed=settings.seed,
-            auto_reset=False,  # the worker resets finished copies itself, after reading their final state
-        )
+        self.core = _make_core(scenario, settings, model.obs_boxes)
+        layout = self.core.layout
         explore = settings.exploration
         self.shaping = (
             PushCellShaping(layout.walls, self.core.best_push_dir, explore.shaping_coef, explore.shaping_cap)
@@ -93,6 +103,11 @@ class RolloutWorker:
         self._rng = np.random.default_rng(settings.seed)
         self._pending: PolicyOutput | None = None  # decision for the current state, made at the end of the last batch
         self.env_steps = 0
+
+    def close(self) -> None:
+        """Release a remote environment (an idle one is reaped by its server anyway)."""
+        if isinstance(self.core, EnvClient):
+            self.core.close()
 
     def _potential(self) -> np.ndarray:
         """float32 [E]: the shaping potential of every copy's current state (zeros without shaping)."""

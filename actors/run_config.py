@@ -47,6 +47,12 @@ class RolloutConfig:
     """Hold a finished worker back while max_queued_batches wait, instead of letting it sample batches that
     would be dropped: on a machine where workers and learner share cores, dropped batches only steal the
     learner's CPU. False: workers never pause and the oldest waiting batch is dropped."""
+    env_address: str = ""
+    """host:port of a ``sosmarl serve-env`` server hosting the workers' environments (empty = in-process
+    copies): each worker creates its E copies there and steps them with one call per step. The token, if the
+    server wants one, comes from $SOSMARL_TOKEN in the workers' environment (docs/WIRE.md)."""
+    env_tls_ca: str = ""
+    """PEM file of the CA of the env server's certificate: reach ``env_address`` over TLS (empty = plaintext)."""
 
     def __post_init__(self) -> None:
         for name in ("num_workers", "envs_per_worker", "length", "max_queued_batches"):
@@ -198,6 +204,8 @@ def rollout_settings(config: RunConfig, seed: int, probe_fraction: float | None 
         probe_window=config.probe.labels.window,
         exploration=config.explore,
         gamma=config.loss.gamma,
+        env_address=config.rollout.env_address,
+        env_tls_ca=config.rollout.env_tls_ca,
     )
 
 

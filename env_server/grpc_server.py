@@ -66,9 +66,9 @@ class EnvServicer(env_pb2_grpc.EnvServiceServicer):
             call = convert.step_call_from_pb(request)
             with self.registry.use(call.env_id) as env:
                 result = env.core.step(call.actions)
-                env.step_calls += 1
+                calls = self.registry.record_step(env)
                 after = env.view() if call.observe else None
-                return convert.step_result_to_pb(result, after, env.step_calls)
+                return convert.step_result_to_pb(result, after, calls)
 
     def Observe(self, request: Any, context: grpc.ServicerContext) -> Any:
         with _status(context):

@@ -100,8 +100,9 @@ class EnvRegistry:
         self._envs: dict[str, HostedEnv] = {}
         self._lock = threading.Lock()  # guards the dict and the slot count, never held during a step
         self._slots = 0
-        self.created = 0
-        self.reaped = 0
+        self.created = 0  # environments created since start
+        self.reaped = 0  # environments closed for idleness
+        self.stepped_copies = 0  # copy-steps served since start (E per Step call)
 
     def __len__(self) -> int:
         return len(self._envs)
@@ -159,6 +160,13 @@ class EnvRegistry:
                 raise UnknownEnvironment(f"environment {env_id!r} was closed")
             hosted.last_used = self._clock()
             yield hosted
+
+    def record_step(self, hosted: HostedEnv) -> int:
+        """Count one Step call of ``hosted`` (held by the caller); returns its step calls so far."""
+        hosted.step_calls += 1
+        with self._lock:
+            self.stepped_copies += hosted.core.n_envs
+        return hosted.step_calls
 
     def close(self, env_id: str) -> None:
         """Drop an environment; UnknownEnvironment when there is none of that id."""
