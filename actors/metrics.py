@@ -12,8 +12,14 @@ run directory gets the same figures as JSON lines (``metrics.jsonl``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, start_http_server
+
+_SECONDS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0)
+"""Histogram buckets of the service's short durations, in seconds."""
+KL_LOSS_NAMES = ("kl", "approx_kl")
+"""Names under which a learner update may report the policy's KL divergence (exported as sosmarl_policy_kl)."""
 
 
 @dataclass
@@ -48,6 +54,60 @@ class RunMetrics:
         self.probe_label_lag = Gauge("sosmarl_probe_label_lag_seconds", "Seconds from sampling a probe request to its labels reaching the learner", registry=r)
         self.queue_depth = Gauge("sosmarl_queue_depth", "Items waiting or in flight per queue", ["queue"], registry=r)
         self.worker_restarts = Counter("sosmarl_worker_restarts_total", "Actors restarted after a failure", ["role"], registry=r)
+        # Figures the rollout and probe actors measure themselves and push with their results (the batch's info,
+        # a label batch's compute_seconds): per worker, without a metrics endpoint on every actor.
+        self.rollout_seconds = Histogram("sosmarl_rollout_seconds", "Rollout worker wall time to sample one batch",
+                                         ["worker"], buckets=_SECONDS, registry=r)
+        self.weight_pull_seconds = Histogram(
+            "sosmarl_rollout_weight_pull_seconds", "Rollout worker time to check for and fetch new weights before a batch",
+            ["worker"], buckets=_SECONDS, registry=r)
+        self.rollout_env_steps = Counter("sosmarl_rollout_env_steps_total",
+                                         "Environment steps sampled by each rollout worker (dropped batches too)",
+                                         ["worker"], registry=r)
+        self.rollout_version = Gauge("sosmarl_rollout_policy_version",
+                                     "Policy version each rollout worker sampled its latest batch with", ["worker"], registry=r)
+        self.probe_seconds = Histogram("sosmarl_probe_compute_seconds", "Probe worker wall time to label one request",
+                                       buckets=_SECONDS, registry=r)
+        self.probe_requests = Counter("sosmarl_probe_requests_total", "Probe requests by outcome", ["outcome"], registry=r)
+        self.broadcast_seconds = Histogram("sosmarl_weight_broadcast_seconds",
+                                           "Driver time to publish one new weight version to the weight store",
+                                           buckets=_SECONDS, registry=r)
+        self.entropy = Gauge("sosmarl_policy_entropy", "Mean entropy of the actor's action distributions in the latest update", registry=r)
+        self.kl = Gauge("sosmarl_policy_kl", "KL divergence of the updated policy from the behaviour policy, when the learner reports it", registry=r)
+        self.eval_success = Gauge("sosmarl_eval_success_rate", "Success rate of the latest greedy evaluation", registry=r)
+        self.eval_reach = Gauge("sosmarl_eval_reach_rate", "Reach rate of the latest greedy evaluation", registry=r)
+        self._probe_outcomes: dict[str, int] = {}
+
+    def record_losses(self, losses: dict[str, float]) -> None:
+        """One update's loss values (``sosmarl_loss{name}``) and the entropy and KL among them."""
+        for name, value in losses.items():
+            self.loss.labels(name=name).set(value)
+        if "entropy" in losses:
+            self.entropy.set(losses["entropy"])
+        for name in KL_LOSS_NAMES:
+            if name in losses:
+                self.kl.set(losses[name])
+
+    def record_rollout(self, worker: int, info: dict[str, Any]) -> None:
+        """The summary a rollout actor sends with its batch."""
+        label = str(worker)
+        self.rollout_env_steps.labels(worker=label).inc(info["env_steps"])
+        self.rollout_version.labels(worker=label).set(info["version"])
+        if "rollout_seconds" in info:
+            self.rollout_seconds.labels(worker=label).observe(info["rollout_seconds"])
+            self.weight_pull_seconds.labels(worker=label).observe(info["pull_seconds"])
+
+    def record_eval(self, success_rate: float, reach_rate: float) -> None:
+        self.eval_success.set(success_rate)
+        self.eval_reach.set(reach_rate)
+
+    def record_probe_outcomes(self, outcomes: dict[str, int]) -> None:
+        """Cumulative request counts of the probe pool (its own counters) as Prometheus counters."""
+        for outcome, total in outcomes.items():
+            delta = total - self._probe_outcomes.get(outcome, 0)
+            if delta > 0:
+                self.probe_requests.labels(outcome=outcome).inc(delta)
+            self._probe_outcomes[outcome] = max(total, self._probe_outcomes.get(outcome, 0))
 
     def exposition(self) -> bytes:
         """The registry in Prometheus text format."""

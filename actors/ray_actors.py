@@ -47,10 +47,14 @@ class RolloutActor:
 
     def rollout_with_info(self) -> tuple[TrajectoryBatch, dict[str, Any]]:
         """The batch (for the learner, by reference) and a small summary with the probe requests (for the driver)."""
+        started = time.perf_counter()
         self._pull()
+        pulled = time.perf_counter()
         batch, requests = self.worker.rollout_with_probes()
         info = {"episodes": batch.episodes, "version": batch.policy_version, "env_steps": batch.env_steps,
-                "probe_requests": requests, "curriculum_radius": self.worker.curriculum_radius}
+                "probe_requests": requests, "curriculum_radius": self.worker.curriculum_radius,
+                # this actor's own figures, pushed with the batch (actors/metrics.py records them per worker)
+                "pull_seconds": pulled - started, "rollout_seconds": time.perf_counter() - pulled}
         return batch, info
 
     def version(self) -> int:

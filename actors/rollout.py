@@ -201,7 +201,7 @@ class RolloutWorker:
             delivered=delivered, potential=potential, group_id=group_id, order=order, actions=actions,
             log_prob=log_prob, reward=reward, terminated=terminated, truncated=truncated,
             policy_version=self.version, worker_id=self.worker_id, height=core.layout.height,
-            width=core.layout.width, episodes=EpisodeStats.concat(finished),
+            width=core.layout.width, episodes=EpisodeStats.concat(finished), scenario_starts=not self.curriculum.active,
         )
         return batch, self._probe_requests(batch, episode_t, hidden_in, first_step)
 

@@ -18,6 +18,7 @@ from actors.probe_types import ProbeConfig
 from learner.config import ConfigError, GroupingConfig, LossConfig, ModelConfig, load_yaml, to_dict
 from learner.train_config import LearnerConfig
 
+from runstore.config import RunStoreConfig
 if TYPE_CHECKING:  # the rollout worker pulls in torch; reading a config must not
     from actors.rollout import RolloutSettings
 
@@ -195,6 +196,8 @@ def rollout_settings(config: RunConfig, seed: int, probe_fraction: float | None 
     """The settings of one rollout worker of ``config`` with its own ``seed``."""
     from actors.rollout import RolloutSettings
 
+    store: RunStoreConfig = field(default_factory=RunStoreConfig)
+    """Run-store write rates and outage handling (the store itself: ``--run-store`` / SOSMARL_RUN_STORE)."""
     return RolloutSettings(
         n_envs=config.rollout.envs_per_worker,
         rollout_length=config.rollout.length,

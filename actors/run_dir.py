@@ -56,8 +56,11 @@ class RunDirectory:
     def append_metrics(self, record: dict[str, Any]) -> None:
         _append_line(self.root / "metrics.jsonl", record)
 
-    def append_eval(self, result: EvalResult, env_steps: int, wall_seconds: float) -> None:
-        _append_line(self.root / "eval.jsonl", {**result.summary(), "env_steps": env_steps, "wall_seconds": wall_seconds})
+    def append_eval(self, result: EvalResult, env_steps: int, wall_seconds: float) -> dict[str, Any]:
+        """Log one evaluation; returns the record (the run store gets the same)."""
+        record = {**result.summary(), "env_steps": env_steps, "wall_seconds": wall_seconds}
+        _append_line(self.root / "eval.jsonl", record)
+        return record
 
     def write_policy(self, weights: bytes) -> None:
         atomic_write_bytes(self.policy_path, weights)

@@ -31,11 +31,13 @@ from actors.evaluation import EVAL_SEED, EvalResult, evaluate_weights
 from actors.metrics import RunMetrics
 from actors.probe_pool import PoolConfig, ProbePool
 from actors.ray_actors import learner_actor, probe_actor, rollout_actor, weight_store_actor
-from actors.run_config import RunConfig
+from actors.run_config import RunConfig, run_config_dict
 from actors.run_dir import RunDirectory
 from env_server.scenarios import Scenario, apply_overrides, get_scenario
 from learner.batch import EpisodeStats
 from learner.checkpoint import checkpoint_path, prune_checkpoints
+from runstore.base import RunStatus
+from runstore.recorder import NullRecorder, RunRecorder
 
 
 class LearnerDiedError(RuntimeError):
@@ -124,13 +126,16 @@ def run_training(
     resume_from: Path | None = None,
     on_progress: Callable[[Progress], None] | None = None,
     stop: threading.Event | None = None,
+    recorder: RunRecorder | None = None,
 ) -> Progress:
     """Train until a limit is reached or ``stop`` is set; always ends with a checkpoint.
 
     Ray must already be initialised (``actors.cluster.start_ray``). ``resume_from``: the learner checkpoint to
-    continue from (``learner.checkpoint.readable_checkpoint`` picks it), None for a fresh run.
+    continue from (``learner.checkpoint.readable_checkpoint`` picks it), None for a fresh run. ``recorder``:
+    where the run's registry record, heartbeats, published policies and evaluations go (``runstore``).
     """
     stop = stop or threading.Event()
+    recorder = recorder or NullRecorder()
     scenario = resolve_scenario(config)
     metrics = RunMetrics()
     if config.cluster.metrics_port:
@@ -217,8 +222,10 @@ def run_training(
         return ref
 
     pending_save: Any = None
+    recorder.started(run_config_dict(config), str(run_dir.root))
     try:
         while not stop.is_set():
+            recorder.beat("driver")
             if progress.env_steps >= config.limits.env_steps:
                 break
             if config.limits.minutes and time.monotonic() - start >= 60.0 * config.limits.minutes:
@@ -241,6 +248,8 @@ def run_training(
                         progress.worker_restarts += 1
                         launch(i)
                         continue
+                    recorder.beat(f"rollout-{i}")
+                    metrics.record_rollout(i, info)
                     queue.append(batch_ref)
                     if config.rollout.flow_control and len(queue) >= config.rollout.max_queued_batches:
                         parked.append(i)  # resumes as soon as the learner takes a batch
@@ -263,8 +272,13 @@ def run_training(
                     except RayActorError as err:
                         raise LearnerDiedError(str(err)) from None
                     if not report["dropped"]:
+                        published = time.perf_counter()
                         ray.get(store.publish.remote(report["version"], [update[1]]))
+                        metrics.broadcast_seconds.observe(time.perf_counter() - published)
                         weights_ref = update[1]
+                        recorder.beat("learner")
+                        if recorder.policy_due(report["version"]):
+                            recorder.policy(report["version"], _with_run_config(ray.get(weights_ref), config))
                         progress.updates += 1
                         progress.env_steps += report["env_steps"]
                         progress.agent_steps += report["agent_steps"]
@@ -273,8 +287,7 @@ def run_training(
                         metrics.agent_steps.inc(report["agent_steps"])
                         metrics.updates.inc()
                         metrics.update_seconds.observe(report["seconds"])
-                        for name, value in report["losses"].items():
-                            metrics.loss.labels(name=name).set(value)
+                        metrics.record_losses(report["losses"])
                         progress.losses = report["losses"]
                         progress.label_replay = report["label_replay"]
                         if progress.updates % config.limits.checkpoint_every == 0:
@@ -294,23 +307,32 @@ def run_training(
                     update = None
                     _report(progress, recent, metrics, lags, elapsed_before + time.monotonic() - start,
                             window_steps / max(time.monotonic() - window_start, 1e-9), run_dir, on_progress)
+                    recorder.progress(progress.as_dict())
                     if time.monotonic() - window_start > 10.0:
                         window_start, window_steps = time.monotonic(), 0
                 elif ref == evaluation:
                     progress.last_eval = ray.get(ref)
-                    run_dir.append_eval(progress.last_eval, progress.env_steps, elapsed_before + time.monotonic() - start)
+                    metrics.record_eval(progress.last_eval.success_rate, progress.last_eval.reach_rate)
+                    recorder.evaluation(run_dir.append_eval(progress.last_eval, progress.env_steps,
+                                                            elapsed_before + time.monotonic() - start))
                     evaluation = None
             if pool is not None:
                 labels = pool.poll()
                 if labels:
+                    recorder.beat("probe_pool")
                     learner.add_labels.remote(labels)
                     stats = pool.stats
                     metrics.probe_labels.inc(sum(b.labels_computed for b in labels))
+                    for label_batch in labels:
+                        metrics.probe_seconds.observe(label_batch.compute_seconds)
                     metrics.probe_label_lag.set(stats.label_lag_mean)
                     progress.probe_labels = stats.labels
                     progress.probe_label_lag = stats.label_lag_mean
                     progress.probe_restarts = stats.restarts
                 metrics.queue_depth.labels(queue="probe_requests").set(pool.stats.queued)
+                metrics.queue_depth.labels(queue="probe_in_flight").set(pool.stats.in_flight)
+                metrics.record_probe_outcomes({"submitted": pool.stats.submitted, "dropped": pool.stats.dropped,
+                                               "completed": pool.stats.completed, "lost": pool.stats.lost})
             if update is None and queue:
                 batch_ref = queue.popleft()
                 if parked:
@@ -327,11 +349,18 @@ def run_training(
         checkpoint(block=True)
         final_version, final_weights = ray.get(learner.weights.remote())
         run_dir.write_policy(_with_run_config(final_weights, config))
+        recorder.policy(final_version, run_dir.policy_path.read_bytes())
         final = eval_task.remote(ray.put(final_weights), scenario, config.map_seed, config.limits.eval_episodes, EVAL_SEED)
         progress.last_eval = ray.get(final)
-        run_dir.append_eval(progress.last_eval, progress.env_steps, elapsed_before + time.monotonic() - start)
+        metrics.record_eval(progress.last_eval.success_rate, progress.last_eval.reach_rate)
+        recorder.evaluation(run_dir.append_eval(progress.last_eval, progress.env_steps,
+                                                elapsed_before + time.monotonic() - start))
         run_dir.write_metrics(metrics.exposition())
+        recorder.stopped(RunStatus.STOPPED if stop.is_set() else RunStatus.FINISHED)
         return progress
+    except BaseException:
+        recorder.stopped(RunStatus.FAILED)
+        raise
     finally:
         if pool is not None:
             pool.close()
@@ -365,7 +394,6 @@ def _with_run_config(weights: bytes, config: RunConfig) -> bytes:
     """The final policy weights with the run's config in their metadata (what ``policies/*.safetensors`` ship)."""
     import json
 
-    from actors.run_config import run_config_dict
     from learner.policy import with_metadata
 
     return with_metadata(weights, {"run_config": json.dumps(run_config_dict(config), default=str),

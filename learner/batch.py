@@ -90,6 +90,9 @@ class TrajectoryBatch:
     """Map width W."""
     episodes: EpisodeStats
     """Episodes that finished inside this batch."""
+    scenario_starts: bool = True
+    """Every episode of the batch started from the scenario's own start distribution: False while the
+    worker's start curriculum (``actors.curriculum``) still places boxes and agents itself."""
 
     @property
     def steps(self) -> int:

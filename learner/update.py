@@ -236,6 +236,7 @@ class Learner:
         )
         self.version = 0
         self.updates = 0
+        self.schedule_updates = 0  # updates the entropy schedule has counted (LossConfig.entropy_weight)
         self.rng = np.random.default_rng(seed)
         self.replay = CriticReplay(config.replay_batches, seed + 101) if config.replay_batches else None
 
@@ -306,6 +307,9 @@ class Learner:
         update_target(self.target, self.policy, self.config.target_update_rate)
         self.version += 1
         self.updates += 1
+        if batch.scenario_starts or self.schedule_updates > 0 or not self.loss.entropy_decay_after_curriculum:
+            self.schedule_updates += 1  # once started, the clock runs on whatever later batches hold
+        losses["entropy_coef"] = self.loss.entropy_weight(self.schedule_updates)
         losses["q_tot_mean"] = float(q_tot_now.mean())
         losses["return_target_mean"] = float(returns.mean())
         return UpdateStats(self.version, lag, False, time.perf_counter() - start, batch.agent_steps, losses)
@@ -401,7 +405,7 @@ class Learner:
         aux = aux_state_loss(fwd.aux, aux_target, mask)
         actor_on = float(train_actor)
         total = (
-            actor_on * (actor - cfg.entropy_weight(self.updates) * entropy)
+            actor_on * (actor - cfg.entropy_weight(self.schedule_updates) * entropy)
             + self._critic_total(critic)
             + cfg.value_coef * value
             + cfg.aux_coef * aux
@@ -423,6 +427,7 @@ class Learner:
             "scoring_optimizer": self.scoring_optimizer.state_dict(),
             "version": self.version,
             "updates": self.updates,
+            "schedule_updates": self.schedule_updates,
             "rng": _rng_state(self.rng),
             "torch_rng": torch.get_rng_state(),
         }
@@ -434,6 +439,8 @@ class Learner:
         self.scoring_optimizer.load_state_dict(state["scoring_optimizer"])  # type: ignore[arg-type]
         self.version = int(state["version"])  # type: ignore[arg-type]
         self.updates = int(state["updates"])  # type: ignore[arg-type]
+        # Checkpoints written before the curriculum-aware schedule counted it from the first update.
+        self.schedule_updates = int(state.get("schedule_updates", self.updates))  # type: ignore[arg-type]
         self.rng = _rng_from_state(state["rng"])  # type: ignore[arg-type]
         torch.set_rng_state(state["torch_rng"])  # type: ignore[arg-type]
 

@@ -17,6 +17,8 @@ if TYPE_CHECKING:
     from actors.run_config import RunConfig
     from actors.run_dir import RunDirectory
     from actors.wiring import Progress
+    from runstore.buffered import BufferedRunStore
+    from runstore.dashboard import Dashboard
 
 NAME = "train"
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
@@ -47,6 +49,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     parser.add_argument("--address", metavar="ADDR", help="join this Ray cluster ('auto' or host:port; also RAY_ADDRESS)")
     parser.add_argument("--gif", type=Path, metavar="FILE.gif", help="also render the trained policy to this GIF at the end")
+    from runstore.dashboard import DEFAULT_PORT
+    from sosmarl.commands.runs_cmd import add_store_argument
+
+    add_store_argument(parser)
+    parser.add_argument("--dashboard", type=int, nargs="?", const=DEFAULT_PORT, default=None, metavar="PORT",
+                        help=f"also serve the live dashboard on 127.0.0.1:PORT (default {DEFAULT_PORT}) while it trains")
     return NAME
 
 
@@ -95,6 +103,49 @@ def check_cluster_requests(config: RunConfig) -> None:
         )
 
 
+def _check_store_spec(flag: str | None) -> str | None:
+    """The run store a run writes to (``--run-store``, SOSMARL_RUN_STORE, else local), checked before Ray starts."""
+    from runstore.url import StoreSpecError, check_spec, store_spec
+
+    spec = store_spec(flag)
+    try:
+        check_spec(spec)
+    except StoreSpecError as err:
+        raise UserError(str(err)) from None
+    return spec
+
+
+def _open_run_store(spec: str | None, run_dir: RunDirectory, config: RunConfig) -> BufferedRunStore:
+    """The run's store behind its outbox; a store that is away now is a warning (the writes wait for it)."""
+    from runstore.base import StoreUnavailable
+    from runstore.buffered import BufferedRunStore
+    from runstore.url import open_store
+
+    backend = open_store(spec, run_dir.root.parent)
+    try:
+        existing = backend.run(run_dir.root.name)
+    except StoreUnavailable as err:
+        print(f"warning: {err}; training starts anyway and its records wait for the store", file=sys.stderr)
+        existing = None
+    if existing is not None and Path(existing.run_dir).resolve() != run_dir.root.resolve():
+        backend.close()
+        raise UserError(f"the {backend.description} already holds a run {run_dir.root.name!r} from "
+                        f"{existing.host}:{existing.run_dir}; give this run another --run-dir name")
+    print(f"run store: {backend.description}", file=sys.stderr)
+    return BufferedRunStore(backend, config.store)
+
+
+def _start_dashboard(store: BufferedRunStore, port: int | None) -> Dashboard | None:
+    """``--dashboard``: the dashboard of the run's store, served beside the run (reads only)."""
+    if port is None:
+        return None
+    from runstore.dashboard import Dashboard
+
+    dashboard = Dashboard(store.backend, port).start()
+    print(f"dashboard: {dashboard.url}", file=sys.stderr)
+    return dashboard
+
+
 def _print_progress(progress: Progress) -> None:
     ev = progress.last_eval
     eval_text = f" eval {ev.success_rate:.0%}/{ev.reach_rate:.0%}" if ev is not None else ""
@@ -139,13 +190,21 @@ def run(args: argparse.Namespace) -> int:
     if args.gif is not None:
         preflight.check_output_file(args.gif, "--gif", ".gif", created=run_dir.root)
     preflight.check_port_free(config.cluster.metrics_port, "cluster.metrics_port")
+    store_spec = _check_store_spec(args.run_store)
+    if args.dashboard is not None:
+        from sosmarl.commands.dashboard_cmd import check_dashboard_port
+
+        check_dashboard_port(args.dashboard, "--dashboard")
     if not (config.cluster.address or os.environ.get("RAY_ADDRESS")):
         preflight.check_local_gpus(config.cluster.learner_num_gpus)
     resume_from = _resume_checkpoint(run_dir) if args.resume is not None else None
 
     from actors.cluster import start_ray, stop_ray
     from actors.wiring import LearnerDiedError, resolve_scenario, run_training
+    from runstore.recorder import RunRecorder
 
+    store = _open_run_store(store_spec, run_dir, config)
+    dashboard = _start_dashboard(store, args.dashboard)
     run_dir.create(config)
     print(f"run directory: {run_dir.root}", file=sys.stderr)
 
@@ -165,7 +224,8 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(sig, request_stop)
         check_cluster_requests(config)
         try:
-            progress = run_training(config, run_dir, resume_from=resume_from, on_progress=_print_progress, stop=stop)
+            progress = run_training(config, run_dir, resume_from=resume_from, on_progress=_print_progress, stop=stop,
+                                    recorder=RunRecorder(store, run_dir.root.name, config.store))
         except LearnerDiedError as err:
             print(f"\nerror: the learner died ({err.__class__.__name__}); continue with "
                   f"`sosmarl train --resume {run_dir.root}`", file=sys.stderr)
@@ -174,6 +234,9 @@ def run(args: argparse.Namespace) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         stop_ray()
+        if dashboard is not None:
+            dashboard.close()
+        store.close()  # sends what it still holds (bounded wait)
     ev = progress.last_eval
     print(file=sys.stderr)
     if ev is not None:

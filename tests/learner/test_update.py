@@ -193,3 +193,34 @@ def test_double_q_updates_run() -> None:
     learner = _learner(double_q=True)
     stats = learner.update(_worker().rollout())
     assert not stats.dropped and all(np.isfinite(v) for v in stats.losses.values())
+
+
+def test_entropy_schedule_starts_when_the_curriculum_is_done() -> None:
+    loss = LossConfig(entropy_coef=0.03, entropy_coef_final=0.01, entropy_decay_updates=2)
+    torch.manual_seed(0)
+    learner = Learner(Policy(MODEL, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), loss, seed=3)
+    worker = _worker()
+    coefs = []
+    for starts in (False, False, True, False, True):
+        worker.set_weights(learner.weights())
+        batch = dataclasses.replace(worker.rollout(), scenario_starts=starts)
+        coefs.append(learner.update(batch).losses["entropy_coef"])
+    # held at the start value through the curriculum batches, then counted on every later batch
+    assert coefs == pytest.approx([0.03, 0.03, 0.02, 0.01, 0.01])
+    fresh = Learner(Policy(MODEL, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), loss, seed=3)
+    fresh.load_state_dict(learner.state_dict())
+    assert fresh.schedule_updates == learner.schedule_updates == 3
+    # the old behaviour: counted from the first update
+    eager = Learner(Policy(MODEL, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1),
+                    dataclasses.replace(loss, entropy_decay_after_curriculum=False), seed=3)
+    worker.set_weights(eager.weights())
+    assert eager.update(dataclasses.replace(worker.rollout(), scenario_starts=False)).losses["entropy_coef"] == pytest.approx(0.02)
+
+
+def test_rollout_batches_say_whether_the_curriculum_placed_the_starts() -> None:
+    from actors.curriculum import ExplorationConfig
+
+    assert _worker().rollout().scenario_starts  # no curriculum unless the settings ask for one
+    settings = RolloutSettings(n_envs=3, rollout_length=6, seed=1, map_seed=0, exploration=ExplorationConfig())
+    worker = RolloutWorker(0, get_scenario("close-1b2a-10"), settings, MODEL, GROUPING)
+    assert not worker.rollout().scenario_starts  # random starts: the curriculum places them

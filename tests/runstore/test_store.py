@@ -1,0 +1,150 @@
+"""The run-store contract, for both backends (files in a temporary folder; the machine's real Redis)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from store_helpers import TcpProxy, redis_url, unique_run_id
+
+from runstore.base import RunRecord, RunStatus, RunStore
+from runstore.buffered import BufferedRunStore
+from runstore.config import RunStoreConfig
+from runstore.local import LocalRunStore
+from runstore.url import StoreSpecError, check_spec, open_store
+
+
+@pytest.fixture(params=["local", "redis"])
+def store(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[RunStore]:
+    if request.param == "local":
+        yield LocalRunStore(tmp_path)
+        return
+    run_ids = request.getfixturevalue("redis_run_ids")
+    from runstore.redis_store import RedisRunStore
+
+    backend = RedisRunStore(redis_url())
+    backend.test_run_ids = run_ids  # type: ignore[attr-defined]
+    yield backend
+    backend.close()
+
+
+def _new_run(store: RunStore, name: str, started_at: float | None = None) -> str:
+    run_id = unique_run_id(name)
+    getattr(store, "test_run_ids", []).append(run_id)
+    store.put_run(RunRecord(run_id, RunStatus.RUNNING, started_at or time.time(), "host-a", f"/runs/{run_id}",
+                            config={"scenario": "close-1b2a-10", "seed": 3}, lost_after_seconds=30.0))
+    return run_id
+
+
+def test_registry_heartbeats_and_lost_runs(store: RunStore) -> None:
+    first = _new_run(store, "a", started_at=time.time() - 100)
+    second = _new_run(store, "b")
+    assert [r.run_id for r in store.runs() if r.run_id in (first, second)] == [first, second]
+    store.update_run(first, summary={"env_steps": 10, "success_rate": 0.5})
+    store.update_run(first, summary={"env_steps": 20})
+    record = store.run(first)
+    assert record is not None and record.summary == {"env_steps": 20, "success_rate": 0.5}
+    assert record.config["seed"] == 3 and record.host == "host-a"
+    now = time.time()
+    store.heartbeat(first, "driver", now - 50)  # older than lost_after_seconds: the driver went away
+    store.heartbeat(second, "driver", now - 1)
+    store.heartbeat(second, "rollout-0", now)
+    assert set(store.heartbeats(second)) == {"driver", "rollout-0"}
+    assert store.effective_status(store.run(first), now)[0] is RunStatus.LOST
+    status, age = store.effective_status(store.run(second), now)
+    assert status is RunStatus.RUNNING and age == pytest.approx(0.0, abs=1e-3)
+    store.update_run(first, status=RunStatus.FINISHED, stopped_at=now)
+    finished = store.run(first)
+    assert finished.status is RunStatus.FINISHED and finished.stopped_at == pytest.approx(now)
+    assert store.effective_status(finished, now)[0] is RunStatus.FINISHED  # ended runs are never lost
+    assert store.run("test-no-such-run") is None
+
+
+def test_policy_versions_and_notification(store: RunStore) -> None:
+    run_id = _new_run(store, "policy")
+    assert store.policy_version(run_id) == -1 and store.latest_policy(run_id) is None
+    store.publish_policy(run_id, 3, b"weights-3", 1.0)
+    store.publish_policy(run_id, 2, b"stale", 2.0)  # an older version never replaces a newer one
+    policy = store.latest_policy(run_id)
+    assert policy is not None and (policy.version, policy.data) == (3, b"weights-3")
+    assert store.wait_for_policy(run_id, 3, timeout=0.2) is None
+
+    def publish_later() -> None:
+        time.sleep(0.3)
+        store.publish_policy(run_id, 7, b"\x00weights-7\xff", 3.0)
+
+    threading.Thread(target=publish_later).start()
+    started = time.monotonic()
+    seen = list(store.follow_policy(run_id, after_version=3, poll_seconds=1.0, until=time.time() + 1.5))
+    assert [(p.version, p.data) for p in seen] == [(7, b"\x00weights-7\xff")]
+    assert time.monotonic() - started >= 1.2  # followed until the deadline, one new version seen
+
+
+def test_evals_and_progress_in_order_and_trimmed(store: RunStore) -> None:
+    run_id = _new_run(store, "records")
+    for u in range(1, 13):
+        store.add_progress(run_id, {"updates": u, "success_rate": u / 12}, keep=5)
+    kept = [r["updates"] for r in store.progress(run_id)]
+    assert kept[-5:] == [8, 9, 10, 11, 12] and kept == sorted(kept) and len(kept) <= 10
+    store.add_eval(run_id, {"env_steps": 100, "success_rate": 0.25})
+    store.add_eval(run_id, {"env_steps": 200, "success_rate": 0.5})
+    store.add_eval(run_id, {"env_steps": 200, "success_rate": 0.75})  # the final evaluation at the same step
+    assert [e["success_rate"] for e in store.evals(run_id)] == [0.25, 0.5, 0.75]
+
+
+def test_store_specs() -> None:
+    for good in (None, "redis://127.0.0.1:6379/3", "rediss://:secret@redis.example:6380/0?ssl_ca_certs=/ca.pem",
+                 "runs", "file:/tmp/runs"):
+        check_spec(good)
+    for bad, why in (("redis://:6379/0", "needs a host"), ("redis://h:port/0", "port"), ("redis://h:1/x", "database"),
+                     ("http://h/", "expected redis://")):
+        with pytest.raises(StoreSpecError, match=why):
+            check_spec(bad)
+    assert isinstance(open_store(None, Path("somewhere")), LocalRunStore)
+
+
+def test_redis_password_is_never_shown(redis_run_ids: list[str]) -> None:
+    from runstore.redis_store import RedisRunStore, redacted
+
+    assert redacted("redis://:hunter2@127.0.0.1:6379/4") == "redis://:***@127.0.0.1:6379/4"
+    assert redacted("rediss://user:pw@h/0") == "rediss://user:***@h/0"
+    store = RedisRunStore(f"redis://:hunter2@127.0.0.1:6379/{redis_url().rsplit('/', 1)[1]}")
+    assert "hunter2" not in store.description
+
+
+def test_buffered_writes_survive_an_outage(redis_run_ids: list[str]) -> None:
+    """Redis goes away (a relay cut) while a run writes: writes are held with one warning, retried with
+    backoff, and all arrive once it is back; what was stored before is intact."""
+    from runstore.redis_store import RedisRunStore
+
+    proxy = TcpProxy()
+    warnings: list[str] = []
+    config = RunStoreConfig(reconnect_min_seconds=0.05, reconnect_max_seconds=0.4)
+    buffered = BufferedRunStore(RedisRunStore(redis_url(proxy.port), socket_timeout=1.0), config, warnings.append)
+    run_id = _new_run(buffered, "outage")
+    redis_run_ids.append(run_id)
+    for u in range(1, 4):
+        buffered.add_progress(run_id, {"updates": u}, keep=100)
+    assert buffered.flush(5.0)
+    proxy.down()
+    for u in range(4, 30):
+        buffered.add_progress(run_id, {"updates": u}, keep=100)
+        buffered.heartbeat(run_id, "driver", time.time())  # merged while held: one write, not 26
+        buffered.publish_policy(run_id, u, f"w{u}".encode(), time.time())
+    time.sleep(1.0)
+    stats = buffered.stats
+    assert not stats.available and stats.outages == 1 and stats.pending == 26 + 2
+    assert len(warnings) == 1 and "unavailable" in warnings[0]
+    direct = RedisRunStore(redis_url())
+    assert [r["updates"] for r in direct.progress(run_id)] == [1, 2, 3]  # stored before the outage: intact
+    proxy.up()
+    assert buffered.flush(10.0), buffered.stats
+    assert [r["updates"] for r in direct.progress(run_id)] == list(range(1, 30))
+    assert direct.policy_version(run_id) == 29 and direct.latest_policy(run_id).data == b"w29"
+    assert buffered.stats.available and "is back" in warnings[-1]
+    buffered.close()
+    direct.close()
+    proxy.down()
