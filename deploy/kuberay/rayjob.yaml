@@ -1,0 +1,111 @@
+# KubeRay RayJob: one large training run on Kubernetes (docs/OPERATIONS.md "A run on a cluster").
+#
+#   kubectl create secret generic sosmarl-redis --from-literal=password=...   # the external Redis's password
+#   kubectl apply -f deploy/kuberay/rayjob.yaml
+#   kubectl get rayjob sosmarl-large -w
+#
+# GCS fault tolerance: the head's GCS keeps its tables in the external Redis, so a restarted head pod picks up
+# the cluster where it was (actors and the job's driver are recreated; the run resumes from its checkpoint via
+# `sosmarl train --resume`). The same Redis, on a database number of its own (1), is the run store that
+# `sosmarl runs` and `sosmarl dashboard` read. Requires KubeRay >= 1.3 (gcsFaultToleranceOptions).
+apiVersion: ray.io/v1
+kind: RayJob
+metadata:
+  name: sosmarl-large
+  labels:
+    app: sosmarl
+spec:
+  entrypoint: >-
+    python -m sosmarl train --config deploy/job-large.yaml --address auto
+    --run-dir /shared/runs/large --run-store redis://sosmarl-redis:6379/1
+    --set cluster.metrics_port=9100
+  submissionMode: K8sJobMode
+  shutdownAfterJobFinishes: true
+  ttlSecondsAfterFinished: 3600
+  backoffLimit: 0
+  rayClusterSpec:
+    rayVersion: "2.60.0"
+    gcsFaultToleranceOptions:
+      redisAddress: "sosmarl-redis:6379"
+      redisPassword:
+        valueFrom:
+          secretKeyRef:
+            name: sosmarl-redis
+            key: password
+    headGroupSpec:
+      rayStartParams:
+        dashboard-host: "0.0.0.0"
+        num-cpus: "0"   # the head runs the driver and the GCS only; actors go to the workers
+      template:
+        spec:
+          containers:
+            - name: ray-head
+              image: sosmarl:0.1.0
+              imagePullPolicy: IfNotPresent
+              env:
+                - name: SOSMARL_REDIS_PASSWORD   # the run store's password, never in the command line
+                  valueFrom:
+                    secretKeyRef:
+                      name: sosmarl-redis
+                      key: password
+              ports:
+                - containerPort: 6379
+                  name: gcs-server
+                - containerPort: 8265
+                  name: dashboard
+                - containerPort: 9100
+                  name: sosmarl-metrics
+              resources:
+                requests: {cpu: "2", memory: 8Gi}
+                limits: {cpu: "2", memory: 8Gi}
+              volumeMounts:
+                - name: shared
+                  mountPath: /shared
+          volumes:
+            - name: shared   # checkpoints are written by the learner actor: every node mounts the run directory
+              persistentVolumeClaim:
+                claimName: sosmarl-runs
+    workerGroupSpecs:
+      - groupName: rollout
+        replicas: 4
+        minReplicas: 4
+        maxReplicas: 4
+        rayStartParams: {}
+        template:
+          spec:
+            containers:
+              - name: ray-worker
+                image: sosmarl:0.1.0
+                imagePullPolicy: IfNotPresent
+                resources:
+                  requests: {cpu: "16", memory: 32Gi}
+                  limits: {cpu: "16", memory: 32Gi}
+                volumeMounts:
+                  - name: shared
+                    mountPath: /shared
+            volumes:
+              - name: shared
+                persistentVolumeClaim:
+                  claimName: sosmarl-runs
+      - groupName: learner
+        replicas: 1
+        minReplicas: 1
+        maxReplicas: 1
+        rayStartParams:
+          num-gpus: "1"
+        template:
+          spec:
+            containers:
+              - name: ray-worker
+                image: sosmarl:0.1.0-cuda
+                imagePullPolicy: IfNotPresent
+                resources:
+                  requests: {cpu: "8", memory: 32Gi, nvidia.com/gpu: 1}
+                  limits: {cpu: "8", memory: 32Gi, nvidia.com/gpu: 1}
+                volumeMounts:
+                  - name: shared
+                    mountPath: /shared
+            volumes:
+              - name: shared
+                persistentVolumeClaim:
+                  claimName: sosmarl-runs

@@ -1,0 +1,94 @@
+"""The deployment files parse, and name real commands, real flags and real config keys of ours."""
+
+from __future__ import annotations
+
+import re
+import shlex
+import tomllib
+from pathlib import Path
+
+import yaml
+
+from actors.run_config import load_run_config
+from runstore.url import check_spec
+from sosmarl.cli import _build_parser
+from sosmarl.commands.train_cmd import _overrides
+
+ROOT = Path(__file__).resolve().parents[2]
+DEPLOY = ROOT / "deploy"
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
+
+
+def _pinned(package: str) -> str:
+    for spec in PYPROJECT["project"]["dependencies"]:
+        name, _, version = spec.partition("==")
+        if name.split("[")[0] == package:
+            return version
+    raise AssertionError(f"{package} is not pinned in pyproject.toml")
+
+
+def _check_sosmarl_command(tokens: list[str]) -> None:
+    """``python -m sosmarl train ...``: our parser accepts it and its config file and --set keys load."""
+    assert tokens[:3] == ["python", "-m", "sosmarl"], tokens
+    args = _build_parser()[0].parse_args(tokens[3:])  # argparse exits on an unknown flag or command
+    assert args.command == "train"
+    assert args.config is not None and (ROOT / args.config).is_file(), args.config
+    load_run_config(ROOT / args.config, _overrides(args))  # every key real, every value valid
+    check_spec(args.run_store)
+
+
+def test_every_yaml_file_parses() -> None:
+    files = sorted(DEPLOY.rglob("*.yaml")) + sorted(DEPLOY.rglob("*.yml"))
+    assert len(files) >= 4
+    for path in files:
+        assert list(yaml.safe_load_all(path.read_text())), path
+
+
+def test_job_file_has_only_real_config_keys() -> None:
+    config = load_run_config(DEPLOY / "job-large.yaml")
+    assert config.cluster.address == "auto" and config.cluster.learner_num_gpus == 1
+
+
+def test_rayjob_manifest() -> None:
+    job = yaml.safe_load((DEPLOY / "kuberay" / "rayjob.yaml").read_text())
+    assert (job["apiVersion"], job["kind"]) == ("ray.io/v1", "RayJob")
+    cluster = job["spec"]["rayClusterSpec"]
+    assert cluster["rayVersion"] == _pinned("ray")  # the cluster runs the Ray the image has
+    ft = cluster["gcsFaultToleranceOptions"]
+    assert ft["redisAddress"] and ft["redisPassword"]["valueFrom"]["secretKeyRef"]["name"]
+    _check_sosmarl_command(shlex.split(job["spec"]["entrypoint"]))
+    assert "redis://" in job["spec"]["entrypoint"]  # the run store lives in the external Redis too
+    images = {c["image"] for group in [cluster["headGroupSpec"], *cluster["workerGroupSpecs"]]
+              for c in group["template"]["spec"]["containers"]}
+    version = PYPROJECT["project"]["version"]
+    assert images == {f"sosmarl:{version}", f"sosmarl:{version}-cuda"}, images
+    assert all("sosmarl:" + tag in (DEPLOY / "Dockerfile").read_text() for tag in (version, version + "-cuda"))
+
+
+def test_cluster_launcher_config() -> None:
+    config = yaml.safe_load((DEPLOY / "ray-cluster.yaml").read_text())
+    assert any("scripts/setup.sh" in c for c in config["setup_commands"])
+    head = " ".join(config["head_start_ray_commands"])
+    assert "--port=6380" in head  # GCS off 6379: Redis (the run store) may share the host
+
+
+def test_ray_job_submit_examples() -> None:
+    """Every ``ray job submit ... -- python -m sosmarl ...`` in the deployment docs is a command we accept."""
+    found = 0
+    for page in (DEPLOY / "README.md", ROOT / "docs" / "OPERATIONS.md"):
+        text = page.read_text().replace("\\\n", " ")
+        for line in text.splitlines():
+            if "ray job submit" in line and " -- " in line:
+                entry = line.split(" -- ", 1)[1].strip().strip("`")
+                _check_sosmarl_command(shlex.split(entry))
+                found += 1
+    assert found >= 2
+
+
+def test_dockerfile_installs_the_pinned_packages() -> None:
+    text = (DEPLOY / "Dockerfile").read_text()
+    assert re.search(rf"torch=={re.escape(_pinned('torch'))}\b", text)  # torch first and alone, as setup.sh
+    assert "pip install -e ." in text  # then exactly pyproject.toml's pins
+    for package in PYPROJECT["tool"]["setuptools"]["packages"]["find"]["include"]:
+        name = package.rstrip("*")
+        assert f"COPY {name} ./{name}" in text, f"the image lacks the package {name}"
