@@ -101,25 +101,37 @@ class _Rows:
     order: np.ndarray  # int64 [R, N]
     height: int
     width: int
+    device: torch.device = torch.device("cpu")
+    """Where the learner's networks live: every tensor an update builds is put there."""
 
     @staticmethod
-    def of(batch: TrajectoryBatch) -> _Rows:
+    def of(batch: TrajectoryBatch, device: torch.device | None = None) -> _Rows:
+        device = torch.device("cpu") if device is None else device
+
         def flat(x: np.ndarray) -> np.ndarray:
             return x.reshape(x.shape[0] * x.shape[1], *x.shape[2:])
 
+        def put(x: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(flat(x)).to(device)
+
         return _Rows(
-            grid=torch.from_numpy(flat(batch.grid)),
-            box_mask=torch.from_numpy(flat(batch.box_mask)),
-            agent_pos=torch.from_numpy(flat(batch.agent_pos).astype(np.int64)),
-            last_action=torch.from_numpy(flat(batch.last_action).astype(np.int64)),
-            box_pos=torch.from_numpy(flat(batch.box_pos).astype(np.int64)),
-            delivered=torch.from_numpy(flat(batch.delivered)),
-            potential=torch.from_numpy(flat(batch.potential).astype(np.int64)),
+            grid=put(batch.grid),
+            box_mask=put(batch.box_mask),
+            agent_pos=put(batch.agent_pos.astype(np.int64)),
+            last_action=put(batch.last_action.astype(np.int64)),
+            box_pos=put(batch.box_pos.astype(np.int64)),
+            delivered=put(batch.delivered),
+            potential=put(batch.potential.astype(np.int64)),
             group_id=flat(batch.group_id),
             order=flat(batch.order),
             height=batch.height,
             width=batch.width,
+            device=device,
         )
+
+    def tensor(self, x: np.ndarray) -> torch.Tensor:
+        """``x`` as a tensor on the learner's device (group indices are built on the CPU, in numpy)."""
+        return torch.from_numpy(np.ascontiguousarray(x)).to(self.device)
 
     def groups(self, rows: np.ndarray) -> GroupIndex:
         """Group index over the agents of ``rows`` (flat agent b = position in rows * N + i)."""
@@ -128,10 +140,10 @@ class _Rows:
 
     def inputs(self, rows: np.ndarray) -> _RowInputs:
         """What every pass over the agents of state ``rows`` starts from: groups and flat observations."""
-        rows_t = torch.from_numpy(rows)
+        rows_t = self.tensor(rows)
         gi = self.groups(rows)
         return _RowInputs(
-            rows=rows_t, gi=gi, index=torch.from_numpy(gi.index), mask=torch.from_numpy(gi.mask),
+            rows=rows_t, gi=gi, index=self.tensor(gi.index), mask=self.tensor(gi.mask),
             grid=self.grid[rows_t].flatten(0, 1), box_mask=self.box_mask[rows_t].flatten(0, 1),
         )
 
@@ -182,7 +194,7 @@ def _forward(
     values = expected_q(ev.q, torch.softmax(ev.logits, dim=-1))
     q_group = group_q(q_taken, mask)  # [G]: Q_g = Q^k
     critic_memory = ev.encoded if critic_trains_encoder else ev.encoded.detach()
-    group_env = torch.from_numpy(gi.group_env)
+    group_env = data.tensor(gi.group_env)
     q_tot = policy.mix(q_group, critic_memory, mask, group_env, data.entities(x.rows))
     q_max = mask_logits(ev.q, ev.allowed).max(dim=-1).values  # over the available actions only
     return _Forward(gi, index, mask, actions, ev.logits, q_taken, values, q_max, q_tot, q_group, group_env,
@@ -194,7 +206,7 @@ def _state_values(policy: Policy, data: _Rows, rows: np.ndarray) -> torch.Tensor
     """Value head V [len(rows) * N] of every agent of state ``rows`` (flat agent layout)."""
     x = data.inputs(rows)
     value = policy.state_values(x.grid, x.box_mask, x.index, x.mask)
-    out = torch.zeros(len(rows) * data.grid.shape[1])
+    out = torch.zeros(len(rows) * data.grid.shape[1], device=data.device)
     out[x.index[x.mask]] = value[x.mask]
     return out
 
@@ -217,7 +229,7 @@ def greedy_next_q_tot(target: Policy, data: _Rows, rows: np.ndarray, online: Pol
         actions, _ = online.critic.greedy_decode(online_encoded, x.mask, allowed)
         q_all = target.critic(encoded, x.mask, actions)  # [G, K, A], teacher-forced on the online choice
     q_group = group_q(taken_q(q_all, actions), x.mask)
-    return target.mix(q_group, encoded, x.mask, torch.from_numpy(x.gi.group_env), data.entities(x.rows))
+    return target.mix(q_group, encoded, x.mask, data.tensor(x.gi.group_env), data.entities(x.rows))
 
 
 class Learner:
@@ -248,21 +260,21 @@ class Learner:
         if lag > self.config.max_policy_lag:
             return UpdateStats(self.version, lag, True, time.perf_counter() - start, batch.agent_steps)
         steps, n_envs, n_agents = batch.actions.shape
-        data = _Rows.of(batch)
+        data = _Rows.of(batch, self.policy.device)
         now_rows = np.arange(steps * n_envs)
-        actions_flat = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))  # [T*E*N]
-        behaviour = torch.from_numpy(batch.log_prob.reshape(-1))  # [T*E*N]
+        actions_flat = data.tensor(batch.actions.reshape(-1).astype(np.int64))  # [T*E*N]
+        behaviour = data.tensor(batch.log_prob.reshape(-1))  # [T*E*N]
 
         with torch.no_grad():
             next_q = greedy_next_q_tot(self.target, data, now_rows + n_envs, self._chooser).reshape(steps, n_envs)
             pre = _forward(self.policy, data, now_rows, actions_flat, self.config.critic_trains_encoder)
             q_tot_now = pre.q_tot.reshape(steps, n_envs)
-            truncated = torch.from_numpy(batch.truncated)
-            terminated = torch.from_numpy(batch.terminated)
+            truncated = data.tensor(batch.truncated)
+            terminated = data.tensor(batch.terminated)
             # After a truncation the next row already belongs to a new episode (auto-reset):
             # bootstrap from the online estimate of the truncated state itself instead.
             next_values = torch.where(truncated, q_tot_now, next_q)
-            returns = self._returns(torch.from_numpy(batch.reward), next_values, terminated, terminated | truncated)
+            returns = self._returns(data.tensor(batch.reward), next_values, terminated, terminated | truncated)
             adv_gk = sequential_advantages(pre.q_taken, pre.values)
             prox_gk = action_log_prob(pre.logits, pre.actions)
             flat_size = steps * n_envs * n_agents
@@ -271,12 +283,12 @@ class Learner:
             # Return-based advantage: GAE of the team reward against each agent's value head.
             v_now = _scatter_flat(pre.value, pre, flat_size).reshape(steps, n_envs, n_agents)
             v_last = _state_values(self.policy, data, now_rows[-n_envs:] + n_envs).reshape(1, n_envs, n_agents)
-            team_reward = torch.from_numpy(batch.reward)[..., None].expand(steps, n_envs, n_agents)
+            team_reward = data.tensor(batch.reward)[..., None].expand(steps, n_envs, n_agents)
             gae_adv = gae(team_reward, torch.cat([v_now, v_last]), terminated, truncated, self.loss.gamma,
                           self.loss.gae_lambda)  # [T, E, N]
             value_targets = (gae_adv + v_now).reshape(-1)  # [T*E*N]
             gae_adv = gae_adv.reshape(-1)
-            box_feats = data.box_features(torch.from_numpy(now_rows))  # [T*E*N, 4]
+            box_feats = data.box_features(data.tensor(now_rows))  # [T*E*N, 4]
         correct = self.config.stale_policy is StalePolicy.CORRECT
         rho = torch.exp(prox - behaviour).clamp(max=self.config.rho_bar) if correct else torch.ones_like(prox)
         old_log_prob = prox if correct else behaviour
@@ -325,18 +337,18 @@ class Learner:
         sample = self.replay.sample(n_rows, self.config.replay_rewarded_fraction)
         batch, rows = sample.batch, sample.rows
         n_envs, n_agents = batch.n_envs, batch.actions.shape[2]
-        data = _Rows.of(batch)
-        reward = torch.from_numpy(batch.reward.reshape(-1)[rows])
-        terminated = torch.from_numpy(batch.terminated.reshape(-1)[rows])
-        truncated = torch.from_numpy(batch.truncated.reshape(-1)[rows])
+        data = _Rows.of(batch, self.policy.device)
+        reward = data.tensor(batch.reward.reshape(-1)[rows])
+        terminated = data.tensor(batch.terminated.reshape(-1)[rows])
+        truncated_rows = batch.truncated.reshape(-1)[rows]
         with torch.no_grad():
             # After a truncation the next row is a new episode: bootstrap from the truncated state itself.
             following = greedy_next_q_tot(
-                self.target, data, np.where(truncated.numpy(), rows, rows + n_envs), self._chooser
+                self.target, data, np.where(truncated_rows, rows, rows + n_envs), self._chooser
             )
             target = reward + self.loss.gamma * (~terminated).float() * following
-        agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
-        actions = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))[agents]
+        agents = data.tensor((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
+        actions = data.tensor(batch.actions.reshape(-1).astype(np.int64))[agents]
         fwd = _forward(self.policy, data, rows, actions, self.config.critic_trains_encoder)
         parts = self._critic_losses(fwd, target)
         self._optimise(self._critic_total(parts))
@@ -386,7 +398,7 @@ class Learner:
         train_actor: bool = True,
     ) -> dict[str, torch.Tensor]:
         cfg = self.loss
-        agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))  # flat ids in batch
+        agents = data.tensor((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))  # flat ids in batch
         fwd = _forward(self.policy, data, rows, actions_flat[agents], self.config.critic_trains_encoder)
         global_ids = agents[fwd.index]  # [G, K] ids into the whole batch
         mask = fwd.mask
@@ -398,9 +410,9 @@ class Learner:
         weight = rho[global_ids]
         actor = ppo_clip_loss(log_prob, old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
         entropy = entropy_bonus(fwd.logits, mask)
-        critic = self._critic_losses(fwd, returns[torch.from_numpy(rows)])
+        critic = self._critic_losses(fwd, returns[data.tensor(rows)])
         value = value_loss(fwd.value, value_targets[global_ids], mask)
-        pos = data.agent_pos[torch.from_numpy(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
+        pos = data.agent_pos[data.tensor(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
         aux_target = aux_state_targets(pos, box_feats[global_ids], mask)
         aux = aux_state_loss(fwd.aux, aux_target, mask)
         actor_on = float(train_actor)
@@ -461,7 +473,7 @@ def _actor_advantage(cfg: LossConfig, critic: torch.Tensor, returns: torch.Tenso
 
 def _scatter_flat(values_gk: torch.Tensor, fwd: _Forward, size: int) -> torch.Tensor:
     """Group layout [G, K] back to the flat agent layout [size] (the rows of ``fwd`` are 0..R-1)."""
-    out = torch.zeros(size, dtype=values_gk.dtype)
+    out = torch.zeros(size, dtype=values_gk.dtype, device=values_gk.device)
     out[fwd.index[fwd.mask]] = values_gk[fwd.mask]
     return out
 

@@ -224,3 +224,16 @@ def test_rollout_batches_say_whether_the_curriculum_placed_the_starts() -> None:
     settings = RolloutSettings(n_envs=3, rollout_length=6, seed=1, map_seed=0, exploration=ExplorationConfig())
     worker = RolloutWorker(0, get_scenario("close-1b2a-10"), settings, MODEL, GROUPING)
     assert not worker.rollout().scenario_starts  # random starts: the curriculum places them
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (cluster.learner_num_gpus: 1)")
+def test_update_runs_on_the_learners_device() -> None:
+    torch.manual_seed(0)
+    policy = Policy(MODEL, GROUPING, seed=0).to("cuda")
+    learner = Learner(policy, LearnerConfig(epochs=1, minibatches=2, double_q=True), LossConfig(), seed=3)
+    worker = _worker()
+    for _ in range(2):  # the second update also runs the critic replay on replayed batches
+        worker.set_weights(learner.weights())
+        stats = learner.update(worker.rollout())
+        assert not stats.dropped and all(np.isfinite(v) for v in stats.losses.values())
+    assert all(p.device.type == "cuda" for p in learner.policy.parameters())
