@@ -1,13 +1,14 @@
 """The wire's cost: remote env steps against in-process steps, policy-service latency against ``Policy.act``.
 
-    .venv/bin/python benchmarks/bench_wire.py [--seconds 4] [--copies 8] [--calls 200]
+    .venv/bin/python benchmarks/bench_wire.py [--seconds 4] [--copies 1 8 32] [--calls 200]
 
 Both servers run as ``sosmarl serve-env`` / ``sosmarl serve-policy`` in their own process on loopback;
-each in-process figure is measured in this process in the same run, right before its remote twin.
+each in-process figure is measured in this process in the same run, alternating with its remote twin
+(slices of 0.2 s, or call by call) so that both see the same load on a shared machine.
 
 - env: agent-steps/s of ``BoxPushCore.step`` + ``observe`` + ``state`` (what one remote Step returns) against
   ``EnvClient.step`` + ``observe`` + ``state`` (one call), for a 4-agent and a 100-agent scenario, with one
-  copy and with ``--copies`` copies per request; the ratio in-process / remote is the slowdown.
+  copy and with more copies per request (``--copies``); the ratio in-process / remote is the slowdown.
 - policy: latency of one decision (``Policy.act``, sampled, no values) for 8 and 100 agents, p50/p99 over
   ``--calls`` calls, in-process and through the policy service (both with one torch thread).
 """
@@ -63,15 +64,22 @@ def serving(*argv: str) -> Iterator[str]:
         proc.wait(timeout=30)
 
 
-def rate(step: Callable[[], None], agents_per_step: int, seconds: float) -> float:
-    """Agent-steps per second of ``step`` run for about ``seconds`` (after a short warm-up)."""
-    for _ in range(3):
-        step()
-    n, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        step()
-        n += 1
-    return n * agents_per_step / (time.perf_counter() - start)
+def rates(steps: tuple[Callable[[], None], Callable[[], None]], agents_per_step: int, seconds: float,
+          slice_s: float = 0.2) -> tuple[float, float]:
+    """Agent-steps per second of two step functions, run in alternating slices of ``slice_s`` for about
+    ``seconds`` each: on a shared machine both see the same load."""
+    for step in steps:
+        for _ in range(3):  # warm-up
+            step()
+    counts, spent = [0, 0], [0.0, 0.0]
+    while min(spent) < seconds:
+        for i, step in enumerate(steps):
+            start = time.perf_counter()
+            while time.perf_counter() - start < slice_s:
+                step()
+                counts[i] += 1
+            spent[i] += time.perf_counter() - start
+    return counts[0] * agents_per_step / spent[0], counts[1] * agents_per_step / spent[1]
 
 
 def bench_env(target: str, name: str, copies: int, seconds: float) -> tuple[float, float]:
@@ -93,22 +101,23 @@ def bench_env(target: str, name: str, copies: int, seconds: float) -> tuple[floa
             t[0] += 1
         return step
 
-    local = rate(step_on(core), agents, seconds)
-    remote = rate(step_on(client), agents, seconds)
+    local, remote = rates((step_on(core), step_on(client)), agents, seconds)
     client.close()
     return local, remote
 
 
-def percentiles(call: Callable[[], None], calls: int) -> tuple[float, float]:
-    for _ in range(5):
-        call()
-    times = []
-    for _ in range(calls):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    p50, p99 = np.percentile(np.array(times) * 1e3, [50, 99])
-    return float(p50), float(p99)
+def percentiles(calls: tuple[Callable[[], None], Callable[[], None]], n: int) -> list[tuple[float, float]]:
+    """p50 and p99 latency (ms) of two calls, made alternately ``n`` times each (the same load for both)."""
+    for _ in range(5):  # warm-up
+        for call in calls:
+            call()
+    times: list[list[float]] = [[], []]
+    for _ in range(n):
+        for i, call in enumerate(calls):
+            start = time.perf_counter()
+            call()
+            times[i].append(time.perf_counter() - start)
+    return [tuple(float(v) for v in np.percentile(np.array(t) * 1e3, [50, 99])) for t in times]  # type: ignore[misc]
 
 
 def bench_policy(calls: int) -> list[tuple[str, int, tuple[float, float], tuple[float, float]]]:
@@ -131,9 +140,10 @@ def bench_policy(calls: int) -> list[tuple[str, int, tuple[float, float], tuple[
                 scenario = get_scenario(name)
                 core = BoxPushCore(build_layout(scenario, 0), n_envs=1, seed=0)
                 obs, pos = core.observe(), core.state().agent_pos
-                local = percentiles(lambda: policy.act(obs.grid, obs.box_mask, pos, with_values=False), calls)
                 request = ActInput(obs.grid, obs.box_mask, pos)
-                remote = percentiles(lambda: client.act(request), calls)
+                local, remote = percentiles(
+                    (lambda: policy.act(obs.grid, obs.box_mask, pos, with_values=False), lambda: client.act(request)),
+                    calls)
                 rows.append((name, scenario.n_agents, local, remote))
     return rows
 
@@ -141,7 +151,8 @@ def bench_policy(calls: int) -> list[tuple[str, int, tuple[float, float], tuple[
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=4.0, help="seconds per env measurement (default 4)")
-    parser.add_argument("--copies", type=int, default=8, help="copies per request of the batched case (default 8)")
+    parser.add_argument("--copies", type=int, nargs="+", default=[1, 8, 32], metavar="E",
+                        help="copies per request to measure (default 1 8 32)")
     parser.add_argument("--calls", type=int, default=200, help="policy calls per latency measurement (default 200)")
     args = parser.parse_args()
     print(f"machine: {cpu_model()}, {platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}, "
@@ -149,7 +160,7 @@ def main() -> int:
     print("\nenv step (+ observe + state), agent-steps/s; ratio = in-process / remote")
     with serving("serve-env") as target:
         for name in ENV_SCENARIOS:
-            for copies in (1, args.copies):
+            for copies in args.copies:
                 local, remote = bench_env(target, name, copies, args.seconds)
                 print(f"  {name:18s} E={copies:<3d} in-process {local:12,.0f}   remote {remote:12,.0f}   "
                       f"ratio {local / remote:5.2f}x", flush=True)

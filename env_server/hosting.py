@@ -20,6 +20,7 @@ from env_server.core import BoxPushCore
 from env_server.errors import BoxPushError
 from env_server.remote_types import DEFAULT_OBS_BOXES, EnvInfo, EnvSpec, EnvView
 from env_server.scenarios import Scenario, apply_overrides, build_layout, get_scenario, scenario_from_ascii
+from env_server.state import Observation
 
 _FORBIDDEN_OVERRIDES = ("ascii_map", "map_kind", "name")
 """Scenario fields a client may not override: ``ascii_map`` would make the server read a file of its choosing."""
@@ -65,9 +66,18 @@ class HostedEnv:
     """Clock time of the last call (for reaping)."""
     step_calls: int = 0
     """Step calls served since Create (the client compares it with its own count)."""
+    _obs: Observation | None = None
 
-    def view(self) -> EnvView:
-        return EnvView(observation=self.core.observe(), state=self.core.state(), steps=self.core.steps)
+    def view(self, reuse: bool = True) -> EnvView:
+        """The current state. ``reuse``: the observation is written into this environment's own buffer,
+        valid only while the caller holds the lock (a reply is encoded before the lock is released)."""
+        if reuse:
+            if self._obs is None:
+                self._obs = self.core.observe()
+            obs = self.core.observe(out=self._obs)
+        else:
+            obs = self.core.observe()
+        return EnvView(observation=obs, state=self.core.state(), steps=self.core.steps)
 
 
 def resolve_spec(spec: EnvSpec) -> Scenario:
@@ -136,7 +146,7 @@ class EnvRegistry:
         with self._lock:
             self._envs[env_id] = hosted
             self.created += 1
-        return info, hosted.view()
+        return info, hosted.view(reuse=False)
 
     def _check_room(self, slots: int) -> None:
         if len(self._envs) >= self.config.max_envs:

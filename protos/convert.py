@@ -31,6 +31,8 @@ INTEGER = ("uint8", "int8", "int16", "int32", "int64")
 """Dtypes accepted where the domain takes any integer array (actions, positions, ids)."""
 Shape = Sequence[int | None]
 """An expected shape: None matches any size of that dimension."""
+_BIT_DTYPES = ("uint8", "bool")
+"""Dtypes that may travel one bit per element."""
 
 
 class WireError(ValueError):
@@ -40,13 +42,34 @@ class WireError(ValueError):
 # ---------------------------------------------------------------------------------------------- arrays
 
 
-def array_to_pb(value: np.ndarray) -> array_pb2.Array:
-    """An Array message of a numpy array (any layout, any byte order; sent C-ordered little-endian)."""
+def array_to_pb(value: np.ndarray, bits: bool = False) -> array_pb2.Array:
+    """An Array message of a numpy array (any layout, any byte order; sent C-ordered little-endian).
+
+    ``bits``: send one bit per element (uint8 or bool arrays of 0/1 values only: nonzero values become 1).
+    """
+    msg = array_pb2.Array()
+    fill_array(msg, value, bits)
+    return msg
+
+
+def fill_array(msg: array_pb2.Array, value: np.ndarray, bits: bool = False) -> None:
+    """Write ``value`` into the (sub)message ``msg`` in place.
+
+    Filling a parent's field in place costs one copy of the bytes; building an Array and passing it to
+    the parent's constructor costs a deep copy per level (measured: 10x slower for 1 MB of observations).
+    """
     arr = np.asarray(value)
     if arr.dtype.name not in DTYPES:
         raise WireError(f"arrays of dtype {arr.dtype} cannot be sent; use one of {', '.join(DTYPES)}")
-    arr = np.asarray(arr, dtype=arr.dtype.newbyteorder("<"), order="C")  # (ascontiguousarray makes 0-d 1-d)
-    return array_pb2.Array(dtype=arr.dtype.name, shape=arr.shape, data=arr.tobytes())
+    msg.dtype = arr.dtype.name
+    msg.shape[:] = arr.shape
+    if bits:
+        if arr.dtype.name not in _BIT_DTYPES:
+            raise WireError(f"only {' and '.join(_BIT_DTYPES)} arrays can travel as bits, not {arr.dtype}")
+        msg.bits = True
+        msg.data = np.packbits(arr.reshape(-1)).tobytes()
+    else:
+        msg.data = np.asarray(arr, dtype=arr.dtype.newbyteorder("<"), order="C").tobytes()
 
 
 def array_from_pb(msg: array_pb2.Array, name: str, dtypes: Sequence[str], shape: Shape) -> np.ndarray:
@@ -60,7 +83,15 @@ def array_from_pb(msg: array_pb2.Array, name: str, dtypes: Sequence[str], shape:
     if any(d < 0 for d in dims):
         raise WireError(f"{name}: negative dimension in shape {list(dims)}")
     dtype = np.dtype(msg.dtype).newbyteorder("<")
-    if len(msg.data) != math.prod(dims) * dtype.itemsize:
+    count = math.prod(dims)
+    if msg.bits:
+        if msg.dtype not in _BIT_DTYPES:
+            raise WireError(f"{name}: only {' and '.join(_BIT_DTYPES)} arrays can travel as bits, not {msg.dtype}")
+        if len(msg.data) != (count + 7) // 8:
+            raise WireError(f"{name}: {len(msg.data)} bytes do not hold {list(dims)} bits")
+        packed = np.frombuffer(msg.data, dtype=np.uint8)
+        return np.unpackbits(packed, count=count).view(dtype).reshape(dims)  # a fresh, writable array
+    if len(msg.data) != count * dtype.itemsize:
         raise WireError(f"{name}: {len(msg.data)} bytes do not hold {list(dims)} x {msg.dtype}")
     arr = np.frombuffer(msg.data, dtype=dtype).reshape(dims)
     return arr.astype(arr.dtype.newbyteorder("="), copy=True)  # owned and writable, as the core's records are
@@ -97,7 +128,20 @@ def spec_from_pb(msg: env_pb2.CreateRequest) -> EnvSpec:
 
 
 def observation_to_pb(obs: Observation) -> env_pb2.Observation:
-    return env_pb2.Observation(grid=array_to_pb(obs.grid), box_mask=array_to_pb(obs.box_mask))
+    msg = env_pb2.Observation()
+    _fill_observation(msg, obs)
+    return msg
+
+
+def _fill(msg: Any, record: object, names: Sequence[str], bits: Sequence[str] = ()) -> None:
+    """Fill the Array fields ``names`` of ``msg`` from the same-named fields of ``record``, in place."""
+    for name in names:
+        fill_array(getattr(msg, name), getattr(record, name), name in bits)
+
+
+def _fill_observation(msg: env_pb2.Observation, obs: Observation) -> None:
+    # 0/1 maps: one bit per cell (the observation is most of every Step reply)
+    _fill(msg, obs, ("grid", "box_mask"), bits=("grid", "box_mask"))
 
 
 def observation_from_pb(msg: env_pb2.Observation, e: int | None = None, n: int | None = None) -> Observation:
@@ -107,11 +151,14 @@ def observation_from_pb(msg: env_pb2.Observation, e: int | None = None, n: int |
 
 
 def global_state_to_pb(state: GlobalState) -> env_pb2.GlobalState:
-    return env_pb2.GlobalState(
-        agent_pos=array_to_pb(state.agent_pos), last_action=array_to_pb(state.last_action),
-        box_pos=array_to_pb(state.box_pos), delivered=array_to_pb(state.delivered),
-        potential=array_to_pb(state.potential), height=state.height, width=state.width,
-    )
+    msg = env_pb2.GlobalState()
+    _fill_global_state(msg, state)
+    return msg
+
+
+def _fill_global_state(msg: env_pb2.GlobalState, state: GlobalState) -> None:
+    _fill(msg, state, ("agent_pos", "last_action", "box_pos", "delivered", "potential"))
+    msg.height, msg.width = state.height, state.width
 
 
 def global_state_from_pb(msg: env_pb2.GlobalState) -> GlobalState:
@@ -126,10 +173,15 @@ def global_state_from_pb(msg: env_pb2.GlobalState) -> GlobalState:
 
 
 def view_to_pb(view: EnvView) -> env_pb2.StateReply:
-    return env_pb2.StateReply(
-        observation=observation_to_pb(view.observation), state=global_state_to_pb(view.state),
-        steps=array_to_pb(view.steps),
-    )
+    msg = env_pb2.StateReply()
+    _fill_view(msg, view)
+    return msg
+
+
+def _fill_view(msg: env_pb2.StateReply, view: EnvView) -> None:
+    _fill_observation(msg.observation, view.observation)
+    _fill_global_state(msg.state, view.state)
+    fill_array(msg.steps, view.steps)
 
 
 def view_from_pb(msg: env_pb2.StateReply) -> EnvView:
@@ -144,13 +196,14 @@ def info_to_pb(info: EnvInfo, initial: EnvView) -> env_pb2.CreateReply:
     msg = env_pb2.CreateReply(
         env_id=info.env_id, scenario=info.scenario, mode=info.mode, max_steps=info.max_steps, n_envs=info.n_envs,
         n_agents=layout.n_agents, n_boxes=layout.n_boxes, obs_boxes=info.obs_boxes, auto_reset=info.auto_reset,
-        walls=array_to_pb(layout.walls), goals=array_to_pb(layout.goals), potential=array_to_pb(info.potential),
-        best_push_dir=array_to_pb(info.best_push_dir), initial=view_to_pb(initial),
     )
+    _fill(msg, layout, ("walls", "goals"))
+    _fill(msg, info, ("potential", "best_push_dir"))
+    _fill_view(msg.initial, initial)
     if layout.agents is not None:
-        msg.fixed_agents.CopyFrom(array_to_pb(layout.agents))
+        fill_array(msg.fixed_agents, layout.agents)
     if layout.boxes is not None:
-        msg.fixed_boxes.CopyFrom(array_to_pb(layout.boxes))
+        fill_array(msg.fixed_boxes, layout.boxes)
     return msg
 
 
@@ -178,7 +231,7 @@ def reset_to_pb(call: ResetCall) -> env_pb2.ResetRequest:
     if call.seed is not None:
         msg.seed = call.seed
     if call.env_ids is not None:
-        msg.env_ids.CopyFrom(array_to_pb(np.asarray(call.env_ids, dtype=np.int64)))
+        fill_array(msg.env_ids, np.asarray(call.env_ids, dtype=np.int64))
     return msg
 
 
@@ -188,7 +241,9 @@ def reset_from_pb(msg: env_pb2.ResetRequest) -> ResetCall:
 
 
 def step_call_to_pb(call: StepCall) -> env_pb2.StepRequest:
-    return env_pb2.StepRequest(env_id=call.env_id, actions=array_to_pb(call.actions), observe=call.observe)
+    msg = env_pb2.StepRequest(env_id=call.env_id, observe=call.observe)
+    fill_array(msg.actions, call.actions)
+    return msg
 
 
 def step_call_from_pb(msg: env_pb2.StepRequest) -> StepCall:
@@ -200,9 +255,10 @@ _STEP_FIELDS = (("reward", "float32"), ("terminated", "bool"), ("truncated", "bo
 
 
 def step_result_to_pb(result: StepResult, after: EnvView | None, step_calls: int) -> env_pb2.StepReply:
-    msg = env_pb2.StepReply(step_calls=step_calls, **{f: array_to_pb(getattr(result, f)) for f, _ in _STEP_FIELDS})
+    msg = env_pb2.StepReply(step_calls=step_calls)
+    _fill(msg, result, [f for f, _ in _STEP_FIELDS])
     if after is not None:
-        msg.after.CopyFrom(view_to_pb(after))
+        _fill_view(msg.after, after)
     return msg
 
 
@@ -221,10 +277,14 @@ def env_ref_from_pb(msg: env_pb2.EnvRef) -> str:
 
 
 def env_state_to_pb(state: EnvState) -> env_pb2.EnvState:
-    return env_pb2.EnvState(
-        agent_pos=array_to_pb(state.agent_pos), box_pos=array_to_pb(state.box_pos),
-        delivered=array_to_pb(state.delivered), last_action=array_to_pb(state.last_action), t=state.t,
-    )
+    msg = env_pb2.EnvState()
+    _fill_env_state(msg, state)
+    return msg
+
+
+def _fill_env_state(msg: env_pb2.EnvState, state: EnvState) -> None:
+    _fill(msg, state, ("agent_pos", "box_pos", "delivered", "last_action"))
+    msg.t = state.t
 
 
 def env_state_from_pb(msg: env_pb2.EnvState, n: int | None = None, m: int | None = None) -> EnvState:
@@ -241,7 +301,9 @@ def env_state_from_pb(msg: env_pb2.EnvState, n: int | None = None, m: int | None
 def copy_call_to_pb(call: CopyCall) -> env_pb2.SnapshotRequest | env_pb2.RestoreRequest:
     if call.state is None:
         return env_pb2.SnapshotRequest(env_id=call.env_id, copy=call.copy)
-    return env_pb2.RestoreRequest(env_id=call.env_id, copy=call.copy, state=env_state_to_pb(call.state))
+    msg = env_pb2.RestoreRequest(env_id=call.env_id, copy=call.copy)
+    _fill_env_state(msg.state, call.state)
+    return msg
 
 
 def copy_call_from_pb(
@@ -252,9 +314,10 @@ def copy_call_from_pb(
 
 
 def branch_call_to_pb(call: BranchCall) -> env_pb2.BranchRequest:
-    return env_pb2.BranchRequest(
-        env_id=call.env_id, state=env_state_to_pb(call.state), joint_actions=array_to_pb(call.joint_actions)
-    )
+    msg = env_pb2.BranchRequest(env_id=call.env_id)
+    _fill_env_state(msg.state, call.state)
+    fill_array(msg.joint_actions, call.joint_actions)
+    return msg
 
 
 def branch_call_from_pb(msg: env_pb2.BranchRequest, n: int | None = None, m: int | None = None) -> BranchCall:
@@ -265,10 +328,9 @@ def branch_call_from_pb(msg: env_pb2.BranchRequest, n: int | None = None, m: int
 
 
 def branch_result_to_pb(result: BranchResult) -> env_pb2.BranchReply:
-    return env_pb2.BranchReply(
-        agent_pos=array_to_pb(result.agent_pos), box_pos=array_to_pb(result.box_pos),
-        delivered=array_to_pb(result.delivered), reward=array_to_pb(result.reward),
-    )
+    msg = env_pb2.BranchReply()
+    _fill(msg, result, ("agent_pos", "box_pos", "delivered", "reward"))
+    return msg
 
 
 def branch_result_from_pb(msg: env_pb2.BranchReply) -> BranchResult:
@@ -288,12 +350,10 @@ def empty_pb() -> env_pb2.Empty:
 
 
 def act_input_to_pb(request: ActInput) -> policy_pb2.ActRequest:
-    msg = policy_pb2.ActRequest(
-        grid=array_to_pb(request.grid), box_mask=array_to_pb(request.box_mask),
-        agent_pos=array_to_pb(request.agent_pos), greedy=request.greedy,
-    )
+    msg = policy_pb2.ActRequest(greedy=request.greedy)
+    _fill(msg, request, ("grid", "box_mask", "agent_pos"), bits=("grid", "box_mask"))
     if request.hidden is not None:
-        msg.hidden.CopyFrom(array_to_pb(request.hidden))
+        fill_array(msg.hidden, request.hidden)
     return msg
 
 
@@ -312,11 +372,10 @@ def act_input_from_pb(msg: policy_pb2.ActRequest, channels: int | None = None, x
 
 
 def act_output_to_pb(out: ActOutput) -> policy_pb2.ActReply:
-    return policy_pb2.ActReply(
-        actions=array_to_pb(out.actions), group_id=array_to_pb(out.groups.group_id),
-        order=array_to_pb(out.groups.order), sigma=array_to_pb(out.groups.sigma), hidden=array_to_pb(out.hidden),
-        policy_version=out.policy_version,
-    )
+    msg = policy_pb2.ActReply(policy_version=out.policy_version)
+    _fill(msg, out, ("actions", "hidden"))
+    _fill(msg, out.groups, ("group_id", "order", "sigma"))
+    return msg
 
 
 def act_output_from_pb(msg: policy_pb2.ActReply) -> ActOutput:

@@ -52,6 +52,19 @@ def test_arrays_of_every_dtype(dtype: str) -> None:
     _same(scalar, convert.array_from_pb(convert.array_to_pb(scalar), "x", (dtype,), ()))
 
 
+@pytest.mark.parametrize("dtype", ["uint8", "bool"])
+def test_zero_one_arrays_travel_as_bits(dtype: str) -> None:
+    arr = (np.random.default_rng(0).random((3, 5, 7)) < 0.3).astype(dtype)  # 105 elements: not a multiple of 8
+    msg = convert.array_to_pb(arr, bits=True)
+    assert msg.bits and len(msg.data) == 14
+    _same(arr, convert.array_from_pb(msg, "x", (dtype,), (3, 5, 7)))
+    msg.data = msg.data[:-1]
+    with pytest.raises(convert.WireError, match="13 bytes do not hold"):
+        convert.array_from_pb(msg, "x", (dtype,), (3, 5, 7))
+    with pytest.raises(convert.WireError, match="as bits"):
+        convert.array_to_pb(np.zeros(3, np.int16), bits=True)
+
+
 def test_views_big_endian_and_strided_arrays_go_as_plain_c_order() -> None:
     arr = np.arange(12, dtype=">i4").reshape(3, 4)[:, ::2]
     back = convert.array_from_pb(convert.array_to_pb(arr), "x", ("int32",), (3, 2))
