@@ -21,6 +21,7 @@ from actors.weights import WeightStore
 from env_server.scenarios import Scenario
 from learner.batch import TrajectoryBatch
 from learner.checkpoint import load_checkpoint, save_checkpoint
+from learner.baselines import make_learner
 from learner.label_batch import LabelBatch
 from learner.scoring_update import ScoringReplay, scoring_step
 from learner.policy import Policy
@@ -69,7 +70,8 @@ class LearnerActor:
         torch.manual_seed(config.seed)
         device = "cuda" if config.cluster.learner_num_gpus > 0 and torch.cuda.is_available() else "cpu"
         policy = Policy(config.model, config.grouping, seed=config.seed).to(device)
-        self.learner = Learner(policy, config.learner, config.loss, seed=config.seed)
+        self.learner = make_learner(config.algorithm.value, policy, config.learner, config.loss, config.baselines,
+                                    seed=config.seed)
         self.replay = ScoringReplay(
             config.learner.label_replay_capacity, config.learner.label_replay_capacity, config.probe.labels.window
         )
@@ -88,6 +90,8 @@ class LearnerActor:
         return len(self.replay)
 
     def _scoring_steps(self) -> dict[str, float]:
+        if not isinstance(self.learner, Learner):  # the baselines have no scoring nets to train
+            return {}
         cfg = self.learner.config
         if cfg.scoring_steps == 0 or len(self.replay) < cfg.scoring_batch:
             return {}

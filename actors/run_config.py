@@ -16,9 +16,10 @@ from typing import TYPE_CHECKING
 from actors.curriculum import ExplorationConfig
 from actors.probe_types import ProbeConfig
 from learner.config import ConfigError, GroupingConfig, LossConfig, ModelConfig, load_yaml, to_dict
+from learner.baseline_config import BaselineConfig
 from learner.train_config import LearnerConfig
-
 from runstore.config import RunStoreConfig
+
 if TYPE_CHECKING:  # the rollout worker pulls in torch; reading a config must not
     from actors.rollout import RolloutSettings
 
@@ -28,6 +29,19 @@ class Algorithm(enum.Enum):
 
     SOS = "sos"
     """SOS-MARL: self-organised groups (grouping.mode picks the ablation), sequential actor, group critic, mixer."""
+    MAPPO = "mappo"
+    """MAPPO: shared-parameter PPO, value critic on the global state (docs/BASELINES.md)."""
+    IPPO = "ippo"
+    """IPPO: MAPPO with each agent's value on its own observation."""
+    QMIX = "qmix"
+    """QMIX: per-agent Q-networks, monotonic mixer, replay, epsilon-greedy, target network, double-Q."""
+    VDN = "vdn"
+    """VDN: QMIX with a sum for the mixer."""
+
+    @property
+    def is_baseline(self) -> bool:
+        """A baseline acts per agent: it needs grouping.mode=none and no probe pool."""
+        return self is not Algorithm.SOS
 
 
 @dataclass(frozen=True)
@@ -161,7 +175,9 @@ class RunConfig:
     seed: int = 0
     """Seed of the networks, the workers' episodes and the minibatch order."""
     algorithm: Algorithm = Algorithm.SOS
-    """Learning algorithm."""
+    """Learning algorithm (``sosmarl train --algo``)."""
+    baselines: BaselineConfig = field(default_factory=BaselineConfig)
+    """Hyperparameters of the baselines (read only when ``algorithm`` is not sos)."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Network sizes."""
     grouping: GroupingConfig = field(default_factory=GroupingConfig)
@@ -180,6 +196,8 @@ class RunConfig:
     """Stopping, checkpoints, evaluation."""
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     """Ray cluster and metrics endpoint."""
+    store: RunStoreConfig = field(default_factory=RunStoreConfig)
+    """Run-store write rates and outage handling (the store itself: ``--run-store`` / SOSMARL_RUN_STORE)."""
 
     def __post_init__(self) -> None:
         if self.map_seed < 0 or self.seed < 0:
@@ -190,14 +208,17 @@ class RunConfig:
                 f"grouping.neighbour_distance ({self.grouping.neighbour_distance}): labels must be made for the "
                 "pairs the grouping scores"
             )
+        if self.algorithm.is_baseline and (self.grouping.mode.value != "none" or self.probe.num_workers):
+            raise ConfigError(
+                f"algorithm {self.algorithm.value} acts per agent: it needs grouping.mode=none and probe.num_workers=0 "
+                f"(got {self.grouping.mode.value} and {self.probe.num_workers}; `sosmarl train --algo` sets both)"
+            )
 
 
 def rollout_settings(config: RunConfig, seed: int, probe_fraction: float | None = None) -> RolloutSettings:
     """The settings of one rollout worker of ``config`` with its own ``seed``."""
     from actors.rollout import RolloutSettings
 
-    store: RunStoreConfig = field(default_factory=RunStoreConfig)
-    """Run-store write rates and outage handling (the store itself: ``--run-store`` / SOSMARL_RUN_STORE)."""
     return RolloutSettings(
         n_envs=config.rollout.envs_per_worker,
         rollout_length=config.rollout.length,

@@ -138,6 +138,9 @@ class Policy(nn.Module):
         self._generators: dict[torch.device, torch.Generator] = {}
         # Compiled forwards used by ``act`` only; a plain dict so that they register no submodules.
         self._inference_forwards: dict[str, Callable[..., torch.Tensor]] = {}
+        # Set by weights whose ``acting`` metadata says so (QMIX / VDN): act epsilon-greedily on the per-agent
+        # Q of the critic instead of sampling the actor (learner.q_acting); None: the actor acts.
+        self.q_epsilon: float | None = None
 
     @property
     def device(self) -> torch.device:
@@ -238,6 +241,9 @@ class Policy(nn.Module):
             raise ConfigError(
                 f"hidden must have shape {(n_envs, n_agents, self.affect.hidden_size)}, got {hidden.shape}"
             )
+        if self.q_epsilon is not None:
+            return self._act_on_q(grid_t.reshape(batch, *grid_t.shape[-3:]), mask_t.reshape(batch, -1),
+                                  n_envs, n_agents, hidden, greedy)
         encoder = self._inference_forwards.get("obs_encoder", self.obs_encoder)
         codes = encoder(grid_t.reshape(batch, *grid_t.shape[-3:]), mask_t.reshape(batch, -1))  # [B, d]
         hidden_t = _as_tensor(hidden, device).reshape(batch, -1)
@@ -264,6 +270,23 @@ class Policy(nn.Module):
             values=values,
             q_taken=q_taken,
             hidden=new_hidden.float().cpu().numpy().reshape(n_envs, n_agents, -1),
+        )
+
+    def _act_on_q(
+        self, grid: torch.Tensor, box_mask: torch.Tensor, n_envs: int, n_agents: int, hidden: np.ndarray, greedy: bool
+    ) -> PolicyOutput:
+        # grid [B, C, 11, 11], box_mask [B, x]: epsilon-greedy on Q(o_i, .), every agent its own group.
+        from learner.agent_nets import agent_q
+        from learner.q_acting import epsilon_greedy, single_groups
+
+        q, _, allowed = agent_q(self, grid, box_mask)  # [B, A]
+        assert self.q_epsilon is not None
+        actions, log_prob = epsilon_greedy(q, allowed, self.q_epsilon, greedy, self._generator(self.device))
+        shape = (n_envs, n_agents)
+        return PolicyOutput(
+            actions=actions.cpu().numpy().reshape(shape), log_prob=log_prob.float().cpu().numpy().reshape(shape),
+            groups=single_groups(n_envs, n_agents), values=None,
+            q_taken=q.gather(-1, actions[:, None])[:, 0].float().cpu().numpy().reshape(shape), hidden=hidden,
         )
 
     def evaluate(
@@ -332,6 +355,10 @@ class Policy(nn.Module):
             "model_config": json.dumps(to_dict(self.model_config)),
             "grouping_config": json.dumps(to_dict(self.grouping_config)),
         }
+        if self.q_epsilon is not None:
+            from learner.q_acting import acting_metadata
+
+            metadata.update(acting_metadata(self.q_epsilon))
         return safetensors.torch.save(tensors, metadata=metadata)
 
     def load_weights(self, data: bytes) -> int:
@@ -362,6 +389,9 @@ class Policy(nn.Module):
                 + ", ".join(parts)
             )
         self.load_state_dict({k: v.to(self.device) for k, v in tensors.items()})
+        from learner.q_acting import epsilon_of
+
+        self.q_epsilon = epsilon_of(metadata)
         return int(metadata["policy_version"])
 
     @staticmethod

@@ -21,6 +21,7 @@ if TYPE_CHECKING:
     from runstore.dashboard import Dashboard
 
 NAME = "train"
+ALGOS = ("sos", "mappo", "ippo", "qmix", "vdn")
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 """Per-scenario recipes: ``configs/<scenario>.yaml`` is the config of ``--scenario <scenario>`` without ``--config``."""
 
@@ -43,6 +44,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
                         help="YAML run config (default: configs/<scenario>.yaml when the project ships one)")
     parser.add_argument("--set", action="append", default=[], dest="settings", metavar="KEY=VALUE",
                         help="override a config key, e.g. --set learner.lr=3e-4 --set rollout.num_workers=4 (repeatable)")
+    parser.add_argument("--algo", choices=ALGOS, metavar="ALGO",
+                        help="learning algorithm: " + ", ".join(ALGOS) + " (config key `algorithm`, default sos; "
+                        "a baseline also sets grouping.mode=none and probe.num_workers=0; docs/BASELINES.md)")
     parser.add_argument("--steps", type=int, metavar="N", help="stop after N environment steps (limits.env_steps)")
     parser.add_argument("--minutes", type=float, metavar="M", help="stop after M minutes (limits.minutes)")
     parser.add_argument("--run-dir", type=Path, metavar="DIR", help="run directory (default runs/<scenario>-<time>)")
@@ -60,6 +64,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
 
 def _overrides(args: argparse.Namespace) -> list[str]:
     extra = list(args.settings)
+    if getattr(args, "algo", None):
+        extra.append(f"algorithm={args.algo}")
+        if args.algo != "sos":  # the baselines act per agent and train no scoring nets
+            extra += ["grouping.mode=none", "probe.num_workers=0"]
     if args.scenario:
         extra.append(f"scenario={args.scenario}")
     if args.steps is not None:
@@ -169,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
     if args.resume is not None:
         if args.config is not None or args.run_dir is not None:
             raise UserError("--resume takes the config and run directory of the run; drop --config/--run-dir")
+        if getattr(args, "algo", None):
+            raise UserError("--resume continues the run's own algorithm; drop --algo")
         preflight.check_run_directory(args.resume, "--resume")
         run_dir = RunDirectory(args.resume)
         config = run_dir.load_config(_overrides(args))

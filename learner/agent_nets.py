@@ -1,0 +1,47 @@
+"""Per-agent views of the SOS-MARL networks for the baselines (every agent its own group, grouping ``none``).
+
+The baselines reuse the Policy's observation encoder (CNN + GAT) and its group encoder over a group of
+one (a transformer block over one token: a residual MLP), so that SOS-MARL and its baselines see the
+same features. With one agent per group the sequential actor has only its start token to condition
+on: it is a per-agent policy pi(a_i | o_i) (MAPPO's shared actor), and the group critic at position 1
+is a per-agent Q(o_i, .) (QMIX's agent network). Flat agent layout throughout: B = rows * N.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+if TYPE_CHECKING:  # the Policy's own Q acting imports this module
+    from learner.policy import Policy
+
+
+def agent_encodings(policy: Policy, grid: torch.Tensor, box_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """grid uint8 [B, C, 11, 11], box_mask bool [B, x] -> encodings [B, 1, d] and the all-true mask [B, 1]."""
+    codes = policy.obs_encoder(grid, box_mask)  # [B, d]
+    mask = torch.ones(codes.shape[0], 1, dtype=torch.bool, device=codes.device)
+    return policy.group_encoder(codes[:, None], mask), mask
+
+
+def allowed_actions(policy: Policy, grid: torch.Tensor) -> torch.Tensor | None:
+    """bool [B, 1, A] available actions of every agent (None when ``mask_wall_moves`` is off)."""
+    index = torch.arange(grid.shape[0], device=grid.device)[:, None]
+    return policy.available_actions(grid, index)
+
+
+def actor_logits(policy: Policy, grid: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
+    """Per-agent actor logits [B, A] (unavailable actions masked)."""
+    encoded, mask = agent_encodings(policy, grid, box_mask)
+    start_only = torch.zeros(mask.shape, dtype=torch.long, device=grid.device)  # a group of one: no previous action
+    return policy.actor(encoded, mask, start_only, allowed_actions(policy, grid))[:, 0]
+
+
+def agent_q(policy: Policy, grid: torch.Tensor, box_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Per-agent Q(o_i, .) [B, A], the encodings [B, 1, d] (the mixer's group states) and the available
+    actions [B, A] (None: all)."""
+    encoded, mask = agent_encodings(policy, grid, box_mask)
+    start_only = torch.zeros(mask.shape, dtype=torch.long, device=grid.device)
+    q = policy.critic(encoded, mask, start_only)[:, 0]  # [B, A]
+    allowed = allowed_actions(policy, grid)
+    return q, encoded, None if allowed is None else allowed[:, 0]

@@ -1,0 +1,188 @@
+"""QMIX (and VDN): per-agent Q-networks, a monotonic mixer, learned off-policy from a bounded replay.
+
+The agent network is the Policy's critic over groups of one on the shared CNN + GAT encoder
+(``learner.agent_nets``): Q(o_i, .) in R^A, one set of weights for every agent. Q_tot mixes the taken
+actions' Q_i with the existing monotonic mixer (``learner.networks.mixer``: hypernetworks on the
+entity-set global-state code, here also on each agent's encoding, weights >= 0) or, for VDN, their sum.
+
+The data path differs from the on-policy learners': each trajectory batch goes into the learner's
+replay (``learner.episode_replay``, bounded in transitions), and an update takes ``steps_per_batch``
+gradient steps on transitions sampled from it, once it holds ``warmup_transitions``:
+
+    y = r + gamma (1 - terminated) Q̄_tot(s', a'),   a'_i = argmax_a Q_i(o'_i, a) (online, double-Q)
+                                                       or argmax of the target's Q_i (plain max)
+    loss = mean over non-truncated transitions of (y - Q_tot(s, a))^2
+
+over the available actions only. A truncated transition's next row belongs to a new episode (the
+worker resets the copy), so it has no s' to bootstrap from and is left out of the loss. The target
+networks are a hard copy every ``target_update_interval`` gradient steps. Exploration: the weights it
+publishes carry epsilon of a linear schedule in the env steps the learner has consumed
+(``learner.q_acting``), so every rollout worker explores at the rate of the run, also after a resume.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from learner.agent_nets import agent_q
+from learner.baseline_config import QmixConfig
+from learner.batch import TrajectoryBatch
+from learner.episode_replay import EpisodeReplay, SegmentSample
+from learner.losses import td_loss
+from learner.networks.action_mask import mask_logits
+from learner.networks.mixer import make_target, update_target
+from learner.policy import Policy
+from learner.learner_state import counters_state, load_counters
+from learner.update import UpdateStats, _Rows
+
+_COUNTERS = ("version", "updates", "grad_steps", "env_steps")
+
+# ---------------------------------------------------------------- pure pieces
+
+
+def epsilon_schedule(env_steps: int, start: float, finish: float, anneal_steps: int) -> float:
+    """Linear anneal from ``start`` to ``finish`` over ``anneal_steps`` env steps, then ``finish``."""
+    if anneal_steps <= 0:
+        return finish
+    frac = min(1.0, max(0, env_steps) / anneal_steps)
+    return start + frac * (finish - start)
+
+
+def next_agent_values(
+    q_target_next: torch.Tensor, q_online_next: torch.Tensor | None, allowed_next: torch.Tensor | None
+) -> torch.Tensor:
+    """Q̄_i(o'_i, a'_i) [B] from the target's Q [B, A]: a' is the argmax of the online Q [B, A] (double-Q)
+    or, without it (None), of the target's own Q; both over the available actions ``allowed_next`` [B, A]."""
+    chooser = q_target_next if q_online_next is None else q_online_next
+    pick = mask_logits(chooser, allowed_next).argmax(dim=-1)  # [B]
+    return q_target_next.gather(-1, pick[:, None])[:, 0]
+
+
+def q_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_tot: torch.Tensor, gamma: float) -> torch.Tensor:
+    """One-step targets y = r + gamma (1 - terminated) Q̄_tot(s') [R], detached."""
+    return (reward.float() + gamma * (~terminated.bool()).float() * next_q_tot.float()).detach()
+
+
+# ---------------------------------------------------------------- the learner
+
+
+class QmixLearner:
+    """Owns the agent Q-networks and mixer (inside ``policy``), their target copy, RMSprop and the replay."""
+
+    def __init__(self, policy: Policy, config: QmixConfig, seed: int = 0) -> None:
+        self.policy = policy
+        self.config = config
+        self.target = make_target(policy)
+        params = [*policy.obs_encoder.parameters(), *policy.group_encoder.parameters(), *policy.critic.parameters()]
+        if not config.vdn:
+            params += [*policy.mixer.parameters(), *policy.state_encoder.parameters()]
+        self.optimizer = torch.optim.RMSprop(params, lr=config.lr, alpha=config.rms_alpha, eps=config.rms_eps)
+        self.replay = EpisodeReplay(config.replay_transitions, seed + 101)
+        self.version = 0
+        self.updates = 0
+        self.grad_steps = 0
+        self.env_steps = 0
+        self.rng = np.random.default_rng(seed)
+        self._set_epsilon()
+
+    @property
+    def epsilon(self) -> float:
+        cfg = self.config
+        return epsilon_schedule(self.env_steps, cfg.epsilon_start, cfg.epsilon_finish, cfg.epsilon_anneal_steps)
+
+    def _set_epsilon(self) -> None:
+        self.policy.q_epsilon = self.epsilon  # published with the weights (learner.q_acting)
+
+    def _mix(self, net: Policy, q_agents: torch.Tensor, encoded: torch.Tensor, data: _Rows, rows: np.ndarray
+             ) -> torch.Tensor:
+        """Q_tot [R] of state ``rows`` from the agents' Q [R * N] and encodings [R * N, 1, d]."""
+        n_agents = data.grid.shape[1]
+        if self.config.vdn:
+            return q_agents.reshape(len(rows), n_agents).sum(1)
+        group_env = torch.arange(q_agents.shape[0]) // n_agents  # [R * N]: each agent's state row
+        mask = torch.ones(q_agents.shape[0], 1, dtype=torch.bool)
+        return net.mix(q_agents, encoded, mask, group_env, data.entities(torch.from_numpy(rows)))
+
+    def _segment_loss_terms(self, sample: SegmentSample) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Q_tot [R], targets y [R] and the valid (non-truncated) mask [R] of one segment's sampled rows."""
+        batch, rows = sample.batch, sample.rows
+        data = _Rows.of(batch)
+        rows_t = torch.from_numpy(rows)
+        grid, box_mask = data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1)
+        n_agents = batch.n_agents
+        agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
+        actions = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))[agents]  # [R * N]
+        q, encoded, _ = agent_q(self.policy, grid, box_mask)
+        q_tot = self._mix(self.policy, q.gather(-1, actions[:, None])[:, 0], encoded, data, rows)
+        with torch.no_grad():
+            next_rows = rows + batch.n_envs  # row t + 1 of the same copy
+            next_t = torch.from_numpy(next_rows)
+            n_grid, n_box = data.grid[next_t].flatten(0, 1), data.box_mask[next_t].flatten(0, 1)
+            q_next_target, encoded_next, allowed_next = agent_q(self.target, n_grid, n_box)
+            q_next_online = agent_q(self.policy, n_grid, n_box)[0] if self.config.double_q else None
+            next_values = next_agent_values(q_next_target, q_next_online, allowed_next)
+            next_q_tot = self._mix(self.target, next_values, encoded_next, data, next_rows)
+            reward = torch.from_numpy(batch.reward.reshape(-1)[rows])
+            terminated = torch.from_numpy(batch.terminated.reshape(-1)[rows])
+            valid = ~torch.from_numpy(batch.truncated.reshape(-1)[rows])
+            target = q_targets(reward, terminated, next_q_tot, self.config.gamma)
+        return q_tot, target, valid
+
+    def _gradient_step(self) -> dict[str, float]:
+        cfg = self.config
+        terms = [self._segment_loss_terms(s) for s in self.replay.sample(cfg.batch_rows, cfg.segments_per_step)]
+        q_tot, target, valid = (torch.cat(parts) for parts in zip(*terms, strict=True))
+        loss = td_loss(q_tot, target, valid)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], cfg.max_grad_norm)
+        self.optimizer.step()
+        self.grad_steps += 1
+        if self.grad_steps % cfg.target_update_interval == 0:
+            update_target(self.target, self.policy, 1.0)
+        return {"td": float(loss.detach()), "q_tot_mean": float(q_tot.detach().mean()),
+                "return_target_mean": float(target.mean())}
+
+    def update(self, batch: TrajectoryBatch) -> UpdateStats:
+        """Store the batch, take the replay's gradient steps, advance epsilon; stale batches are never dropped
+        (Q-learning targets hold for transitions of any behaviour policy)."""
+        start = time.perf_counter()
+        lag = self.version - batch.policy_version
+        self.replay.add(batch)
+        self.env_steps += batch.env_steps
+        totals: dict[str, float] = {}
+        steps = self.config.steps_per_batch if self.replay.transitions >= self.config.warmup_transitions else 0
+        for _ in range(steps):
+            for name, value in self._gradient_step().items():
+                totals[name] = totals.get(name, 0.0) + value / steps
+        self.version += 1
+        self.updates += 1
+        self._set_epsilon()
+        losses = {**totals, "epsilon": self.epsilon, "replay_transitions": float(self.replay.transitions)}
+        return UpdateStats(self.version, lag, False, time.perf_counter() - start, batch.agent_steps, losses)
+
+    # ------------------------------------------------------------------ weights and state
+
+    def weights(self) -> bytes:
+        """The acting weights, tagged with the current version and epsilon (``acting`` metadata)."""
+        return self.policy.state_bytes(self.version)
+
+    def state_dict(self) -> dict[str, object]:
+        """Everything a resumed learner needs but the replay (refilled after a resume, as pymarl's is)."""
+        return {
+            "algorithm": "vdn" if self.config.vdn else "qmix",
+            "policy": self.policy.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            **counters_state(self, _COUNTERS),
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.policy.load_state_dict(state["policy"])  # type: ignore[arg-type]
+        self.target.load_state_dict(state["target"])  # type: ignore[arg-type]
+        self.optimizer.load_state_dict(state["optimizer"])  # type: ignore[arg-type]
+        load_counters(self, state, _COUNTERS)
+        self._set_epsilon()

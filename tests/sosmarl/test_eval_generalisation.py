@@ -1,0 +1,29 @@
+"""Generalisation (paper Table III): ``sosmarl eval`` plays any scenario with the policy's observation shape,
+for SOS-MARL and for a QMIX policy that acts on its Q-values (its acting rule travels with the weights)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from learner.config import GroupingConfig, GroupingMode
+from learner.policy import Policy
+from sosmarl.cli import main
+from tests.sosmarl.test_eval_cmd import MODEL
+
+
+@pytest.mark.parametrize("q_acting", [False, True])
+def test_a_small_map_policy_plays_100_agents_on_100x100(tmp_path: Path, q_acting: bool,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    policy = Policy(MODEL, GroupingConfig(mode=GroupingMode.NONE if q_acting else GroupingMode.AUTO), seed=0)
+    if q_acting:
+        policy.q_epsilon = 0.05
+    path = tmp_path / "p.safetensors"
+    policy.save(path, 3)
+    assert (Policy.load(path)[0].q_epsilon is not None) == q_acting
+    assert main(["eval", "--checkpoint", str(path), "--scenario", "close-50b100a-100", "--episodes", "1",
+                 "--set", "max_steps=3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["scenario"].startswith("close-50b100a-100") and out["episodes"] == 1 and out["mean_length"] == 3
