@@ -26,8 +26,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
         description="Play N episodes of a scenario with a trained policy (greedy unless --sample) and print "
         "success rate, reach rate and mean steps to finish with 95%% confidence intervals.",
     )
-    parser.add_argument("--checkpoint", required=True, type=Path, metavar="PATH",
+    parser.add_argument("--checkpoint", type=Path, metavar="PATH",
                         help="policy weights (a policy .safetensors file, e.g. policies/NAME.safetensors) or a run directory")
+    parser.add_argument("--follow", metavar="RUN_ID",
+                        help="instead of --checkpoint: evaluate each policy version RUN_ID publishes to the run store, "
+                        "as it comes, until the run ends (one line per version)")
+    from sosmarl.commands.runs_cmd import add_store_argument
+
+    add_store_argument(parser)
     parser.add_argument("--scenario", required=True, metavar="NAME", help="registry name (see `sosmarl scenarios`)")
     parser.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, metavar="N",
                         help=f"episodes to play (default {DEFAULT_EPISODES})")
@@ -61,11 +67,17 @@ def run(args: argparse.Namespace) -> int:
     from env_server.scenarios import apply_overrides, get_scenario
     from sosmarl.commands.render_cmd import load_policy
 
+    if (args.checkpoint is None) == (args.follow is None):
+        raise UserError("give one of --checkpoint PATH or --follow RUN_ID")
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     if args.seed < 0 or (args.map_seed is not None and args.map_seed < 0):
         raise UserError(f"--seed and --map-seed must be >= 0, got {args.seed} and {args.map_seed}")
     scenario = apply_overrides(get_scenario(args.scenario), args.settings)
+    if args.follow is not None:
+        from sosmarl.commands.eval_follow import follow
+
+        return follow(args, scenario)
     policy = load_policy(args.checkpoint)
     if args.map_seed is None:
         args.map_seed = trained_map_seed(args.checkpoint)

@@ -148,3 +148,31 @@ def test_buffered_writes_survive_an_outage(redis_run_ids: list[str]) -> None:
     buffered.close()
     direct.close()
     proxy.down()
+
+
+def test_eval_follows_published_versions(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``sosmarl eval --follow``: one evaluation per new version, until the run ends."""
+    import json
+
+    from sosmarl.cli import main
+
+    weights = (Path(__file__).resolve().parents[2] / "policies" / "arena-1b2a-10.safetensors").read_bytes()
+    store = LocalRunStore(tmp_path)
+    store.put_run(RunRecord("followed", RunStatus.RUNNING, time.time(), "h", str(tmp_path / "followed"),
+                            {"scenario": "arena-1b2a-10", "map_seed": 0}))
+    store.heartbeat("followed", "driver", time.time())
+    store.publish_policy("followed", 4, weights, time.time())
+
+    def train_on() -> None:
+        time.sleep(1.0)
+        store.publish_policy("followed", 9, weights, time.time())
+        time.sleep(0.5)
+        store.update_run("followed", status=RunStatus.FINISHED, stopped_at=time.time())
+
+    threading.Thread(target=train_on).start()
+    code = main(["eval", "--follow", "followed", "--run-store", str(tmp_path), "--scenario", "arena-1b2a-10",
+                 "--episodes", "3", "--json"])
+    assert code == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["version"] for r in lines] == [4, 9] and all(r["success_rate"] == 1.0 for r in lines)
+    assert main(["eval", "--scenario", "arena-1b2a-10"]) == 2  # neither --checkpoint nor --follow
