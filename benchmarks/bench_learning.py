@@ -78,10 +78,13 @@ def _scenario(args: argparse.Namespace, config: RunConfig) -> Scenario:
 
 
 def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: float,
-          save: Path | None = None) -> list[CurvePoint]:
+          save: Path | None = None, max_updates: int = 0, eval_updates: int = 0) -> list[CurvePoint]:
     """Train for ``minutes`` of wall time; returns the evaluation curve (first point before any update).
 
-    With ``save``, the final policy is written there (safetensors weights, as the service's policy file)."""
+    With ``max_updates`` > 0 the budget is that many updates instead, and with ``eval_updates`` > 0 the
+    evaluations come every that many updates: a budget in updates compares variants on a machine too busy
+    for wall-time budgets. With ``save``, the final policy is written there (safetensors weights, as the
+    service's policy file)."""
     torch.set_num_threads(config.learner.threads)
     torch.manual_seed(config.seed)
     uses_scores = config.grouping.mode is GroupingMode.AUTO and config.probe.num_workers > 0
@@ -120,7 +123,7 @@ def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: f
     evaluate()
     next_eval = eval_seconds
     turn = 0
-    while train_seconds < minutes * 60.0:
+    while (learner.updates < max_updates) if max_updates > 0 else (train_seconds < minutes * 60.0):
         start = time.perf_counter()
         worker = workers[turn % len(workers)]
         turn += 1
@@ -138,7 +141,10 @@ def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: f
         env_steps += batch.env_steps
         entropy = stats.losses.get("entropy", float("nan"))
         finished.append(batch.episodes.success)
-        if train_seconds >= next_eval:
+        if eval_updates > 0:
+            if learner.updates % eval_updates == 0:
+                evaluate()
+        elif train_seconds >= next_eval:
             evaluate()
             next_eval += eval_seconds
     if not curve or curve[-1].updates != learner.updates:
@@ -179,6 +185,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=30, help="step limit of an ASCII map")
     parser.add_argument("--minutes", type=float, default=5.0, help="training wall-time budget")
     parser.add_argument("--eval-seconds", type=float, default=20.0, help="training seconds between evaluations")
+    parser.add_argument("--updates", type=int, default=0,
+                        help="budget in learner updates instead of --minutes (for a busy machine)")
+    parser.add_argument("--eval-updates", type=int, default=0,
+                        help="updates between evaluations instead of --eval-seconds")
     parser.add_argument("--config", default=None, help="RunConfig YAML")
     parser.add_argument("--set", action="append", default=[], help="RunConfig override key=value (repeatable)")
     parser.add_argument("--out", required=True, help="output path stem: writes OUT.json and OUT.png")
@@ -191,12 +201,13 @@ def main(argv: list[str] | None = None) -> int:
                "torch": torch.__version__}
     print(f"scenario {scenario.name} ({scenario.mode.value}, T={scenario.max_steps}); machine {machine}", flush=True)
     out = Path(args.out)
-    curve = train(config, scenario, args.minutes, args.eval_seconds, save=out.with_suffix(".safetensors"))
+    curve = train(config, scenario, args.minutes, args.eval_seconds, save=out.with_suffix(".safetensors"),
+                  max_updates=args.updates, eval_updates=args.eval_updates)
     out.parent.mkdir(parents=True, exist_ok=True)
     best = max((p.success_rate for p in curve), default=0.0)
     first = next((p for p in curve if p.success_rate >= 0.9), None)
     summary = {"best_success": best, "first_90": None if first is None else first.__dict__}
-    payload = {"scenario": scenario.name, "minutes": args.minutes, "command": sys.argv, "machine": machine,
+    payload = {"scenario": scenario.name, "minutes": args.minutes, "updates": args.updates, "command": sys.argv, "machine": machine,
                "config": run_config_dict(config), "summary": summary, "curve": [p.__dict__ for p in curve]}
     out.with_suffix(".json").write_text(json.dumps(payload, indent=1, default=str))
     plot(curve, f"sos on {scenario.name}, {machine['processor']}, {machine['cpu_count']} cpus", out.with_suffix(".png"))

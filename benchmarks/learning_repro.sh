@@ -4,8 +4,9 @@
 #   episodes, evaluation seeds disjoint from training) of the final policy.
 # Prints, per seed, the first periodic greedy evaluation at >= 90% success and the final evaluations.
 # BUSY=1 holds one of the two cores with a busy loop for the whole time (as another user's job would).
+# SETTINGS="key=value ..." adds --set overrides to every training run (a variant of the recipe).
 #
-#   [BUSY=1] bash benchmarks/learning_repro.sh SCENARIO [SEEDS="0 1 2"] [MINUTES=10] [OUT=runs/repro-SCENARIO]
+#   [BUSY=1] [SETTINGS="..."] bash benchmarks/learning_repro.sh SCENARIO [SEEDS="0 1 2"] [MINUTES=10] [OUT=runs/repro-SCENARIO]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scenario=${1:?usage: learning_repro.sh SCENARIO [SEEDS] [MINUTES] [OUT]}
@@ -18,10 +19,14 @@ if [[ "${BUSY:-0}" == 1 ]]; then
   busy=$!
   trap 'kill $busy 2>/dev/null || true' EXIT
 fi
+extra=()
+for setting in ${SETTINGS:-}; do
+  extra+=(--set "$setting")
+done
 for seed in $seeds; do
   dir="$out/seed$seed"
   rm -rf "$dir"
-  .venv/bin/sosmarl train --scenario "$scenario" --minutes "$minutes" --set "seed=$seed" --run-dir "$dir" \
+  .venv/bin/sosmarl train --scenario "$scenario" --minutes "$minutes" --set "seed=$seed" "${extra[@]}" --run-dir "$dir" \
     > "$dir.log" 2>&1
   .venv/bin/sosmarl eval --checkpoint "$dir" --scenario "$scenario" --episodes 200 --json > "$dir/eval_greedy.json"
   .venv/bin/sosmarl eval --checkpoint "$dir" --scenario "$scenario" --episodes 200 --sample --json \
