@@ -27,9 +27,11 @@ def test_generated_code_matches_the_protos(tmp_path: Path) -> None:
 def test_only_the_conversion_module_touches_message_types() -> None:
     # *_pb2 message modules are for protos/convert.py alone; servers and clients use *_pb2_grpc stubs only.
     users = []
-    for path in ROOT.rglob("*.py"):
+    code = [p for top in ("protos", "env_server", "learner", "actors", "sosmarl", "benchmarks", "scripts", "runstore")
+            for p in (ROOT / top).rglob("*.py")]
+    for path in code:
         rel = path.relative_to(ROOT)
-        if rel.parts[0] in (".venv", "tests") or rel.parts[:3] == GENERATED.parts:
+        if rel.parts[:3] == GENERATED.parts:
             continue
         text = path.read_text(encoding="utf-8")
         if any(f"{name}_pb2 " in text or f"{name}_pb2," in text or f"{name}_pb2\n" in text

@@ -1,0 +1,79 @@
+"""``sosmarl serve-env`` / ``serve-policy``: bad flags are one line and exit 2; serve-policy serves a file."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from learner.config import ModelConfig
+from learner.policy import Policy
+from learner.serving import PolicyClient
+from sosmarl.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["serve-env", "--port", "70000"], "port must be in 0..65535"),
+    (["serve-env", "--token-file", "/nonexistent/token"], "--token-file '/nonexistent/token' cannot be read"),
+    (["serve-env", "--tls-cert", __file__], "TLS needs both a certificate and a key"),
+    (["serve-env", "--tls-cert", "/nonexistent.pem", "--tls-key", "/nonexistent.pem"], "is not a file"),
+    (["serve-env", "--max-envs", "0"], "hosting bounds must be positive"),
+    (["serve-policy", "--checkpoint", "/nonexistent/policy.safetensors"], "no policy weights at"),
+    (["serve-policy", "--checkpoint", __file__, "--watch", "/nonexistent"], "--watch '/nonexistent' is not a run"),
+])
+def test_bad_serve_input_is_one_line(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and message in err[0], err
+
+
+def test_a_busy_port_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        assert main(["serve-env", "--port", str(port)]) == 2
+    assert f"error: cannot serve on 127.0.0.1:{port}" in capsys.readouterr().err
+
+
+def test_empty_token_file_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "token").write_text("\n")
+    assert main(["serve-env", "--token-file", str(tmp_path / "token")]) == 2
+    assert "is empty" in capsys.readouterr().err
+
+
+def test_serve_policy_command_serves_a_policy_file(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    Policy(ModelConfig(embed_dim=16, num_heads=2)).save(tmp_path / "p.safetensors", version=5)
+    (tmp_path / "token").write_text("tok\n")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sosmarl", "serve-policy", "--checkpoint", str(tmp_path / "p.safetensors"),
+         "--port", "0", "--token-file", str(tmp_path / "token")],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        assert proc.stdout is not None
+        lines = [proc.stdout.readline(), proc.stdout.readline()]
+        assert lines[0].startswith("policy version 5 from"), lines
+        match = re.match(r"serving sosmarl\.v1\.PolicyService on 127\.0\.0\.1:(\d+)", lines[1])
+        assert match, lines
+        from protos.transport import ClientAuth
+
+        with PolicyClient(f"127.0.0.1:{match.group(1)}", auth=ClientAuth(token="tok")) as client:
+            info = client.config()
+        assert (info.policy_version, info.source) == (5, str(tmp_path / "p.safetensors"))
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
