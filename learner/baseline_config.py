@@ -96,8 +96,8 @@ class QmixConfig:
     """Environment steps (all copies, as pymarl's t_env) of the linear anneal (pymarl ``epsilon_anneal_time``)."""
     replay_transitions: int = 20_000
     """Capacity of the learner's replay in transitions (env steps); the oldest segments go first. pymarl keeps
-    5000 episodes (``buffer_size``); at 30x30 with 4 agents that is ~3 GB of observations, so the default here
-    is smaller and memory is bounded by this number (docs/BASELINES.md)."""
+    5000 episodes (``buffer_size``); at 30x30 with 4 agents and 300-step episodes that is up to 6.6 GB of
+    observations, so the default here is smaller and memory is bounded by this number (docs/BASELINES.md)."""
     batch_rows: int = 256
     """Transitions per gradient step (pymarl: 32 episodes, ``batch_size``; here a count of transitions)."""
     segments_per_step: int = 4

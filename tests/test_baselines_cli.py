@@ -1,4 +1,5 @@
-"""A real ``sosmarl train --algo`` run for each baseline family, as a user starts it (its own local Ray)."""
+"""A real ``sosmarl train --algo mappo`` run as a user starts it (its own local Ray); QMIX goes through the same
+service in tests/actors/test_baseline_service.py (one subprocess run costs tens of seconds on 2 cores)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from tests.test_train_cli import TINY_RUN
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("algo", ["mappo", "qmix"])
+@pytest.mark.parametrize("algo", ["mappo"])
 def test_sosmarl_train_algo(tmp_path: Path, algo: str) -> None:
     run_dir = tmp_path / algo
     proc = subprocess.run(

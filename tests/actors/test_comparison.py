@@ -1,0 +1,89 @@
+"""``sosmarl compare``: the plan, skipping finished cells, the tables and plots from stored results, one real cell."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import threading
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from actors.comparison import Cell, expand_algos, plan, result_path, run_comparison, train_cell
+from actors.comparison_tables import mean_ci, write_curves, write_tables
+from tests.actors.test_service import TINY
+
+
+def _record(cell: Cell, success: float, reach: float, steps: float | None) -> dict[str, Any]:
+    return {"scenario": cell.scenario, "algo": cell.algo, "seed": cell.seed,
+            "eval": {"success_rate": success, "reach_rate": reach, "mean_steps_to_finish": steps},
+            "curve": [(0, 0.0, 0.0, 0.0), (100, success / 2, reach / 2, 1.0), (200 + cell.seed, success, reach, 2.0)]}
+
+
+def test_plan_expands_the_sos_ablations() -> None:
+    assert expand_algos(["sos", "mappo", "qmix"]) == ["sos", "sos-single", "sos-random", "sos-none", "mappo", "qmix"]
+    assert expand_algos(["mappo", "sos"], ablations=False) == ["mappo", "sos"]
+    with pytest.raises(ValueError, match="unknown algorithm 'dqn'"):
+        expand_algos(["dqn"])
+    cells = plan(["a", "b"], ["sos", "qmix"], 3)
+    assert len(cells) == 12 and cells[0] == Cell("a", "sos", 0) and cells[-1] == Cell("b", "qmix", 2)
+
+
+def test_finished_cells_are_skipped_and_progress_shows_an_eta(tmp_path: Path) -> None:
+    cells = plan(["s"], ["mappo", "qmix"], 2)
+    trained: list[Cell] = []
+
+    def fake_train(cell: Cell, out: Path, budget: float, settings: Any, report: Any, stop: Any) -> dict[str, Any]:
+        trained.append(cell)
+        report(type("P", (), {"env_steps": 10, "success_rate": 0.5})())
+        return _record(cell, 0.5, 0.75, 30.0)
+
+    (tmp_path / "cells").mkdir()
+    result_path(tmp_path, cells[1]).write_text(json.dumps(_record(cells[1], 1.0, 1.0, 20.0)))
+    stream = io.StringIO()
+    assert run_comparison(cells, tmp_path, 0.01, train=fake_train, stream=stream) == (3, 1)
+    assert cells[1] not in trained and len(trained) == 3
+    text = stream.getvalue()
+    assert "1 of 4 cells already have results" in text and "[cell 2/4] s mappo seed 1" not in text
+    assert "[cell 4/4] s qmix seed 1" in text and "ETA" in text
+    trained.clear()
+    assert run_comparison(cells, tmp_path, 0.01, train=fake_train, stream=io.StringIO()) == (0, 4)
+    assert not trained
+
+
+def test_tables_and_curves_from_stored_results(tmp_path: Path) -> None:
+    (tmp_path / "cells").mkdir()
+    successes = {"mappo": [1.0, 0.5, 0.0], "sos": [1.0, 1.0, 1.0]}
+    for algo, values in successes.items():
+        for seed, s in enumerate(values):
+            cell = Cell("close-2b4a-30", algo, seed)
+            steps = None if s == 0.0 else 40.0 + seed
+            result_path(tmp_path, cell).write_text(json.dumps(_record(cell, s, (1 + s) / 2, steps)))
+    written = {p.name for p in write_tables(tmp_path)}
+    assert {"table_success.md", "table_success.csv", "table_reach.md", "table_steps.csv"} <= written
+    md = (tmp_path / "table_success.md").read_text()
+    assert md.index("SoS-MARL") < md.index("MAPPO")  # the paper's row order
+    mean, lo, hi, n = mean_ci([1.0, 0.5, 0.0])
+    assert n == 3 and mean == 0.5 and hi - mean == pytest.approx(4.303 * 0.5 / 3**0.5)
+    assert "| MAPPO | 50% [0%, 100%] |" in md and "| SoS-MARL (auto) | 100% [100%, 100%] |" in md
+    rows = {(r["algorithm"], r["metric"]): r for r in csv.DictReader((tmp_path / "table_steps.csv").open())}
+    assert rows[("mappo", "mean_steps_to_finish")]["seeds"] == "2"  # the seed that never finished has no steps
+    assert float(rows[("sos", "mean_steps_to_finish")]["mean"]) == pytest.approx(41.0)
+    (png,) = write_curves(tmp_path)
+    assert png.name == "curves_close-2b4a-30.png" and png.stat().st_size > 1000
+
+
+def test_one_real_cell_then_skipped(ray_cluster: object, tmp_path: Path) -> None:
+    cells = [Cell("close-1b2a-10", "mappo", 0)]
+    settings = [s for s in TINY if not s.startswith("scenario=")] + [
+        "rollout.num_workers=1", "baselines.mappo.ppo_epochs=1", "limits.eval_every=0",
+        "limits.env_steps=64"]  # two updates, whatever the machine's load; the budget is only a ceiling
+    assert run_comparison(cells, tmp_path, 2.0, settings, train=train_cell, stream=io.StringIO()) == (1, 0)
+    record = json.loads(result_path(tmp_path, cells[0]).read_text())
+    assert record["algo"] == "mappo" and record["updates"] >= 2 and len(record["curve"]) >= 2
+    assert 0.0 <= record["eval"]["success_rate"] <= 1.0 and "success_ci95" in record["eval"]
+    assert run_comparison(cells, tmp_path, 2.0, settings, train=train_cell, stop=threading.Event(),
+                          stream=io.StringIO()) == (0, 1)
+    assert write_tables(tmp_path)
