@@ -53,6 +53,10 @@ class TcpProxy:
         self._listener = listener
         threading.Thread(target=self._accept, args=(listener,), daemon=True).start()
 
+    @property
+    def is_up(self) -> bool:
+        return self._listener is not None
+
     def down(self) -> None:
         """Refuse new connections and cut every open one."""
         with self._lock:
@@ -110,3 +114,16 @@ def tiny_run_settings() -> list[str]:
         spec.loader.exec_module(module)
         sys.modules[name] = module
     return list(sys.modules[name].TINY)
+
+
+def kill_test_db_clients(db: int = TEST_DB) -> int:
+    """CLIENT KILL every connection on the test database (other databases' clients are left alone)."""
+    import redis
+
+    admin = redis.Redis(host=REDIS_HOST, port=REDIS_PORT)
+    killed = 0
+    for client in admin.client_list():
+        if int(client["db"]) == db:
+            killed += admin.execute_command("CLIENT", "KILL", "ID", client["id"])
+    admin.close()
+    return killed

@@ -1,5 +1,6 @@
-"""A short training run watched from outside while it goes: a real Prometheus server (Debian's ``prometheus``)
-scrapes it with the shipped config, and a real headless browser (Debian's ``chromium``) loads the dashboard."""
+"""A short training run watched from outside while it goes: its Redis run store drops the connection
+(``CLIENT KILL``) and then goes away for a while; a real Prometheus server (Debian's ``prometheus``) scrapes it
+with the shipped config; a real headless browser (Debian's ``chromium``) loads the dashboard of its store."""
 
 from __future__ import annotations
 
@@ -17,17 +18,42 @@ from pathlib import Path
 import pytest
 import yaml
 from live_run import LiveRun, free_port, live_run
+from store_helpers import kill_test_db_clients, redis_url, require_redis
+
+from runstore.base import RunStatus
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "deploy" / "prometheus" / "prometheus.yml"
 
 
+def _faults(run: LiveRun, p: object) -> None:
+    """The store's connection is killed after the 2nd update; Redis is away from the 4th to the 9th."""
+    updates = getattr(p, "updates")
+    if updates >= 2 and "killed" not in run.events:
+        run.events["killed"] = kill_test_db_clients()
+    elif updates >= 4 and "down" not in run.events:
+        run.proxy.down()
+        run.events["down"] = updates
+    elif updates >= 9 and "up" not in run.events:
+        run.proxy.up()
+        run.events["up"] = updates
+
+
 @pytest.fixture(scope="module")
 def run(ray_cluster: object, tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveRun]:
-    """One run for both tests (a training run is the slow part of each)."""
-    if shutil.which("prometheus") is None and shutil.which("chromium") is None:
-        pytest.skip("neither `prometheus` nor `chromium`: `bash scripts/setup.sh` installs both Debian packages")
-    yield from live_run(tmp_path_factory.mktemp("live"))
+    """One run for every test here (a training run is the slow part of each); its keys are deleted after."""
+    require_redis()
+    from runstore.redis_store import RedisRunStore
+
+    live = live_run(tmp_path_factory.mktemp("live"), _faults)
+    started = next(live)
+    try:
+        yield started
+    finally:
+        live.close()
+        cleaner = RedisRunStore(redis_url())
+        cleaner.delete_run(started.run_id)
+        cleaner.close()
 
 
 def _query(port: int, expr: str) -> list[dict]:
@@ -55,7 +81,7 @@ def test_prometheus_scrapes_a_training_run(run: LiveRun, tmp_path: Path) -> None
         stdout=subprocess.DEVNULL, stderr=(tmp_path / "prometheus.log").open("w"),
     )
     try:
-        assert run.first_updates.wait(120) and not run.error, run.error
+        assert run.ready.wait(180) and not run.result, run.result
         deadline = time.monotonic() + 60
         found: dict[str, float] = {}
         wanted = ("sosmarl_env_steps_total", "sosmarl_learner_update_seconds_count",
@@ -91,15 +117,16 @@ def test_dashboard_in_a_headless_browser(run: LiveRun, tmp_path: Path) -> None:
     if browser is None:
         pytest.skip("no `chromium` binary: `bash scripts/setup.sh` installs Debian's package chromium")
     from runstore.dashboard import Dashboard
-    from runstore.local import LocalRunStore
+    from runstore.redis_store import RedisRunStore
 
-    dashboard = Dashboard(LocalRunStore(run.store_root), free_port(), render_interval=1.0).start()
+    # The dashboard reads Redis directly (not through the relay the run's writes take).
+    dashboard = Dashboard(RedisRunStore(redis_url()), free_port(), render_interval=1.0).start()
     try:
-        assert run.first_updates.wait(120) and not run.error, run.error
-        deadline = time.monotonic() + 90
+        assert run.ready.wait(180) and not run.result, run.result
+        deadline = time.monotonic() + 120
         while time.monotonic() < deadline:  # the first picture: a published policy, rendered by the dashboard
             detail = json.loads(_get(dashboard.url + f"api/runs/{run.run_id}")[1])
-            if detail["episode_version"] is not None and len(detail["progress"]) >= 3:
+            if detail["episode_version"] is not None and len(detail["progress"]) >= 3 and detail["evals"]:
                 break
             time.sleep(0.5)
         assert detail["episode_version"] is not None, detail.get("episode_error")
@@ -114,7 +141,7 @@ def test_dashboard_in_a_headless_browser(run: LiveRun, tmp_path: Path) -> None:
         points = {m.group(1): int(m.group(2)) for m in re.finditer(r'<canvas id="chart-(\w+)" [^>]*data-points="(\d+)"', dom)}
         assert set(points) == {"success", "return", "losses", "entropy", "throughput", "lag"}, points
         assert all(n > 0 for n in points.values()), points  # every chart drew data of the running job
-        assert 'alt="episode"' in dom and "latest greedy evaluation" in dom
+        assert 'alt="episode"' in dom and re.search(r'id="eval-body"[^>]*>success <b>\d+%</b>', dom), dom[-3000:]
 
         artifacts = Path(os.environ.get("SOSMARL_TEST_ARTIFACTS", ROOT / "out" / "test-artifacts"))
         artifacts.mkdir(parents=True, exist_ok=True)
@@ -123,3 +150,30 @@ def test_dashboard_in_a_headless_browser(run: LiveRun, tmp_path: Path) -> None:
         assert shot.is_file() and shot.stat().st_size > 10_000
     finally:
         dashboard.close()
+
+
+def test_store_records_survive_a_killed_connection_and_an_outage(run: LiveRun) -> None:
+    """Training went on through both faults, the writer warned and reconnected, and nothing was lost."""
+    from runstore.redis_store import RedisRunStore
+
+    deadline = time.monotonic() + 180
+    while "up" not in run.events and time.monotonic() < deadline and not run.result:
+        time.sleep(0.2)
+    progress = run.finish()
+    assert run.events.get("killed", 0) >= 1 and "down" in run.events and "up" in run.events, run.events
+    assert any("unavailable" in w for w in run.warnings) and any("is back" in w for w in run.warnings), run.warnings
+    assert progress.updates > run.events["up"]  # it trained on after the outage too
+
+    direct = RedisRunStore(redis_url())
+    record = direct.run(run.run_id)
+    assert record is not None and record.status is RunStatus.STOPPED and record.stopped_at is not None
+    assert record.summary["updates"] == progress.updates and record.summary["env_steps"] == progress.env_steps
+    # every update's progress record and every evaluation arrived, in order
+    logged = [r["updates"] for r in run.run_dir.read_jsonl("metrics.jsonl")]
+    assert [r["updates"] for r in direct.progress(run.run_id)] == logged == list(range(1, progress.updates + 1))
+    assert len(direct.evals(run.run_id)) == len(run.run_dir.read_jsonl("eval.jsonl")) >= 2
+    assert {"driver", "learner", "rollout-0", "rollout-1"} <= set(direct.heartbeats(run.run_id))
+    final = direct.latest_policy(run.run_id)
+    assert final is not None and final.version >= progress.policy_version  # the final one, after the update in flight
+    assert final.data == run.run_dir.policy_path.read_bytes()
+    direct.close()

@@ -15,6 +15,7 @@ from runstore.buffered import BufferedRunStore
 from runstore.config import RunStoreConfig
 from runstore.local import LocalRunStore
 from runstore.url import StoreSpecError, check_spec, open_store
+from sosmarl.cli import main
 
 
 @pytest.fixture(params=["local", "redis"])
@@ -154,8 +155,6 @@ def test_eval_follows_published_versions(tmp_path: Path, capsys: pytest.CaptureF
     """``sosmarl eval --follow``: one evaluation per new version, until the run ends."""
     import json
 
-    from sosmarl.cli import main
-
     weights = (Path(__file__).resolve().parents[2] / "policies" / "arena-1b2a-10.safetensors").read_bytes()
     store = LocalRunStore(tmp_path)
     store.put_run(RunRecord("followed", RunStatus.RUNNING, time.time(), "h", str(tmp_path / "followed"),
@@ -176,3 +175,40 @@ def test_eval_follows_published_versions(tmp_path: Path, capsys: pytest.CaptureF
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert [r["version"] for r in lines] == [4, 9] and all(r["success_rate"] == 1.0 for r in lines)
     assert main(["eval", "--scenario", "arena-1b2a-10"]) == 2  # neither --checkpoint nor --follow
+
+
+def test_close_while_the_store_is_still_away_is_bounded(redis_run_ids: list[str]) -> None:
+    from runstore.redis_store import RedisRunStore
+
+    proxy = TcpProxy()
+    proxy.down()
+    warnings: list[str] = []
+    config = RunStoreConfig(reconnect_min_seconds=0.05, reconnect_max_seconds=0.2, final_flush_seconds=0.5)
+    buffered = BufferedRunStore(RedisRunStore(redis_url(proxy.port), socket_timeout=0.5), config, warnings.append)
+    buffered.heartbeat("test-never-sent", "driver", time.time())
+    started = time.monotonic()
+    buffered.close()
+    assert time.monotonic() - started < 5.0
+    assert "unavailable" in warnings[0] and "1 writes could not be sent" in warnings[-1], warnings
+
+
+def test_sosmarl_runs_lists_a_finished_and_a_lost_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    store = LocalRunStore(tmp_path)
+    now = time.time()
+    for run_id, status, beat in (("done", RunStatus.FINISHED, now - 500), ("crashed", RunStatus.RUNNING, now - 500),
+                                 ("live", RunStatus.RUNNING, now - 1)):
+        store.put_run(RunRecord(run_id, status, now - 600, "h", str(tmp_path / run_id), {"scenario": "close-1b2a-10"},
+                                lost_after_seconds=60, summary={"env_steps": 1234, "success_rate": 0.5}))
+        store.heartbeat(run_id, "driver", beat)
+    store.add_eval("done", {"env_steps": 1234, "success_rate": 0.75, "reach_rate": 0.8, "episodes": 20})
+    assert main(["runs", "--run-store", str(tmp_path)]) == 0
+    lines = {line.split()[0]: line.split() for line in capsys.readouterr().out.splitlines()[1:]}
+    assert lines["done"][1] == "finished" and lines["crashed"][1] == "lost" and lines["live"][1] == "running"
+    assert lines["done"][3] == "1,234" and lines["done"][4] == "50%"
+    assert main(["runs", "--run-store", str(tmp_path), "show", "crashed"]) == 0
+    out = capsys.readouterr().out
+    assert "run crashed: lost (stored status running)" in out and "driver" in out
+    assert main(["runs", "--run-store", str(tmp_path), "show", "done"]) == 0
+    assert "success 75%" in capsys.readouterr().out
+    assert main(["runs", "--run-store", str(tmp_path), "show", "nope"]) == 2
+    assert "no run 'nope'" in capsys.readouterr().err
