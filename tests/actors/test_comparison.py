@@ -87,3 +87,22 @@ def test_one_real_cell_then_skipped(ray_cluster: object, tmp_path: Path) -> None
     assert run_comparison(cells, tmp_path, 2.0, settings, train=train_cell, stop=threading.Event(),
                           stream=io.StringIO()) == (0, 1)
     assert write_tables(tmp_path)
+
+
+def test_compare_cli_tables_only_and_latency(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sosmarl.cli import main
+    from sosmarl.commands.compare_cmd import write_latency
+
+    assert main(["compare", "--tables-only", "--out", str(tmp_path)]) == 0
+    assert "no cell results" in capsys.readouterr().err
+    (tmp_path / "cells").mkdir()
+    cell = Cell("arena-4b8a-35", "qmix", 0)
+    result_path(tmp_path, cell).write_text(json.dumps(_record(cell, 1.0, 1.0, 55.0)))
+    assert main(["compare", "--tables-only", "--out", str(tmp_path)]) == 0
+    assert "| QMIX | 55.0 |" in (tmp_path / "table_steps.md").read_text()
+    assert main(["compare", "--scenarios", "close-1b2a-10", "--budget-minutes", "0"]) == 2
+    assert "--budget-minutes must be given and > 0" in capsys.readouterr().err
+    table = write_latency(tmp_path, rounds=1).read_text()
+    for row in ("Single-group", "No-group", "Auto-group"):
+        assert f"| {row} |" in table
+    assert "100 agents" in table and "[89.6]" in table

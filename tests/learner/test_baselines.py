@@ -198,3 +198,22 @@ def test_qmix_update_uses_the_replay_and_publishes_epsilon(vdn: bool) -> None:
     other = QmixLearner(Policy(MODEL, NONE, seed=4), config, seed=2)
     other.load_state_dict(torch.load(buffer, weights_only=True))
     assert other.env_steps == learner.env_steps and other.policy.q_epsilon == learner.policy.q_epsilon
+
+
+def test_the_learners_actor_is_the_one_the_workers_sampled_from() -> None:
+    """At the version that sampled a batch, MAPPO's recomputed log-probabilities equal the behaviour ones
+    (PPO ratio 1): the per-agent views act and learn with the same networks."""
+    from learner.agent_nets import actor_logits
+    from learner.networks.actor import action_log_prob
+
+    torch.manual_seed(0)
+    learner = MappoLearner(Policy(MODEL, NONE, seed=0), MappoConfig(), seed=1)
+    worker = _worker(n_envs=2, steps=5)
+    worker.set_weights(learner.weights())
+    batch = worker.rollout()
+    grid = torch.from_numpy(batch.grid[:-1].reshape(-1, *batch.grid.shape[3:]))
+    box_mask = torch.from_numpy(batch.box_mask[:-1].reshape(-1, batch.box_mask.shape[-1]))
+    with torch.no_grad():
+        log_prob = action_log_prob(actor_logits(learner.policy, grid, box_mask),
+                                   torch.from_numpy(batch.actions.reshape(-1)))
+    assert torch.allclose(log_prob, torch.from_numpy(batch.log_prob.reshape(-1)), atol=1e-5)
