@@ -1,6 +1,6 @@
 """The wire's cost: remote env steps against in-process steps, policy-service latency against ``Policy.act``.
 
-    .venv/bin/python benchmarks/bench_wire.py [--seconds 4] [--copies 1 8 32] [--calls 200]
+    .venv/bin/python benchmarks/bench_wire.py [--seconds 3] [--copies 1 8 32 64] [--calls 200]
 
 Both servers run as ``sosmarl serve-env`` / ``sosmarl serve-policy`` in their own process on loopback;
 each in-process figure is measured in this process in the same run, alternating with its remote twin
@@ -150,9 +150,9 @@ def bench_policy(calls: int) -> list[tuple[str, int, tuple[float, float], tuple[
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=4.0, help="seconds per env measurement (default 4)")
-    parser.add_argument("--copies", type=int, nargs="+", default=[1, 8, 32], metavar="E",
-                        help="copies per request to measure (default 1 8 32)")
+    parser.add_argument("--seconds", type=float, default=3.0, help="seconds per env measurement (default 3)")
+    parser.add_argument("--copies", type=int, nargs="+", default=[1, 8, 32, 64], metavar="E",
+                        help="copies per request to measure (default 1 8 32 64)")
     parser.add_argument("--calls", type=int, default=200, help="policy calls per latency measurement (default 200)")
     args = parser.parse_args()
     print(f"machine: {cpu_model()}, {platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}, "

@@ -13,6 +13,7 @@ bytes, one copy each way instead of a varint per element.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -33,6 +34,12 @@ Shape = Sequence[int | None]
 """An expected shape: None matches any size of that dimension."""
 _BIT_DTYPES = ("uint8", "bool")
 """Dtypes that may travel one bit per element."""
+_LITTLE = {name: np.dtype(name).newbyteorder("<") for name in DTYPES}
+"""Wire dtype name -> the little-endian numpy dtype (looked up, not rebuilt, on every array)."""
+_NAMES = {np.dtype(name): name for name in DTYPES}
+"""Native numpy dtype -> wire name (``dtype.name`` is slow enough to show in a profile)."""
+if sys.byteorder != "little":  # the bytes go out as the host lays them out
+    raise ImportError("protos.convert sends arrays as they lie in memory: it needs a little-endian host")
 
 
 class WireError(ValueError):
@@ -59,30 +66,34 @@ def fill_array(msg: array_pb2.Array, value: np.ndarray, bits: bool = False) -> N
     the parent's constructor costs a deep copy per level (measured: 10x slower for 1 MB of observations).
     """
     arr = np.asarray(value)
-    if arr.dtype.name not in DTYPES:
-        raise WireError(f"arrays of dtype {arr.dtype} cannot be sent; use one of {', '.join(DTYPES)}")
-    msg.dtype = arr.dtype.name
+    name = _NAMES.get(arr.dtype)
+    if name is None:  # another byte order, or a dtype the wire does not carry
+        name = _NAMES.get(arr.dtype.newbyteorder("="))
+        if name is None:
+            raise WireError(f"arrays of dtype {arr.dtype} cannot be sent; use one of {', '.join(DTYPES)}")
+        arr = arr.astype(_LITTLE[name])
+    msg.dtype = name
     msg.shape[:] = arr.shape
     if bits:
-        if arr.dtype.name not in _BIT_DTYPES:
-            raise WireError(f"only {' and '.join(_BIT_DTYPES)} arrays can travel as bits, not {arr.dtype}")
+        if name not in _BIT_DTYPES:
+            raise WireError(f"only {' and '.join(_BIT_DTYPES)} arrays can travel as bits, not {name}")
         msg.bits = True
         msg.data = np.packbits(arr.reshape(-1)).tobytes()
     else:
-        msg.data = np.asarray(arr, dtype=arr.dtype.newbyteorder("<"), order="C").tobytes()
+        msg.data = arr.tobytes()  # C order whatever the layout; little-endian (checked at import)
 
 
 def array_from_pb(msg: array_pb2.Array, name: str, dtypes: Sequence[str], shape: Shape) -> np.ndarray:
     """The (writable, owned) array of ``msg``, checked: dtype in ``dtypes``, shape matching, bytes complete."""
     if msg.dtype not in dtypes:
         raise WireError(f"{name}: dtype must be {' or '.join(dtypes)}, got {msg.dtype or 'nothing'!r}")
-    dims = tuple(int(d) for d in msg.shape)
+    dims = tuple(msg.shape)
     if len(dims) != len(shape) or any(want is not None and d != want for d, want in zip(dims, shape)):
         want_text = "[" + ", ".join("*" if d is None else str(d) for d in shape) + "]"
         raise WireError(f"{name}: shape must be {want_text}, got {list(dims)}")
     if any(d < 0 for d in dims):
         raise WireError(f"{name}: negative dimension in shape {list(dims)}")
-    dtype = np.dtype(msg.dtype).newbyteorder("<")
+    dtype = _LITTLE[msg.dtype]
     count = math.prod(dims)
     if msg.bits:
         if msg.dtype not in _BIT_DTYPES:
@@ -91,10 +102,10 @@ def array_from_pb(msg: array_pb2.Array, name: str, dtypes: Sequence[str], shape:
             raise WireError(f"{name}: {len(msg.data)} bytes do not hold {list(dims)} bits")
         packed = np.frombuffer(msg.data, dtype=np.uint8)
         return np.unpackbits(packed, count=count).view(dtype).reshape(dims)  # a fresh, writable array
-    if len(msg.data) != count * dtype.itemsize:
-        raise WireError(f"{name}: {len(msg.data)} bytes do not hold {list(dims)} x {msg.dtype}")
-    arr = np.frombuffer(msg.data, dtype=dtype).reshape(dims)
-    return arr.astype(arr.dtype.newbyteorder("="), copy=True)  # owned and writable, as the core's records are
+    data = msg.data
+    if len(data) != count * dtype.itemsize:
+        raise WireError(f"{name}: {len(data)} bytes do not hold {list(dims)} x {msg.dtype}")
+    return np.frombuffer(data, dtype=dtype).reshape(dims).copy()  # owned and writable, as the core's records are
 
 
 def _optional_array(msg: Any, field: str, name: str, dtypes: Sequence[str], shape: Shape) -> np.ndarray | None:
