@@ -85,20 +85,27 @@ def result_path(out: Path, cell: Cell) -> Path:
 class ProgressLine:
     """``[cell 3/24] close-2b4a-30 mappo seed 1  0:35/1:00  steps ...  ETA 0:21:00`` on stderr."""
 
-    def __init__(self, total: int, budget_s: float, stream: Any = None) -> None:
+    def __init__(self, total: int, budget_s: float, stream: Any = None, every_s: float = 10.0) -> None:
         self.total, self.budget_s = total, budget_s
         self.stream = stream or sys.stderr
         self.done_walls: list[float] = []  # wall seconds of the cells run in this sitting
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every_s = every_s  # a log file (no terminal) gets a line at most this often per cell
+        self._last: tuple[int, float] = (-1, 0.0)
 
     def eta(self, remaining_after: int, elapsed_in_cell: float) -> float:
         per_cell = sum(self.done_walls) / len(self.done_walls) if self.done_walls else self.budget_s + 30.0
         return max(0.0, per_cell - elapsed_in_cell) + remaining_after * per_cell
 
     def show(self, index: int, cell: Cell, elapsed: float, remaining_after: int, detail: str = "") -> None:
+        now = time.monotonic()
+        if not self.tty and self._last[0] == index and now - self._last[1] < self.every_s:
+            return
+        self._last = (index, now)
         line = (f"\r[cell {index}/{self.total}] {cell.scenario} {cell.algo} seed {cell.seed}  "
-                f"{_clock(elapsed)}/{_clock(self.budget_s)}  {detail}  ETA {_clock(self.eta(remaining_after, elapsed))}")
-        end = "" if getattr(self.stream, "isatty", lambda: False)() else "\n"
-        print(line, end=end, file=self.stream, flush=True)
+                f"elapsed {_clock(elapsed)} (budget {_clock(self.budget_s)} + start-up and evaluation)  {detail}  "
+                f"ETA {_clock(self.eta(remaining_after, elapsed))}")
+        print(line, end="" if self.tty else "\n", file=self.stream, flush=True)
 
 
 def _clock(seconds: float) -> str:

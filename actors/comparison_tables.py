@@ -60,7 +60,9 @@ def load_results(out: Path) -> list[dict[str, Any]]:
 
 
 def _order(values: list[str], preferred: Sequence[str]) -> list[str]:
-    return [v for v in preferred if v in values] + sorted(v for v in values if v not in preferred)
+    """``values`` once each: those in ``preferred`` in its order, then the others sorted."""
+    first = [v for v in dict.fromkeys(preferred) if v in values]
+    return first + sorted(v for v in values if v not in first)
 
 
 def aggregate(results: list[dict[str, Any]], metric: str) -> dict[tuple[str, str], tuple[float, float, float, int]]:

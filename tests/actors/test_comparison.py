@@ -67,7 +67,8 @@ def test_tables_and_curves_from_stored_results(tmp_path: Path) -> None:
     assert md.index("SoS-MARL") < md.index("MAPPO")  # the paper's row order
     mean, lo, hi, n = mean_ci([1.0, 0.5, 0.0])
     assert n == 3 and mean == 0.5 and hi - mean == pytest.approx(4.303 * 0.5 / 3**0.5)
-    assert "| MAPPO | 50% [0%, 100%] |" in md and "| SoS-MARL (auto) | 100% [100%, 100%] |" in md
+    assert "| algorithm | close-2b4a-30 |\n" in md  # one column per scenario
+    assert "| MAPPO | 50% [0%, 100%] |\n" in md and "| SoS-MARL (auto) | 100% [100%, 100%] |\n" in md
     rows = {(r["algorithm"], r["metric"]): r for r in csv.DictReader((tmp_path / "table_steps.csv").open())}
     assert rows[("mappo", "mean_steps_to_finish")]["seeds"] == "2"  # the seed that never finished has no steps
     assert float(rows[("sos", "mean_steps_to_finish")]["mean"]) == pytest.approx(41.0)
