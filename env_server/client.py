@@ -265,3 +265,18 @@ def remote_parallel_env(target: str, spec: EnvSpec, *, auth: ClientAuth | None =
     client = EnvClient(target, spec, auth=auth)
     return BoxPushParallelEnv(client.layout, mode=client.mode, max_steps=client.max_steps,
                               obs_boxes=client.obs_boxes, name=client.info.scenario, core=client)
+
+
+def check_env_server(target: str, tls_ca: str = "", timeout: float = 5.0) -> None:
+    """RemoteEnvError unless an env server answers SERVING at ``target`` (a run's check before it starts)."""
+    from protos.transport import check_health  # health only: the token is not needed for it
+
+    with open_channel(target, ClientAuth(tls_ca=tls_ca)) as channel:
+        try:
+            status = check_health(channel, convert.ENV_SERVICE_NAME, timeout)
+        except grpc.RpcError as err:
+            code = err.code().name if err.code() else "UNKNOWN"  # type: ignore[attr-defined]
+            raise RemoteEnvError(code, f"no env server answers at {target} (rollout.env_address; start one "
+                                       f"with `sosmarl serve-env`)") from None
+    if status != "SERVING":
+        raise RemoteEnvError("UNAVAILABLE", f"the env server at {target} is {status}")

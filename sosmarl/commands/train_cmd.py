@@ -200,6 +200,10 @@ def run(args: argparse.Namespace) -> int:
     if args.gif is not None:
         preflight.check_output_file(args.gif, "--gif", ".gif", created=run_dir.root)
     preflight.check_port_free(config.cluster.metrics_port, "cluster.metrics_port")
+    if config.rollout.env_address:  # workers would die one after another against a server that is not there
+        from env_server.client import check_env_server
+
+        check_env_server(config.rollout.env_address, config.rollout.env_tls_ca)
     store_spec = _check_store_spec(args.run_store)
     if args.dashboard is not None:
         from sosmarl.commands.dashboard_cmd import check_dashboard_port

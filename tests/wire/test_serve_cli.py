@@ -77,3 +77,15 @@ def test_serve_policy_command_serves_a_policy_file(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_train_with_an_env_address_nobody_serves_is_one_line(tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.socket() as held:  # a free port, closed again: nobody listens there
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+    argv = ["train", "--scenario", "close-1b2a-10", "--run-dir", str(tmp_path / "run"),
+            "--set", f"rollout.env_address=127.0.0.1:{port}"]
+    assert main(argv) == 2
+    assert f"error: UNAVAILABLE: no env server answers at 127.0.0.1:{port}" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
