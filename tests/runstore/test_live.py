@@ -134,19 +134,20 @@ def test_dashboard_in_a_headless_browser(run: LiveRun, tmp_path: Path) -> None:
         status, gif = _get(dashboard.url + f"api/runs/{run.run_id}/episode.gif")
         assert status == 200 and gif[:6] in (b"GIF87a", b"GIF89a")
 
-        common = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-                  "--window-size=1400,1500", "--virtual-time-budget=8000", f"--user-data-dir={tmp_path / 'profile'}"]
-        dom = subprocess.run([*common, "--dump-dom", dashboard.url], capture_output=True, text=True, timeout=90).stdout
+        artifacts = Path(os.environ.get("SOSMARL_TEST_ARTIFACTS", ROOT / "out" / "test-artifacts"))
+        artifacts.mkdir(parents=True, exist_ok=True)
+        shot = artifacts / "dashboard.png"
+        # One browser start: the DOM after the page's scripts ran (virtual time: its polls) and a screenshot.
+        dom = subprocess.run(
+            [browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1400,1500",
+             "--virtual-time-budget=5000", f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom",
+             f"--screenshot={shot}", dashboard.url],
+            capture_output=True, text=True, timeout=90).stdout
         assert f'data-id="{run.run_id}"' in dom and "status-running" in dom  # the runs table
         points = {m.group(1): int(m.group(2)) for m in re.finditer(r'<canvas id="chart-(\w+)" [^>]*data-points="(\d+)"', dom)}
         assert set(points) == {"success", "return", "losses", "entropy", "throughput", "lag"}, points
         assert all(n > 0 for n in points.values()), points  # every chart drew data of the running job
         assert 'alt="episode"' in dom and re.search(r'id="eval-body"[^>]*>success <b>\d+%</b>', dom), dom[-3000:]
-
-        artifacts = Path(os.environ.get("SOSMARL_TEST_ARTIFACTS", ROOT / "out" / "test-artifacts"))
-        artifacts.mkdir(parents=True, exist_ok=True)
-        shot = artifacts / "dashboard.png"
-        subprocess.run([*common, f"--screenshot={shot}", dashboard.url], capture_output=True, timeout=90)
         assert shot.is_file() and shot.stat().st_size > 10_000
     finally:
         dashboard.close()

@@ -151,9 +151,14 @@ def test_buffered_writes_survive_an_outage(redis_run_ids: list[str]) -> None:
     proxy.down()
 
 
-def test_eval_follows_published_versions(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_eval_follows_published_versions(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
     """``sosmarl eval --follow``: one evaluation per new version, until the run ends."""
     import json
+
+    from sosmarl.commands import eval_follow
+
+    monkeypatch.setattr(eval_follow, "WAIT_SECONDS", 0.5)
 
     weights = (Path(__file__).resolve().parents[2] / "policies" / "arena-1b2a-10.safetensors").read_bytes()
     store = LocalRunStore(tmp_path)
