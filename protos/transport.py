@@ -98,6 +98,42 @@ class TokenInterceptor(grpc.ServerInterceptor):
         return self._denied
 
 
+_MALFORMED = object()
+"""What a request that does not parse decodes to (see :class:`DecodeGuard`)."""
+
+
+class DecodeGuard(grpc.ServerInterceptor):
+    """INVALID_ARGUMENT for request bytes that do not parse as the method's message.
+
+    Without it gRPC answers such a request with INTERNAL ("Exception deserializing request"), which tells a
+    client the server failed rather than that its request was malformed.
+    """
+
+    def intercept_service(
+        self, continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
+        handler_call_details: grpc.HandlerCallDetails,
+    ) -> grpc.RpcMethodHandler | None:
+        handler = continuation(handler_call_details)
+        if handler is None or handler.unary_unary is None or handler.request_deserializer is None:
+            return handler  # streaming (health Watch, reflection): left as gRPC made them
+        decode, behaviour = handler.request_deserializer, handler.unary_unary
+
+        def safe_decode(data: bytes) -> Any:
+            try:
+                return decode(data)
+            except Exception:  # protobuf's DecodeError and whatever a parser raises on foreign bytes
+                return _MALFORMED
+
+        def guarded(request: Any, context: grpc.ServicerContext) -> Any:
+            if request is _MALFORMED:
+                context.abort(grpc.StatusCode.INVALID_ARGUMENT,
+                              f"the request to {handler_call_details.method} is not a valid message of its type")
+            return behaviour(request, context)
+
+        return grpc.unary_unary_rpc_method_handler(guarded, request_deserializer=safe_decode,
+                                                   response_serializer=handler.response_serializer)
+
+
 @dataclass
 class RunningServer:
     """A started server: its port, its health servicer, and how to stop it."""
@@ -121,7 +157,9 @@ def start_server(
     service_names: Sequence[str],
 ) -> RunningServer:
     """Build, bind and start a server: ``register`` adds the project's servicers, named ``service_names``."""
-    interceptors = [TokenInterceptor(config.token)] if config.token else []
+    # the token first: a caller without it learns nothing, not even whether its bytes parse
+    interceptors: list[grpc.ServerInterceptor] = [TokenInterceptor(config.token)] if config.token else []
+    interceptors.append(DecodeGuard())
     options = [("grpc.max_receive_message_length", config.max_message_bytes),
                ("grpc.max_send_message_length", config.max_message_bytes),
                ("grpc.so_reuseport", 0)]  # port 0 must give a port nobody else holds

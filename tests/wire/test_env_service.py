@@ -145,6 +145,12 @@ def test_unknown_ids_bounds_and_oversized_requests(target: str, env_server: EnvS
         with pytest.raises(grpc.RpcError) as rpc_err:
             stub.Step(huge, timeout=10)
         assert rpc_err.value.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
+        # bytes that are no StepRequest at all: the request is malformed, not the server broken
+        raw = channel.unary_unary("/sosmarl.v1.EnvService/Step")
+        with pytest.raises(grpc.RpcError) as rpc_err:
+            raw(b"\xff\xff\xff\xff", timeout=10)
+        assert rpc_err.value.code() is grpc.StatusCode.INVALID_ARGUMENT
+        assert "not a valid message" in (rpc_err.value.details() or "")
     assert kept[0].step(np.zeros((1, 2), np.int8)).steps.tolist() == [1]
     for k in kept:
         k.close()
