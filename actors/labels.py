@@ -1,7 +1,7 @@
 """Affect and related labels from counterfactual effects: pure numpy functions (DESIGN.md 3.3, docs/PROBE.md).
 
-Per window step k (instantaneous), with delta_i(u') from ``core.counterfactual``
-and effect sets E_i(u') from ``env_server.effects.EffectSweep``:
+Per window step k (instantaneous), with delta_i(u') and effect sets E_i(u')
+from one ``core.counterfactual_sweep`` (``env_server.branching``):
 
 - affect_inst[k, i] = 1 if max_u' delta_i(u') > threshold else 0;
 - E_i = union over u' of E_i(u'); related_single(i, j) = |E_i & E_j| / |E_i | E_j| (0 if the union is empty);

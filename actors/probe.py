@@ -1,13 +1,15 @@
 """Probe workers: counterfactual labels for sampled windows (DESIGN.md 3.3, docs/PROBE.md).
 
 ``ProbeWorker`` is a plain class (testable in-process): it holds its own
-``BoxPushCore`` and ``EffectSweep`` for the rollout's layout, and turns a
-``ProbeRequest`` (W consecutive states of one env copy and the actions taken)
-into a ``LabelBatch``:
+``BoxPushCore`` for the rollout's layout, and turns a ``ProbeRequest`` (W
+consecutive states of one env copy and the actions taken) into a
+``LabelBatch``:
 
-1. per window step, the instantaneous labels (``step_labels``): delta from
-   ``core.counterfactual``, effect sets of the single deviations for every
-   agent and of the 25 joint deviations for candidate pairs at a common box;
+1. per window step, the instantaneous labels (``step_labels``): from one
+   ``core.counterfactual_sweep`` (one run of the box rules, the world's one
+   counterfactual kernel), delta and the effect sets of the single deviations
+   for every agent, and those of the 25 joint deviations for candidate pairs
+   at a common box;
 2. the carry-back along the window (``actors.labels.window_labels``);
 3. the choice of agent and pair samples (``actors.labels.select_samples``,
    drawn with a generator seeded by the worker seed and the request key, so a
@@ -40,7 +42,6 @@ from actors.labels import (
 from actors.probe_types import ProbeConfig, ProbeRequest
 from env_server.constants import WINDOW, Mode
 from env_server.core import BoxPushCore
-from env_server.effects import EffectSweep
 from env_server.layout import Layout
 from env_server.scenarios import Scenario, build_layout, get_scenario
 from env_server.state import EnvState
@@ -83,7 +84,6 @@ class ProbeWorker:
         self.layout = layout
         self.seed = int(seed)
         self._core = BoxPushCore(layout, n_envs=1, mode=mode, obs_boxes=obs_boxes, seed=self.seed)
-        self._sweep = EffectSweep(layout, self._core.mode)
 
     @property
     def mode(self) -> Mode:
@@ -96,12 +96,12 @@ class ProbeWorker:
     def step_labels(self, state: EnvState, joint_action: np.ndarray) -> StepLabels:
         """Instantaneous affect and related labels of one state under the joint action int [N]."""
         cfg = self.config
-        delta = self._core.counterfactual(state, joint_action)  # [N, 5]
-        affect = affect_from_deltas(delta, cfg.affect_threshold)  # [N]
         pairs = neighbour_pairs(np.asarray(state.agent_pos)[None], cfg.neighbour_distance)  # [P, 2], E = 1
         adjacent = adjacent_boxes(state.agent_pos, state.box_pos, state.delivered, self.layout.walls.shape)
         common = np.flatnonzero(at_common_box(adjacent, pairs))  # [Pc]
-        single, joint = self._sweep.sweep(state, joint_action, pairs[common])  # [N, 5, K], [Pc, 5, 5, K]
+        sweep = self._core.counterfactual_sweep(state, joint_action, pairs[common])
+        affect = affect_from_deltas(sweep.delta, cfg.affect_threshold)  # delta [N, 5] -> [N]
+        single, joint = sweep.single, sweep.joint  # [N, 5, K], [Pc, 5, 5, K]
         sets = effect_union(single)  # [N, L]
         related = jaccard(sets[pairs[:, 0]], sets[pairs[:, 1]])  # [P]
         if common.size:

@@ -7,7 +7,9 @@ rules, the episode counters), an observation one more
 Each copy keeps an occupancy grid updated in place,
 so a step costs O(N + M) per copy. Every copy has its own random generator
 (spawned from the core's seed), so a copy's episodes depend only on the seed
-and its index. A core is not thread-safe.
+and its index. Branches and counterfactuals run on grids of their own
+(``env_server.branching``), input checks live in ``env_server.checks``.
+A core is not thread-safe.
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from env_server import grid, kernels
-from env_server.constants import NUM_ACTIONS, WINDOW, Mode, parse_mode
-from env_server.counterfactual import counterfactual_kernel
+from env_server.branching import BranchEngine, CounterfactualSweep
+from env_server.checks import check_actions, check_int, check_state, describe_bad_entity
+from env_server.constants import WINDOW, Mode, parse_mode
 from env_server.errors import BoxPushError
 from env_server.layout import Layout
 from env_server.placement import PlacementSampler
@@ -26,58 +29,11 @@ from env_server.potential import box_potential
 from env_server.state import BranchResult, EnvState, GlobalState, Observation, StepResult
 from env_server.window import best_push_directions, observe_batch
 
-__all__ = ["BoxPushCore", "BranchResult", "EnvState", "GlobalState", "Observation", "StepResult"]
+__all__ = ["BoxPushCore", "BranchResult", "CounterfactualSweep", "EnvState", "GlobalState", "Observation",
+           "StepResult"]
 
 _PAD = grid.PAD
 
-
-_BRANCH_GRID_BYTES = 8 << 20
-"""Memory for the entity-free grids on which ``branch`` steps its branches, K at a time."""
-
-
-class _Grids:
-    """Occupancy grids of K copies: int32 codes [K, Hp, Wp] and their uint8 mirrors (see ``env_server.kernels``)."""
-
-    def __init__(self, empty: np.ndarray, copies: int) -> None:
-        self.occ = np.broadcast_to(empty, (copies, *empty.shape)).copy()  # int32 [K, Hp, Wp]
-        self.agent_cells = np.zeros(self.occ.shape, dtype=np.uint8)  # [K, Hp, Wp] 1 where an agent stands
-        self.box_cells = np.zeros(self.occ.shape, dtype=np.uint8)  # [K, Hp, Wp] 1 on undelivered box cells
-
-    @property
-    def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self.occ, self.agent_cells, self.box_cells
-
-
-class _Scratch:
-    """Working memory of the kernels for K copies at once, at rest between calls (zeros / -1)."""
-
-    def __init__(self, n_copies: int, n_agents: int, n_boxes: int, grid_shape: tuple[int, int]) -> None:
-        k = n_copies
-        self.push_cnt = np.zeros((k, n_boxes, 4), dtype=np.int8)  # [K, M, 4] push attempts per direction
-        self.able_dir = np.full((k, n_boxes), -1, dtype=np.int8)  # [K, M]
-        self.move_dir = np.full((k, n_boxes), -1, dtype=np.int8)  # [K, M]
-        self.touched = np.zeros((k, n_agents), dtype=np.int32)  # [K, N] boxes with a push attempt
-        self.n_touched = np.zeros(k, dtype=np.int32)  # [K]
-        self.n_single = np.zeros(k, dtype=np.int32)  # [K]
-        self.counts = np.zeros(grid_shape, dtype=np.uint8)  # [Hp, Wp] box claims, then agent targets
-        self.status = np.zeros(n_agents, dtype=np.int8)  # [N]
-        self.follow = np.zeros(n_agents, dtype=np.int32)  # [N]
-        self.counted = np.zeros(n_agents, dtype=np.bool_)  # [N]
-        self.stack = np.zeros(n_agents, dtype=np.int32)  # [N]
-
-    @property
-    def box_args(self) -> tuple[np.ndarray, ...]:
-        return (self.push_cnt, self.able_dir, self.move_dir, self.touched, self.n_touched, self.n_single, self.counts)
-
-    @property
-    def agent_args(self) -> tuple[np.ndarray, ...]:
-        return (*self.box_args, self.status, self.follow, self.counted, self.stack)
-
-
-def _check_int(name: str, value: object, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise BoxPushError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 class BoxPushCore:
@@ -97,21 +53,19 @@ class BoxPushCore:
             raise BoxPushError(f"layout must be an env_server.layout.Layout, got {type(layout).__name__}")
         self.mode = parse_mode(mode)
         self.layout = layout
-        self.n_envs = _check_int("n_envs", n_envs, 1)
-        self.max_steps = _check_int("max_steps", max_steps, 1)
-        self.obs_boxes = _check_int("obs_boxes", obs_boxes, 0)
+        self.n_envs = check_int("n_envs", n_envs, 1)
+        self.max_steps = check_int("max_steps", max_steps, 1)
+        self.obs_boxes = check_int("obs_boxes", obs_boxes, 0)
         self.auto_reset = bool(auto_reset)
         if max(layout.height, layout.width) > np.iinfo(np.int16).max - 2 * _PAD:
             raise BoxPushError(f"map of {layout.height}x{layout.width} cells is too large for int16 positions")
-        h, w = layout.height, layout.width
         n, m, e = layout.n_agents, layout.n_boxes, self.n_envs
 
         self.potential = box_potential(layout.walls, layout.goal_mask)  # int32 [H, W]
         self.potential.setflags(write=False)
         self._best_dir = best_push_directions(layout.walls, self.potential)  # int8 [H, W]
         self._best_dir.setflags(write=False)
-        self._empty_grid = np.full((h + 2 * _PAD, w + 2 * _PAD), grid.WALL, dtype=np.int32)
-        self._empty_grid[_PAD : _PAD + h, _PAD : _PAD + w][~layout.walls] = grid.EMPTY
+        self._empty_grid = grid.empty_grid(layout.walls)  # int32 [Hp, Wp]
         self._walls_pad = (self._empty_grid == grid.WALL).astype(np.uint8)  # uint8 [Hp, Wp]
         self._goals_pad = np.zeros(self._empty_grid.shape, dtype=np.uint8)
         self._goals_pad[layout.goals[:, 0] + _PAD, layout.goals[:, 1] + _PAD] = 1
@@ -123,7 +77,7 @@ class BoxPushCore:
                 raise BoxPushError(f"box {on_goal[0]} starts at anchor (row {r}, column {c}) already covering a goal")
         self._sampler = PlacementSampler.from_layout(layout, self.potential)
 
-        self._grids = _Grids(self._empty_grid, e)
+        self._grids = grid.Grids(self._empty_grid, e)
         self._agent_pos = np.zeros((e, n, 2), dtype=np.int16)
         self._box_pos = np.zeros((e, m, 2), dtype=np.int16)
         self._delivered = np.zeros((e, m), dtype=np.bool_)
@@ -132,10 +86,9 @@ class BoxPushCore:
         self._n_left = np.zeros(e, dtype=np.int32)
         self._reward = np.zeros(e, dtype=np.float32)
         self._n_delivered = np.zeros(e, dtype=np.int32)
-        self._scratch = _Scratch(e, n, m, self._empty_grid.shape)
-        # entity-free grids of K copies and scratch for branch / counterfactual, made on first use
-        self._branch_grids: _Grids | None = None
-        self._branch_scratch: _Scratch | None = None
+        self._scratch = kernels.Scratch(e, n, m, self._empty_grid.shape)
+        # branch / counterfactual on grids of their own (made on first use), with this core's rules and map
+        self._branches = BranchEngine(layout, self.mode, self.potential, self._empty_grid)
         self._populated = np.zeros(e, dtype=np.bool_)  # whether entities are on copy e's grid
         self._rngs = self._spawn_rngs(seed)
         self.reset()
@@ -191,7 +144,7 @@ class BoxPushCore:
             *self._grids.args, ids, self._populated, self._agent_pos, self._box_pos, self._delivered, agents, boxes
         )
         if k >= 0:
-            raise BoxPushError(self._describe_bad_entity(bad, agents[k], boxes[k]))
+            raise BoxPushError(describe_bad_entity(bad, agents[k], boxes[k]))
         self._last_action[ids] = 0
         self._t[ids] = 0
         self._n_left[ids] = self.n_boxes
@@ -205,7 +158,7 @@ class BoxPushCore:
             self._populated[e] = False
         bad = grid.write_entities(*self._grids.args, e, agents, boxes, delivered)
         if bad >= 0:
-            raise BoxPushError(self._describe_bad_entity(bad, agents, boxes))
+            raise BoxPushError(describe_bad_entity(bad, agents, boxes))
         self._populated[e] = True
         self._agent_pos[e] = agents
         self._box_pos[e] = boxes
@@ -214,52 +167,12 @@ class BoxPushCore:
         self._t[e] = t
         self._n_left[e] = self.n_boxes - int(delivered.sum())
 
-    def _describe_bad_entity(self, bad: int, agents: np.ndarray, boxes: np.ndarray) -> str:
-        if bad < self.n_agents:
-            r, c = agents[bad]
-            return f"agent {bad} at (row {r}, column {c}) is off the floor or overlaps another agent or a box"
-        b = bad - self.n_agents
-        r, c = boxes[b]
-        return f"box {b} at anchor (row {r}, column {c}) is off the floor or overlaps another box"
-
     def _check_env(self, e: int) -> int:
         if not 0 <= e < self.n_envs:
             raise BoxPushError(f"copy index {e} is out of range 0..{self.n_envs - 1}")
         return e
 
     # ------------------------------------------------------------------ stepping
-
-    def _actions(self, actions: object, shape: tuple[int, ...]) -> np.ndarray:
-        """Validated int8 actions of the given shape; BoxPushError names the problem."""
-        if (
-            type(actions) is np.ndarray and actions.dtype == np.int8 and actions.shape == shape
-            and actions.flags.c_contiguous
-        ):  # the hot path: only the range check
-            flat_bad = kernels.first_bad_action(actions.reshape(-1))
-            if flat_bad >= 0:
-                self._bad_action(actions, np.unravel_index(flat_bad, shape))
-            return actions
-        arr = np.asarray(actions)
-        if arr.shape != shape:
-            raise BoxPushError(f"actions must have shape {shape}, got {arr.shape}")
-        if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
-            raise BoxPushError(f"actions must be integers in 0..{NUM_ACTIONS - 1}, got dtype {arr.dtype}")
-        if arr.dtype != np.int8:
-            # range check before the cast, which would wrap values such as 256 to 0
-            if arr.size and (arr.min() < 0 or arr.max() >= NUM_ACTIONS):
-                self._bad_action(arr, tuple(np.argwhere((arr < 0) | (arr >= NUM_ACTIONS))[0]))
-            arr = arr.astype(np.int8)
-        else:
-            arr = np.ascontiguousarray(arr)
-            flat_bad = kernels.first_bad_action(arr.reshape(-1))
-            if flat_bad >= 0:
-                self._bad_action(arr, np.unravel_index(flat_bad, shape))
-        return np.ascontiguousarray(arr)
-
-    @staticmethod
-    def _bad_action(arr: np.ndarray, index: tuple[np.intp, ...]) -> None:
-        where = tuple(int(i) for i in index)
-        raise BoxPushError(f"action {arr[index]} at index {where} is out of range 0..{NUM_ACTIONS - 1}")
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Step every copy under actions int [E, N] in 0..4.
@@ -268,7 +181,7 @@ class BoxPushCore:
         after the step; without it, the copy keeps stepping (its step count
         keeps growing) until ``reset``.
         """
-        acts = self._actions(actions, (self.n_envs, self.n_agents))
+        acts = check_actions(actions, (self.n_envs, self.n_agents))
         close = self.mode is Mode.CLOSE
         s = self._scratch
         kernels.box_phase(self._grids.occ, self._agent_pos, self._box_pos, acts, 0, self.n_envs, close, *s.box_args)
@@ -346,7 +259,7 @@ class BoxPushCore:
     def restore(self, e: int, state: EnvState) -> None:
         """Set copy e to ``state`` (validated: shapes, entities on free floor, no overlap)."""
         e = self._check_env(e)
-        agents, boxes, delivered, last = self._check_state(state)
+        agents, boxes, delivered, last = check_state(state, self.n_agents, self.n_boxes)
         if not 0 <= state.t:
             raise BoxPushError(f"state.t must be >= 0, got {state.t}")
         previous = self.snapshot(e)
@@ -356,113 +269,30 @@ class BoxPushCore:
             self._put(e, previous.agent_pos, previous.box_pos, previous.delivered, previous.last_action, previous.t)
             raise
 
-    def _check_state(self, state: EnvState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        if not isinstance(state, EnvState):
-            raise BoxPushError(f"state must be an EnvState (from snapshot), got {type(state).__name__}")
-        n, m = self.n_agents, self.n_boxes
-        fields = (("agent_pos", (n, 2), np.int16), ("box_pos", (m, 2), np.int16),
-                  ("delivered", (m,), np.bool_), ("last_action", (n,), np.int8))
-        arrays = []
-        for name, shape, dtype in fields:
-            arr = np.asarray(getattr(state, name))
-            if arr.shape != shape:
-                raise BoxPushError(f"state.{name} must have shape {shape}, got {arr.shape}")
-            cast = np.ascontiguousarray(arr, dtype=dtype)
-            if not np.array_equal(cast, arr):
-                raise BoxPushError(f"state.{name} holds values that do not fit {np.dtype(dtype).name}")
-            arrays.append(cast)
-        return arrays[0], arrays[1], arrays[2], arrays[3]
-
-    def _branch_memory(self) -> tuple[_Grids, _Scratch]:
-        if self._branch_grids is None or self._branch_scratch is None:
-            chunk = int(np.clip(_BRANCH_GRID_BYTES // (6 * self._empty_grid.size), 1, 256))
-            self._branch_grids = _Grids(self._empty_grid, chunk)
-            self._branch_scratch = _Scratch(chunk, self.n_agents, self.n_boxes, self._empty_grid.shape)
-        return self._branch_grids, self._branch_scratch
-
-    def _checked_on_grid(self, state: EnvState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Validate ``state`` by writing it on branch grid 0; the caller erases it."""
-        agents, boxes, delivered, _ = self._check_state(state)
-        grids, _ = self._branch_memory()
-        bad = grid.write_entities(*grids.args, 0, agents, boxes, delivered)
-        if bad >= 0:
-            raise BoxPushError(self._describe_bad_entity(bad, agents, boxes))
-        return agents, boxes, delivered
-
     def branch(self, state: EnvState, joint_actions: np.ndarray) -> BranchResult:
         """Step B branches of ``state``, branch b under joint_actions[b] (int [B, N]); live copies are untouched."""
-        acts = np.asarray(joint_actions)
-        if acts.ndim != 2:
-            raise BoxPushError(f"joint_actions must have shape (B, {self.n_agents}), got {acts.shape}")
-        acts = self._actions(acts, (acts.shape[0], self.n_agents))
-        agents, boxes, delivered = self._checked_on_grid(state)
-        grids, scratch = self._branch_memory()
-        grid.erase_entities(*grids.args, 0, agents, boxes, delivered)
-        b = acts.shape[0]
-        out = BranchResult(
-            agent_pos=np.empty((b, self.n_agents, 2), dtype=np.int16),
-            box_pos=np.empty((b, self.n_boxes, 2), dtype=np.int16),
-            delivered=np.empty((b, self.n_boxes), dtype=np.bool_),
-            reward=np.empty(b, dtype=np.float32),
-        )
-        n_delivered = np.empty(b, dtype=np.int32)
-        close = self.mode is Mode.CLOSE
-        chunk = grids.occ.shape[0]
-        for e0 in range(0, b, chunk):
-            e1 = min(b, e0 + chunk)
-            grid.load_branches(
-                *grids.args, agents, boxes, delivered, e0, e1, out.agent_pos, out.box_pos, out.delivered
-            )
-            kernels.box_phase(grids.occ, out.agent_pos, out.box_pos, acts, e0, e1, close, *scratch.box_args)
-            kernels.agent_phase(
-                *grids.args, out.agent_pos, out.box_pos, out.delivered, acts, e0, e1, self.potential,
-                *scratch.agent_args, out.reward, n_delivered,
-            )
-            grid.unload_branches(*grids.args, e0, e1, out.agent_pos, out.box_pos, out.delivered)
-        return out
+        return self._branches.branch(state, joint_actions)
 
     def counterfactual(self, state: EnvState, joint_action: np.ndarray) -> np.ndarray:
         """float32 [N, 5]: delta_i(u') = ||S_env'(u_i := u') - S_env'(U)||_2, computed locally (0 at u' = u_i)."""
-        out = self._counterfactual(state, joint_action, np.zeros((0, 2), dtype=np.int64), self.n_agents)
-        return out.reshape(self.n_agents, NUM_ACTIONS)
+        return self._branches.counterfactual(state, joint_action)
 
     def counterfactual_pairs(self, state: EnvState, joint_action: np.ndarray, pairs: np.ndarray) -> np.ndarray:
         """float32 [P, 5, 5]: the S_env distance for the joint deviation (u_i', u_j') of each pair (i, j)
         in pairs int [P, 2], computed locally (0 at (u_i, u_j))."""
-        p = np.asarray(pairs)
-        integer = p.dtype != np.bool_ and np.issubdtype(p.dtype, np.integer)
-        if p.ndim != 2 or p.shape[1] != 2 or (p.size and not integer):
-            raise BoxPushError(f"pairs must be integers of shape (P, 2), got {p.dtype} {p.shape}")
-        p = p.astype(np.int64)
-        if p.size and (p.min() < 0 or p.max() >= self.n_agents):
-            raise BoxPushError(f"pairs hold agent indices outside 0..{self.n_agents - 1}")
-        if np.any(p[:, 0] == p[:, 1]):
-            raise BoxPushError("pairs must join two different agents")
-        out = self._counterfactual(state, joint_action, np.ascontiguousarray(p), 0)
-        return out.reshape(len(p), NUM_ACTIONS, NUM_ACTIONS)
+        return self._branches.counterfactual_pairs(state, joint_action, pairs)
 
-    def _counterfactual(self, state: EnvState, joint_action: np.ndarray, pairs: np.ndarray, n_swept: int) -> np.ndarray:
-        acts = self._actions(joint_action, (self.n_agents,))
-        agents, boxes, delivered = self._checked_on_grid(state)
-        grids, scratch = self._branch_memory()
-        out = np.empty(NUM_ACTIONS * n_swept + NUM_ACTIONS**2 * len(pairs), dtype=np.float32)
-        s = scratch
-        try:
-            close = self.mode is Mode.CLOSE
-            kernels.box_phase(grids.occ, agents[None], boxes[None], acts[None], 0, 1, close, *s.box_args)
-            counterfactual_kernel(
-                grids.occ, agents[None], boxes[None], acts[None], close, self.potential,
-                s.push_cnt, s.able_dir, s.move_dir, s.touched, s.n_touched, s.counts, n_swept, pairs, out,
-            )
-        finally:
-            grid.erase_entities(*grids.args, 0, agents, boxes, delivered)
-        return out
+    def counterfactual_sweep(self, state: EnvState, joint_action: np.ndarray, pairs: np.ndarray) -> CounterfactualSweep:
+        """The probe's question in one pass: delta [N, 5] and the effect sets (which boxes change) of every
+        single deviation, and the effect sets of the joint deviations of pairs int [P, 2]
+        (``env_server.branching.CounterfactualSweep``)."""
+        return self._branches.sweep(state, joint_action, pairs)
 
 
 def occupancy_consistent(core: BoxPushCore) -> bool:
     """True when every copy's grids hold exactly its agents and undelivered boxes (a test and debugging aid)."""
     for e in range(core.n_envs):
-        expected = _Grids(core._empty_grid, 1)
+        expected = grid.Grids(core._empty_grid, 1)
         if grid.write_entities(*expected.args, 0, core._agent_pos[e], core._box_pos[e], core._delivered[e]) >= 0:
             return False
         for mine, live in zip(expected.args, core._grids.args):

@@ -16,7 +16,8 @@ deriving it from the int32 codes costs a compare per cell.
 Positions (agent cells, box anchors) are int16 map coordinates; the grids
 are indexed at position + PAD and updated incrementally (``env_server.kernels``),
 so a step never touches all H*W cells. The kernels here rebuild a copy in
-O(N + M) at a reset, a restore or a branch.
+O(N + M) at a reset, a restore or a branch; ``Grids`` holds the three grids
+of K copies.
 """
 
 from __future__ import annotations
@@ -39,6 +40,28 @@ DR = (0, -1, 1, 0, 0)
 """Row delta of each action (0 stay, 1 up, 2 down, 3 left, 4 right)."""
 DC = (0, 0, 0, -1, 1)
 """Column delta of each action."""
+
+
+class Grids:
+    """Occupancy grids of K copies: int32 codes [K, Hp, Wp] and their uint8 mirrors, entity-free when made."""
+
+    def __init__(self, empty: np.ndarray, copies: int) -> None:
+        self.occ = np.broadcast_to(empty, (copies, *empty.shape)).copy()  # int32 [K, Hp, Wp]
+        self.agent_cells = np.zeros(self.occ.shape, dtype=np.uint8)  # [K, Hp, Wp] 1 where an agent stands
+        self.box_cells = np.zeros(self.occ.shape, dtype=np.uint8)  # [K, Hp, Wp] 1 on undelivered box cells
+
+    @property
+    def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(occ, agent_cells, box_cells): the leading arguments of the kernels that write entities."""
+        return self.occ, self.agent_cells, self.box_cells
+
+
+def empty_grid(walls: np.ndarray) -> np.ndarray:
+    """int32 [H + 2 PAD, W + 2 PAD]: the entity-free occupancy grid of a map (walls bool [H, W])."""
+    h, w = walls.shape
+    out = np.full((h + 2 * PAD, w + 2 * PAD), WALL, dtype=np.int32)
+    out[PAD : PAD + h, PAD : PAD + w][~walls] = EMPTY
+    return out
 
 @numba.njit(cache=True, inline="always")
 def set_box(occ: np.ndarray, box_cells: np.ndarray, eo: int, r: int, c: int, code: int) -> None:

@@ -8,7 +8,7 @@ step of one copy costs O(N + M).
 
 Fixed dtypes keep the number of compiled specialisations at one per kernel:
 positions int16, actions int8, grids int32 / uint8, flags bool, scratch as
-documented in ``env_server.core``.
+allocated by ``Scratch``.
 
 Why the kernels loop over copies themselves and take batched arrays with
 copy indices instead of calling a per-copy function with per-copy views: in
@@ -27,6 +27,35 @@ import numba
 import numpy as np
 
 from env_server.grid import BOX_BASE, DC, DR, EMPTY, PAD, WALL, set_agent, set_box
+
+
+class Scratch:
+    """Working memory of the step kernels for K copies at once, at rest between calls (zeros / -1)."""
+
+    def __init__(self, n_copies: int, n_agents: int, n_boxes: int, grid_shape: tuple[int, int]) -> None:
+        k = n_copies
+        self.push_cnt = np.zeros((k, n_boxes, 4), dtype=np.int8)  # [K, M, 4] push attempts per direction
+        self.able_dir = np.full((k, n_boxes), -1, dtype=np.int8)  # [K, M]
+        self.move_dir = np.full((k, n_boxes), -1, dtype=np.int8)  # [K, M]
+        self.touched = np.zeros((k, n_agents), dtype=np.int32)  # [K, N] boxes with a push attempt
+        self.n_touched = np.zeros(k, dtype=np.int32)  # [K]
+        self.n_single = np.zeros(k, dtype=np.int32)  # [K]
+        self.counts = np.zeros(grid_shape, dtype=np.uint8)  # [Hp, Wp] box claims, then agent targets
+        self.status = np.zeros(n_agents, dtype=np.int8)  # [N]
+        self.follow = np.zeros(n_agents, dtype=np.int32)  # [N]
+        self.counted = np.zeros(n_agents, dtype=np.bool_)  # [N]
+        self.stack = np.zeros(n_agents, dtype=np.int32)  # [N]
+
+    @property
+    def box_args(self) -> tuple[np.ndarray, ...]:
+        """The scratch arguments of ``box_phase``."""
+        return (self.push_cnt, self.able_dir, self.move_dir, self.touched, self.n_touched, self.n_single, self.counts)
+
+    @property
+    def agent_args(self) -> tuple[np.ndarray, ...]:
+        """The scratch arguments of ``agent_phase``."""
+        return (*self.box_args, self.status, self.follow, self.counted, self.stack)
+
 
 _STAY = 0
 _MOVE = 1

@@ -338,7 +338,7 @@ def test_branch_equals_stepping_restored_copies_one_by_one() -> None:
         np.testing.assert_array_equal(live_before.agent_pos, live_after.agent_pos)
         np.testing.assert_array_equal(live_before.box_pos, live_after.box_pos)
         assert occupancy_consistent(core)
-        grids = core._branch_grids
+        grids = core._branches._grids
         assert grids is not None and (grids.occ == core._empty_grid).all()
         assert not grids.agent_cells.any() and not grids.box_cells.any()
 

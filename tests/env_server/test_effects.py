@@ -1,4 +1,4 @@
-"""EffectSweep: the per-box local counterfactual effects against stepping a full branch per deviation."""
+"""Effect sets (EffectSweep, BoxPushCore.counterfactual_sweep) against stepping a full branch per deviation."""
 
 from __future__ import annotations
 
@@ -78,6 +78,11 @@ def test_effects_equal_the_naive_branches(h: int, w: int, n: int, m: int, trials
             both_single, both_joint = sweep.sweep(state, acts, pairs)
             np.testing.assert_array_equal(as_mask(both_single, m), local)
             np.testing.assert_array_equal(as_mask(both_joint, m), as_mask(joint, m))
+            # the core's one-pass sweep (the probe's call): the same sets and the same distances
+            one = core.counterfactual_sweep(state, acts, pairs)
+            np.testing.assert_array_equal(one.delta, delta)
+            np.testing.assert_array_equal(as_mask(one.single, m), local)
+            np.testing.assert_array_equal(as_mask(one.joint, m), as_mask(joint, m))
             nonempty += int(local.any(-1).sum()) + int((joint[..., 0] >= 0).sum())
     assert nonempty > trials  # the states must make effects that matter
 
