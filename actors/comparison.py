@@ -131,10 +131,13 @@ def train_cell(cell: Cell, out: Path, budget_minutes: float, settings: Sequence[
              for r in run_dir.read_jsonl("metrics.jsonl")]
     evals = [{k: r.get(k) for k in ("env_steps", "wall_seconds", "success_rate", "reach_rate")}
              for r in run_dir.read_jsonl("eval.jsonl")]
-    assert progress.last_eval is not None
+    final = progress.last_eval
+    assert final is not None
+    episodes = {} if final.length is None or final.success is None else {
+        "length": final.length.tolist(), "success": final.success.tolist()}  # per fixed evaluation start
     return {"scenario": cell.scenario, "algo": cell.algo, "seed": cell.seed, "budget_minutes": budget_minutes,
             "settings": list(settings), "env_steps": progress.env_steps, "updates": progress.updates,
-            "wall_seconds": progress.wall_seconds, "eval": progress.last_eval.summary(), "curve": curve,
+            "wall_seconds": progress.wall_seconds, "eval": final.summary(), "episodes": episodes, "curve": curve,
             "evals": evals, "run_dir": str(run_dir.root), "stopped": stop.is_set()}
 
 

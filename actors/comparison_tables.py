@@ -113,6 +113,35 @@ def write_tables(out: Path, algo_order: Sequence[str] = tuple(PAPER_ROW_NAMES)) 
     return written
 
 
+def write_fixed_starts(out: Path, runs: int = 5, prefix: str = "arena-") -> list[Path]:
+    """Table VI's layout for the hand-made arenas: the steps each algorithm takes to finish from each of the
+    first ``runs`` fixed evaluation starts (run-k = evaluation episode k, the same start for every algorithm
+    and seed), mean over the seeds that finished it ("-" when none did, the finishing seeds in brackets when
+    not all), and their average over every finished (start, seed)."""
+    results = [r for r in load_results(out) if r["scenario"].startswith(prefix) and r.get("episodes")]
+    written = []
+    for scenario in sorted({r["scenario"] for r in results}):
+        cells = [r for r in results if r["scenario"] == scenario]
+        n = min(runs, min(len(r["episodes"]["length"]) for r in cells))
+        md = [f"## Steps to finish {scenario} from fixed starts (paper Table VI)", "",
+              "Mean over the seeds that finished; the number of finishing seeds in brackets when not all.", "",
+              "| algorithm | " + " | ".join(f"run-{k + 1}" for k in range(n)) + " | AVG |", "|---" * (n + 2) + "|"]
+        for algo in _order(sorted({r["algo"] for r in cells}), tuple(PAPER_ROW_NAMES)):
+            mine = [r["episodes"] for r in cells if r["algo"] == algo]
+            texts, finished_all = [], []
+            for k in range(n):
+                done = [float(e["length"][k]) for e in mine if e["success"][k]]
+                finished_all += done
+                note = "" if len(done) == len(mine) else f" ({len(done)}/{len(mine)})"
+                texts.append(f"{np.mean(done):.1f}{note}" if done else "-")
+            avg = f"{np.mean(finished_all):.1f}" if finished_all else "-"
+            md.append(f"| {PAPER_ROW_NAMES.get(algo, algo)} | " + " | ".join(texts) + f" | {avg} |")
+        path = out / f"table_fixed_starts_{scenario}.md"
+        path.write_text("\n".join(md) + "\n")
+        written.append(path)
+    return written
+
+
 def write_curves(out: Path, algo_order: Sequence[str] = tuple(PAPER_ROW_NAMES), points: int = 50) -> list[Path]:
     """One PNG per scenario: the training success rate (last 100 episodes) against env steps, one band per
     algorithm (mean over seeds, shaded min..max), each seed's curve interpolated onto a common grid."""

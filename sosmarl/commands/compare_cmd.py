@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {str(out)!r} is a file")
     from actors.comparison import plan, run_comparison
-    from actors.comparison_tables import write_curves, write_tables
+    from actors.comparison_tables import write_curves, write_fixed_starts, write_tables
 
     if not args.tables_only:
         from actors.cluster import start_ray, stop_ray
@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
             stop_ray()
         print(f"trained {trained} cells, skipped {skipped} with results"
               + ("; interrupted: run the same command again to continue" if stop.is_set() else ""), file=sys.stderr)
-    written = write_tables(out, algos) + write_curves(out, algos)
+    written = write_tables(out, algos) + write_fixed_starts(out) + write_curves(out, algos)
     if args.latency:
         written.append(write_latency(out))
     for path in written:

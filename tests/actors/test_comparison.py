@@ -99,8 +99,17 @@ def test_compare_cli_tables_only_and_latency(tmp_path: Path, capsys: pytest.Capt
     (tmp_path / "cells").mkdir()
     cell = Cell("arena-4b8a-35", "qmix", 0)
     result_path(tmp_path, cell).write_text(json.dumps(_record(cell, 1.0, 1.0, 55.0)))
+    record = _record(Cell("arena-4b8a-35", "mappo", 0), 0.5, 0.75, 60.0)
+    record["episodes"] = {"length": [50, 300, 70, 40], "success": [True, False, True, True]}
+    result_path(tmp_path, Cell("arena-4b8a-35", "mappo", 0)).write_text(json.dumps(record))
+    record["seed"], record["episodes"] = 1, {"length": [60, 90, 300, 40], "success": [True, True, False, True]}
+    result_path(tmp_path, Cell("arena-4b8a-35", "mappo", 1)).write_text(json.dumps(record))
     assert main(["compare", "--tables-only", "--out", str(tmp_path)]) == 0
     assert "| QMIX | 55.0 |" in (tmp_path / "table_steps.md").read_text()
+    fixed = (tmp_path / "table_fixed_starts_arena-4b8a-35.md").read_text()
+    assert "| algorithm | run-1 | run-2 | run-3 | run-4 | AVG |" in fixed
+    assert "| MAPPO | 55.0 | 90.0 (1/2) | 70.0 (1/2) | 40.0 | 58.3 |" in fixed
+    assert "| QMIX |" not in fixed  # a result without per-start episodes has no row
     assert main(["compare", "--scenarios", "close-1b2a-10", "--budget-minutes", "0"]) == 2
     assert "--budget-minutes must be given and > 0" in capsys.readouterr().err
     table = write_latency(tmp_path, rounds=1).read_text()
