@@ -62,7 +62,12 @@ class EnvClient:
         self._metadata = call_metadata(auth)
         self._timeout = timeout
         self._closed = False
-        info, view = self._call(self._stub.Create, convert.spec_to_pb(spec), convert.info_from_pb)
+        try:
+            info, view = self._call(self._stub.Create, convert.spec_to_pb(spec), convert.info_from_pb)
+        except BaseException:
+            if self._owns_channel:  # nothing was created: release the connection too
+                self._channel.close()
+            raise
         self.info: EnvInfo = info
         self.mode: Mode = parse_mode(info.mode)
         self._view: EnvView | None = view  # the current state, as the last call brought it
@@ -75,8 +80,9 @@ class EnvClient:
         try:
             reply = method(request, timeout=self._timeout, metadata=self._metadata)
         except grpc.RpcError as err:
-            code = err.code()  # type: ignore[attr-defined]  # a call's RpcError is also a grpc.Call
-            raise RemoteEnvError(code.name if code else "UNKNOWN", err.details() or "") from None  # type: ignore[attr-defined]
+            call: Any = err  # a call's RpcError is also a grpc.Call: code() and details()
+            code = call.code()
+            raise RemoteEnvError(code.name if code else "UNKNOWN", call.details() or "") from None
         return decode(reply)
 
     def _keep(self, view: EnvView | None) -> None:
@@ -275,7 +281,8 @@ def check_env_server(target: str, tls_ca: str = "", timeout: float = 5.0) -> Non
         try:
             status = check_health(channel, convert.ENV_SERVICE_NAME, timeout)
         except grpc.RpcError as err:
-            code = err.code().name if err.code() else "UNKNOWN"  # type: ignore[attr-defined]
+            failed: Any = err  # also a grpc.Call
+            code = failed.code().name if failed.code() else "UNKNOWN"
             raise RemoteEnvError(code, f"no env server answers at {target} (rollout.env_address; start one "
                                        f"with `sosmarl serve-env`)") from None
     if status != "SERVING":

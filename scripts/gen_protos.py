@@ -38,7 +38,8 @@ def generate(out: Path) -> list[Path]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=ROOT, help="root folder of the generated tree (default: the repository)")
+    parser.add_argument("--out", type=Path, default=ROOT,
+                        help="root folder of the generated tree (default: the repository)")
     args = parser.parse_args()
     for path in generate(args.out.resolve()):
         print(path)

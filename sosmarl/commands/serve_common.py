@@ -32,7 +32,8 @@ def add_listen_flags(parser: argparse.ArgumentParser, default_port: int) -> None
     parser.add_argument("--token-file", type=Path, metavar="PATH",
                         help="file holding the shared token every call must carry (authorization: Bearer TOKEN); "
                         "default: $SOSMARL_TOKEN when set, else no check")
-    parser.add_argument("--tls-cert", type=Path, metavar="PEM", help="certificate chain: serve TLS only (with --tls-key)")
+    parser.add_argument("--tls-cert", type=Path, metavar="PEM",
+                        help="certificate chain: serve TLS only (with --tls-key)")
     parser.add_argument("--tls-key", type=Path, metavar="PEM", help="private key of --tls-cert")
     parser.add_argument("--threads", type=int, default=8, metavar="N", help="worker threads (default 8)")
 

@@ -20,7 +20,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
         "reflection. Binds 127.0.0.1 unless --host says otherwise.",
     )
     add_listen_flags(parser, DEFAULT_PORT)
-    parser.add_argument("--max-envs", type=int, default=64, metavar="N", help="environments hosted at once (default 64)")
+    parser.add_argument("--max-envs", type=int, default=64, metavar="N",
+                        help="environments hosted at once (default 64)")
     parser.add_argument("--max-agent-slots", type=int, default=200_000, metavar="N",
                         help="sum of copies x agents over every environment (default 200000)")
     parser.add_argument("--idle-timeout", type=float, default=600.0, metavar="S",

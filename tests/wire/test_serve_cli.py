@@ -58,7 +58,8 @@ def test_serve_policy_command_serves_a_policy_file(tmp_path: Path) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "sosmarl", "serve-policy", "--checkpoint", str(tmp_path / "p.safetensors"),
          "--port", "0", "--token-file", str(tmp_path / "token")],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
         assert proc.stdout is not None
