@@ -163,7 +163,7 @@ class MappoLearner:
 
     def _values(self, data: _Rows, rows: np.ndarray) -> torch.Tensor:
         """V [len(rows)] (MAPPO) or [len(rows) * N] (IPPO) of state ``rows``, in the normalised space."""
-        rows_t = torch.from_numpy(rows)
+        rows_t = data.tensor(rows)
         if self.centralised:
             return self.value_net(data.entities(rows_t))
         return self.value_net(data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1))
@@ -175,15 +175,15 @@ class MappoLearner:
         if lag > cfg.max_policy_lag:
             return UpdateStats(self.version, lag, True, time.perf_counter() - start, batch.agent_steps)
         steps, n_envs, n_agents = batch.actions.shape
-        data = _Rows.of(batch)
+        data = _Rows.of(batch, self.policy.device)
         value_shape = (steps + 1, n_envs) if self.centralised else (steps + 1, n_envs, n_agents)
         with torch.no_grad():
             predicted = self._values(data, np.arange((steps + 1) * n_envs)).reshape(value_shape)  # normalised
             values = self.value_norm.denormalise(predicted) if cfg.value_norm else predicted
-            reward = torch.from_numpy(batch.reward)  # [T, E]
+            reward = data.tensor(batch.reward)  # [T, E]
             if not self.centralised:
                 reward = reward[..., None].expand(steps, n_envs, n_agents)
-            advantages = gae(reward, values, torch.from_numpy(batch.terminated), torch.from_numpy(batch.truncated),
+            advantages = gae(reward, values, data.tensor(batch.terminated), data.tensor(batch.truncated),
                              cfg.gamma, cfg.gae_lambda)  # [T, E(, N)]
             returns = advantages + values[:-1]
             if cfg.value_norm:
@@ -196,8 +196,8 @@ class MappoLearner:
             per_agent = per_agent.reshape(-1)  # [T*E*N]
             if cfg.normalise_advantages:
                 per_agent = batch_normalise(per_agent)
-        actions = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))  # [T*E*N]
-        behaviour = torch.from_numpy(batch.log_prob.reshape(-1))  # [T*E*N]
+        actions = data.tensor(batch.actions.reshape(-1).astype(np.int64))  # [T*E*N]
+        behaviour = data.tensor(batch.log_prob.reshape(-1))  # [T*E*N]
         targets, old_values = targets.reshape(-1), old_values.reshape(-1)  # [T*E] or [T*E*N]
 
         totals: dict[str, float] = {}
@@ -205,8 +205,8 @@ class MappoLearner:
         for _ in range(cfg.ppo_epochs):
             for rows in np.array_split(self.rng.permutation(steps * n_envs), cfg.minibatches):
                 rows = np.sort(rows)
-                agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
-                value_ids = torch.from_numpy(rows) if self.centralised else agents
+                agents = data.tensor((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
+                value_ids = data.tensor(rows) if self.centralised else agents
                 parts = self._minibatch(data, rows, agents, actions, behaviour, per_agent,
                                         targets[value_ids], old_values[value_ids])
                 for name, value in parts.items():
@@ -224,9 +224,9 @@ class MappoLearner:
         advantages: torch.Tensor, targets: torch.Tensor, old_values: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
         cfg = self.config
-        rows_t = torch.from_numpy(rows)
+        rows_t = data.tensor(rows)
         logits = actor_logits(self.policy, data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1))
-        mask = torch.ones(logits.shape[0], dtype=torch.bool)
+        mask = torch.ones(logits.shape[0], dtype=torch.bool, device=logits.device)
         log_prob = action_log_prob(logits, actions[agents])
         actor = ppo_clip_loss(log_prob, behaviour[agents], advantages[agents], mask, cfg.clip_eps)
         entropy = entropy_bonus(logits, mask)

@@ -102,32 +102,32 @@ class QmixLearner:
         n_agents = data.grid.shape[1]
         if self.config.vdn:
             return q_agents.reshape(len(rows), n_agents).sum(1)
-        group_env = torch.arange(q_agents.shape[0]) // n_agents  # [R * N]: each agent's state row
-        mask = torch.ones(q_agents.shape[0], 1, dtype=torch.bool)
-        return net.mix(q_agents, encoded, mask, group_env, data.entities(torch.from_numpy(rows)))
+        group_env = torch.arange(q_agents.shape[0], device=q_agents.device) // n_agents  # [R * N]: each agent's row
+        mask = torch.ones(q_agents.shape[0], 1, dtype=torch.bool, device=q_agents.device)
+        return net.mix(q_agents, encoded, mask, group_env, data.entities(data.tensor(rows)))
 
     def _segment_loss_terms(self, sample: SegmentSample) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Q_tot [R], targets y [R] and the valid (non-truncated) mask [R] of one segment's sampled rows."""
         batch, rows = sample.batch, sample.rows
-        data = _Rows.of(batch)
-        rows_t = torch.from_numpy(rows)
+        data = _Rows.of(batch, self.policy.device)
+        rows_t = data.tensor(rows)
         grid, box_mask = data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1)
         n_agents = batch.n_agents
-        agents = torch.from_numpy((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
-        actions = torch.from_numpy(batch.actions.reshape(-1).astype(np.int64))[agents]  # [R * N]
+        agents = data.tensor((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
+        actions = data.tensor(batch.actions.reshape(-1).astype(np.int64))[agents]  # [R * N]
         q, encoded, _ = agent_q(self.policy, grid, box_mask)
         q_tot = self._mix(self.policy, q.gather(-1, actions[:, None])[:, 0], encoded, data, rows)
         with torch.no_grad():
             next_rows = rows + batch.n_envs  # row t + 1 of the same copy
-            next_t = torch.from_numpy(next_rows)
+            next_t = data.tensor(next_rows)
             n_grid, n_box = data.grid[next_t].flatten(0, 1), data.box_mask[next_t].flatten(0, 1)
             q_next_target, encoded_next, allowed_next = agent_q(self.target, n_grid, n_box)
             q_next_online = agent_q(self.policy, n_grid, n_box)[0] if self.config.double_q else None
             next_values = next_agent_values(q_next_target, q_next_online, allowed_next)
             next_q_tot = self._mix(self.target, next_values, encoded_next, data, next_rows)
-            reward = torch.from_numpy(batch.reward.reshape(-1)[rows])
-            terminated = torch.from_numpy(batch.terminated.reshape(-1)[rows])
-            valid = ~torch.from_numpy(batch.truncated.reshape(-1)[rows])
+            reward = data.tensor(batch.reward.reshape(-1)[rows])
+            terminated = data.tensor(batch.terminated.reshape(-1)[rows])
+            valid = ~data.tensor(batch.truncated.reshape(-1)[rows])
             target = q_targets(reward, terminated, next_q_tot, self.config.gamma)
         return q_tot, target, valid
 
