@@ -57,13 +57,18 @@ def describe(served: ServedPolicy) -> PolicyInfo:
     )
 
 
+class TooManyAgents(RuntimeError):
+    """A request for more agents than the server decides for in one call."""
+
+
 class PolicyHolder:
     """The version now served; ``act`` and ``swap`` exclude each other."""
 
-    def __init__(self, served: ServedPolicy) -> None:
+    def __init__(self, served: ServedPolicy, max_agents: int = 20_000) -> None:
         served.policy.eval()
         self._served = served
         self._lock = threading.Lock()
+        self.max_agents = max_agents  # E x N of one request: bounds the memory and time of one decision
 
     @property
     def current(self) -> ServedPolicy:
@@ -80,6 +85,10 @@ class PolicyHolder:
             served = self._served
             info = describe(served)
             call: ActInput = convert.act_input_from_pb(request, info.channels, info.obs_boxes, info.hidden_size)
+            agents = call.agent_pos.shape[0] * call.agent_pos.shape[1]
+            if agents > self.max_agents:
+                raise TooManyAgents(f"{agents} agents in one request; this server decides for at most "
+                                    f"{self.max_agents} at once")
             out = served.policy.act(call.grid, call.box_mask, call.agent_pos, call.hidden, greedy=call.greedy,
                                     with_values=False)
         return ActOutput(actions=out.actions.astype(np.int64), groups=out.groups, hidden=out.hidden,
@@ -97,6 +106,8 @@ class PolicyServicer(policy_pb2_grpc.PolicyServiceServicer):
             return convert.act_output_to_pb(self.holder.act(request))
         except (convert.WireError, ConfigError) as err:
             context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(err))
+        except TooManyAgents as err:
+            context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED, str(err))
 
     def GetConfig(self, request: Any, context: grpc.ServicerContext) -> Any:
         return convert.policy_info_to_pb(describe(self.holder.current))
@@ -166,8 +177,8 @@ class PolicyServer:
     """A started policy server (and its watcher, when given a run directory)."""
 
     def __init__(self, transport: TransportConfig, served: ServedPolicy, watch: Path | None = None,
-                 loader: Loader | None = None, poll_s: float = 1.0) -> None:
-        self.holder = PolicyHolder(served)
+                 loader: Loader | None = None, poll_s: float = 1.0, max_agents: int = 20_000) -> None:
+        self.holder = PolicyHolder(served, max_agents)
         servicer = PolicyServicer(self.holder)
         self.running: RunningServer = start_server(
             transport, lambda server: policy_pb2_grpc.add_PolicyServiceServicer_to_server(servicer, server),

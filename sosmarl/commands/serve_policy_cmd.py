@@ -29,6 +29,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
     parser.add_argument("--watch", type=Path, metavar="RUN_DIR",
                         help="run directory to poll for newer policy versions")
     parser.add_argument("--poll", type=float, default=1.0, metavar="S", help="seconds between polls (default 1)")
+    parser.add_argument("--max-agents", type=int, default=20_000, metavar="N",
+                        help="copies x agents one Act call may ask for (default 20000)")
     add_listen_flags(parser, DEFAULT_PORT)
     return NAME
 
@@ -59,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
     transport = transport_config(args)
     if args.watch is not None and not args.watch.is_dir():
         raise UserError(f"--watch {str(args.watch)!r} is not a run directory")
-    if args.poll <= 0:
-        raise UserError(f"--poll must be > 0, got {args.poll}")
+    if args.poll <= 0 or args.max_agents < 1:
+        raise UserError(f"--poll must be > 0 and --max-agents >= 1, got {args.poll} and {args.max_agents}")
     import torch
 
     from learner.serving import PolicyServer, ServedPolicy
@@ -70,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     policy, version = load_versioned(args.checkpoint)
     served = ServedPolicy(policy, version, str(args.checkpoint))
     try:
-        server = PolicyServer(transport, served, watch=args.watch, loader=load_versioned, poll_s=args.poll)
+        server = PolicyServer(transport, served, watch=args.watch, loader=load_versioned, poll_s=args.poll,
+                              max_agents=args.max_agents)
     except (OSError, RuntimeError, ValueError) as err:
         raise UserError(f"cannot serve on {transport.host}:{transport.port}: {err}") from None
     print(f"policy version {version} from {args.checkpoint}", flush=True)

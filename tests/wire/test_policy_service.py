@@ -49,7 +49,7 @@ def test_served_decisions_equal_in_process_act_and_new_versions_are_picked_up(tm
     first.save(run_dir / "policy.safetensors", version=3)
     policy, version = load_versioned(run_dir)
     server = PolicyServer(TransportConfig(token="t0k"), ServedPolicy(policy, version, str(run_dir)),
-                          watch=run_dir, loader=load_versioned, poll_s=0.05)
+                          watch=run_dir, loader=load_versioned, poll_s=0.05, max_agents=16)
     grid, mask, pos = _batch()
     try:
         with PolicyClient(f"127.0.0.1:{server.port}", auth=ClientAuth(token="t0k")) as client:
@@ -77,6 +77,10 @@ def test_served_decisions_equal_in_process_act_and_new_versions_are_picked_up(tm
             with pytest.raises(grpc.RpcError) as err:
                 client.act(ActInput(grid, mask, pos, np.zeros((2, 8, 3), np.float32)))
             assert err.value.code() is grpc.StatusCode.INVALID_ARGUMENT
+            big = _batch(3)  # 24 agents > the server's 16
+            with pytest.raises(grpc.RpcError) as err:
+                client.act(ActInput(*big))
+            assert err.value.code() is grpc.StatusCode.RESOURCE_EXHAUSTED and "at most 16" in err.value.details()
 
             second = _policy(2)
             second.save(run_dir / "policy.safetensors", version=7)  # a newer version, written atomically
