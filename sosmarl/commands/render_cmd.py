@@ -158,6 +158,8 @@ def _checkpoint_policy(path: Path) -> SosPolicy:
         state = load_checkpoint(path)["learner"]["policy"]
         policy = SosPolicy(config.model, config.grouping, seed=config.seed)
         policy.load_state_dict(state)
+        if config.algorithm.value in ("qmix", "vdn"):  # acts on its Q-values (greedy play ignores epsilon)
+            policy.q_epsilon = 0.0
     except (CheckpointError, ConfigError) as err:
         raise UserError(str(err)) from None
     except (KeyError, TypeError, RuntimeError) as err:

@@ -27,3 +27,21 @@ def test_a_small_map_policy_plays_100_agents_on_100x100(tmp_path: Path, q_acting
                  "--set", "max_steps=3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["scenario"].startswith("close-50b100a-100") and out["episodes"] == 1 and out["mean_length"] == 3
+
+
+def test_a_qmix_learner_checkpoint_acts_on_q(tmp_path: Path) -> None:
+    """``sosmarl eval`` / ``render`` of a run still in progress read its learner checkpoint: a QMIX run's acts on Q."""
+    from actors.run_config import load_run_config
+    from actors.run_dir import RunDirectory
+    from learner.checkpoint import save_checkpoint
+    from learner.config import to_dict
+    from sosmarl.commands.render_cmd import load_policy
+
+    sets = [f"model.{k}={v}" for k, v in to_dict(MODEL).items()]
+    for algo in ("qmix", "mappo"):
+        config = load_run_config(None, [*sets, f"algorithm={algo}", "grouping.mode=none", "probe.num_workers=0"])
+        run_dir = RunDirectory(tmp_path / algo)
+        run_dir.create(config)
+        policy = Policy(config.model, config.grouping)
+        save_checkpoint({"learner": {"policy": policy.state_dict()}}, run_dir.checkpoints / "ckpt_000000001.pt")
+        assert (load_policy(run_dir.root).q_epsilon is not None) == (algo == "qmix")
