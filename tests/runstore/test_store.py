@@ -217,3 +217,22 @@ def test_sosmarl_runs_lists_a_finished_and_a_lost_run(tmp_path: Path, capsys: py
     assert "success 75%" in capsys.readouterr().out
     assert main(["runs", "--run-store", str(tmp_path), "show", "nope"]) == 2
     assert "no run 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["train", "--scenario", "close-1b2a-10", "--run-store", "http://127.0.0.1/"], "expected redis://"),
+    (["train", "--scenario", "close-1b2a-10", "--run-store", "redis://127.0.0.1:6379/zero"], "database must be a number"),
+    (["train", "--scenario", "close-1b2a-10", "--dashboard", "70000"], "expected a port number"),
+    (["dashboard", "--port", "0"], "expected a port number"),
+    (["runs", "--run-store", "redis://h:port/0"], "port is not a number"),
+])
+def test_store_and_dashboard_flags_are_checked_first(argv: list[str], message: str, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """A wrong --run-store or dashboard port is one line and exit status 2, before a run or server starts."""
+    if argv[0] == "train":
+        argv = [*argv, "--run-dir", str(tmp_path / "run")]
+    assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in lines if line.startswith("error: ")]
+    assert len(errors) == 1 and message in errors[0] and errors[0] == lines[-1], lines
+    assert not (tmp_path / "run").exists()  # nothing was created
