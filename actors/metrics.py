@@ -12,9 +12,12 @@ run directory gets the same figures as JSON lines (``metrics.jsonl``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, start_http_server
+
+if TYPE_CHECKING:
+    from runstore.buffered import OutboxStats
 
 _SECONDS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0)
 """Histogram buckets of the service's short durations, in seconds."""
@@ -76,7 +79,14 @@ class RunMetrics:
         self.kl = Gauge("sosmarl_policy_kl", "KL divergence of the updated policy from the behaviour policy, when the learner reports it", registry=r)
         self.eval_success = Gauge("sosmarl_eval_success_rate", "Success rate of the latest greedy evaluation", registry=r)
         self.eval_reach = Gauge("sosmarl_eval_reach_rate", "Reach rate of the latest greedy evaluation", registry=r)
+        self.store_up = Gauge("sosmarl_run_store_up", "1 while the run store takes writes, 0 while it is away", registry=r)
+        self.store_pending = Gauge("sosmarl_run_store_pending_writes",
+                                   "Run-store writes held for sending (they pile up while the store is away)", registry=r)
+        self.store_outages = Counter("sosmarl_run_store_outages_total", "Times the run store went away", registry=r)
+        self.store_dropped = Counter("sosmarl_run_store_dropped_writes_total",
+                                     "Held run-store writes dropped from a full backlog", registry=r)
         self._probe_outcomes: dict[str, int] = {}
+        self._store_counts = (0, 0)
 
     def record_losses(self, losses: dict[str, float]) -> None:
         """One update's loss values (``sosmarl_loss{name}``) and the entropy and KL among them."""
@@ -100,6 +110,17 @@ class RunMetrics:
     def record_eval(self, success_rate: float, reach_rate: float) -> None:
         self.eval_success.set(success_rate)
         self.eval_reach.set(reach_rate)
+
+    def record_store(self, stats: OutboxStats | None) -> None:
+        """The run-store writer's state (None: the run has no store)."""
+        if stats is None:
+            return
+        self.store_up.set(1.0 if stats.available else 0.0)
+        self.store_pending.set(stats.pending)
+        outages, dropped = self._store_counts
+        self.store_outages.inc(max(0, stats.outages - outages))
+        self.store_dropped.inc(max(0, stats.dropped - dropped))
+        self._store_counts = (max(outages, stats.outages), max(dropped, stats.dropped))
 
     def record_probe_outcomes(self, outcomes: dict[str, int]) -> None:
         """Cumulative request counts of the probe pool (its own counters) as Prometheus counters."""

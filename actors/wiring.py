@@ -342,6 +342,7 @@ def run_training(
             metrics.queue_depth.labels(queue="batches").set(len(queue))
             metrics.queue_depth.labels(queue="rollouts_in_flight").set(len(in_flight))
             metrics.queue_depth.labels(queue="rollouts_parked").set(len(parked))
+            metrics.record_store(recorder.outbox())
         if update is not None:
             ray.get(update[0])  # let the update in flight finish; its batch is not counted
         if pending_save is not None:

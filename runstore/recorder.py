@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 from runstore.base import RunRecord, RunStatus, RunStore
+from runstore.buffered import BufferedRunStore, OutboxStats
 from runstore.config import RunStoreConfig
 
 SUMMARY_KEYS = ("env_steps", "agent_steps", "updates", "episodes", "wall_seconds", "steps_per_second",
@@ -67,6 +68,10 @@ class RunRecorder:
                                                     "eval_reach": record.get("reach_rate"),
                                                     "eval_env_steps": record.get("env_steps")})
 
+    def outbox(self) -> OutboxStats | None:
+        """The state of the store's writer (held writes, outages), when the store is a buffered one."""
+        return self.store.stats if isinstance(self.store, BufferedRunStore) else None
+
     def stopped(self, status: RunStatus) -> None:
         self.beat("driver", force=True)
         self.store.update_run(self.run_id, status=status, stopped_at=self.clock())
@@ -95,6 +100,9 @@ class NullRecorder(RunRecorder):
 
     def evaluation(self, record: dict[str, Any]) -> None:
         pass
+
+    def outbox(self) -> OutboxStats | None:
+        return None
 
     def stopped(self, status: RunStatus) -> None:
         pass

@@ -164,6 +164,9 @@ def test_store_records_survive_a_killed_connection_and_an_outage(run: LiveRun) -
     assert run.events.get("killed", 0) >= 1 and "down" in run.events and "up" in run.events, run.events
     assert any("unavailable" in w for w in run.warnings) and any("is back" in w for w in run.warnings), run.warnings
     assert progress.updates > run.events["up"]  # it trained on after the outage too
+    prom = (run.run_dir.root / "metrics.prom").read_text()  # the outage is in the run's metrics too
+    assert float(re.search(r"^sosmarl_run_store_outages_total (\S+)$", prom, re.M).group(1)) >= 1
+    assert re.search(r"^sosmarl_run_store_up 1\.0$", prom, re.M)
 
     direct = RedisRunStore(redis_url())
     record = direct.run(run.run_id)
