@@ -15,7 +15,9 @@ from actors.run_dir import RunDirectory
 from actors.wiring import run_training
 from env_server.grpc_server import EnvServer
 from env_server.scenarios import apply_overrides, get_scenario
+from learner.checkpoint import latest_checkpoint
 from learner.config import GroupingConfig, ModelConfig
+from learner.serving import PolicyHolder, RunWatcher, ServedPolicy
 from sosmarl.commands.serve_policy_cmd import load_versioned
 
 TINY_MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8),
@@ -66,5 +68,13 @@ def test_training_runs_against_a_remote_environment_server(
     assert env_server.registry.created - created == 1  # the rollout worker created its copies on the server
     # every step the learner consumed was stepped on the server (workers may have stepped a batch more)
     assert env_server.registry.stepped_copies - stepped >= progress.env_steps
-    _, version = load_versioned(run_dir.root)  # the run's final policy, as serve-policy loads it
+    _, version = load_versioned(run_dir.root)  # the run's newest policy file, as serve-policy loads it
     assert version >= 1
+    newest = latest_checkpoint(run_dir.checkpoints)
+    assert newest is not None
+    policy, ckpt_version = load_versioned(newest)  # a learner checkpoint: sizes from the run's config.yaml
+    assert 1 <= ckpt_version <= version
+    # serve-policy --watch on this run: a server holding an older version swaps in the run's newest one
+    holder = PolicyHolder(ServedPolicy(policy, 0, "initial"))
+    assert RunWatcher(holder, run_dir.root, load_versioned, log=lambda line: None).poll()
+    assert holder.current.version == max(version, ckpt_version)
