@@ -110,6 +110,7 @@ class EnvRegistry:
         self._envs: dict[str, HostedEnv] = {}
         self._lock = threading.Lock()  # guards the dict and the slot count, never held during a step
         self._slots = 0
+        self._building = 0  # creates that reserved their room and are still building their maps
         self.created = 0  # environments created since start
         self.reaped = 0  # environments closed for idleness
         self.stepped_copies = 0  # copy-steps served since start (E per Step call)
@@ -129,6 +130,7 @@ class EnvRegistry:
         with self._lock:  # reserve first: the (slow) map build must not let two creates overshoot
             self._check_room(slots)
             self._slots += slots
+            self._building += 1
         try:
             layout = build_layout(scenario, spec.map_seed)
             core = BoxPushCore(layout, n_envs=spec.n_envs, mode=scenario.mode, max_steps=scenario.max_steps,
@@ -137,6 +139,7 @@ class EnvRegistry:
         except BaseException:
             with self._lock:
                 self._slots -= slots
+                self._building -= 1
             raise
         env_id = secrets.token_hex(8)  # unguessable: one client cannot address another's environment by luck
         info = EnvInfo(env_id=env_id, scenario=scenario.name, mode=core.mode.value, max_steps=core.max_steps,
@@ -145,11 +148,12 @@ class EnvRegistry:
         hosted = HostedEnv(info=info, core=core, last_used=self._clock())
         with self._lock:
             self._envs[env_id] = hosted
+            self._building -= 1
             self.created += 1
         return info, hosted.view(reuse=False)
 
     def _check_room(self, slots: int) -> None:
-        if len(self._envs) >= self.config.max_envs:
+        if len(self._envs) + self._building >= self.config.max_envs:
             raise CapacityError(f"this server hosts its maximum of {self.config.max_envs} environments; close one")
         if self._slots + slots > self.config.max_agent_slots:
             raise CapacityError(
