@@ -79,9 +79,9 @@ def test_policy_versions_and_notification(store: RunStore) -> None:
 
     threading.Thread(target=publish_later).start()
     started = time.monotonic()
-    seen = list(store.follow_policy(run_id, after_version=3, poll_seconds=1.0, until=time.time() + 1.5))
+    seen = list(store.follow_policy(run_id, after_version=3, poll_seconds=1.0, until=time.time() + 3.0))
     assert [(p.version, p.data) for p in seen] == [(7, b"\x00weights-7\xff")]
-    assert time.monotonic() - started >= 1.2  # followed until the deadline, one new version seen
+    assert time.monotonic() - started >= 2.7  # followed until the deadline, one new version seen
 
 
 def test_evals_and_progress_in_order_and_trimmed(store: RunStore) -> None:
@@ -135,7 +135,9 @@ def test_buffered_writes_survive_an_outage(redis_run_ids: list[str]) -> None:
         buffered.add_progress(run_id, {"updates": u}, keep=100)
         buffered.heartbeat(run_id, "driver", time.time())  # merged while held: one write, not 26
         buffered.publish_policy(run_id, u, f"w{u}".encode(), time.time())
-    time.sleep(1.0)
+    deadline = time.monotonic() + 10
+    while buffered.stats.available and time.monotonic() < deadline:  # the writer notices the outage
+        time.sleep(0.05)
     stats = buffered.stats
     assert not stats.available and stats.outages == 1 and stats.pending == 26 + 2
     assert len(warnings) == 1 and "unavailable" in warnings[0]
@@ -159,6 +161,17 @@ def test_eval_follows_published_versions(tmp_path: Path, capsys: pytest.CaptureF
     from sosmarl.commands import eval_follow
 
     monkeypatch.setattr(eval_follow, "WAIT_SECONDS", 0.5)
+    import actors.evaluation
+
+    evaluated = threading.Event()
+    real_evaluate = actors.evaluation.evaluate_policy
+
+    def evaluate_and_tell(*args: object, **kwargs: object) -> object:
+        result = real_evaluate(*args, **kwargs)
+        evaluated.set()
+        return result
+
+    monkeypatch.setattr(actors.evaluation, "evaluate_policy", evaluate_and_tell)
 
     weights = (Path(__file__).resolve().parents[2] / "policies" / "arena-1b2a-10.safetensors").read_bytes()
     store = LocalRunStore(tmp_path)
@@ -168,7 +181,7 @@ def test_eval_follows_published_versions(tmp_path: Path, capsys: pytest.CaptureF
     store.publish_policy("followed", 4, weights, time.time())
 
     def train_on() -> None:
-        time.sleep(1.0)
+        evaluated.wait(120)  # version 4 is evaluated first (a newer one would be taken instead: newest wins)
         store.publish_policy("followed", 9, weights, time.time())
         time.sleep(0.5)
         store.update_run("followed", status=RunStatus.FINISHED, stopped_at=time.time())
