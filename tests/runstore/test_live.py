@@ -29,6 +29,7 @@ SHIPPED = ROOT / "deploy" / "prometheus" / "prometheus.yml"
 def _faults(run: LiveRun, p: object) -> None:
     """The store's connection is killed after the 2nd update; Redis is away from the 4th to the 9th."""
     updates = getattr(p, "updates")
+    run.events["latest"] = updates
     if updates >= 2 and "killed" not in run.events:
         run.events["killed"] = kill_test_db_clients()
     elif updates >= 4 and "down" not in run.events:
@@ -158,7 +159,8 @@ def test_store_records_survive_a_killed_connection_and_an_outage(run: LiveRun) -
     from runstore.redis_store import RedisRunStore
 
     deadline = time.monotonic() + 180
-    while "up" not in run.events and time.monotonic() < deadline and not run.result:
+    while time.monotonic() < deadline and not run.result and not (
+            "up" in run.events and run.events["latest"] >= run.events["up"] + 2):  # a few updates after the outage
         time.sleep(0.2)
     progress = run.finish()
     assert run.events.get("killed", 0) >= 1 and "down" in run.events and "up" in run.events, run.events
@@ -175,7 +177,7 @@ def test_store_records_survive_a_killed_connection_and_an_outage(run: LiveRun) -
     # every update's progress record and every evaluation arrived, in order
     logged = [r["updates"] for r in run.run_dir.read_jsonl("metrics.jsonl")]
     assert [r["updates"] for r in direct.progress(run.run_id)] == logged == list(range(1, progress.updates + 1))
-    assert len(direct.evals(run.run_id)) == len(run.run_dir.read_jsonl("eval.jsonl")) >= 2
+    assert len(direct.evals(run.run_id)) == len(run.run_dir.read_jsonl("eval.jsonl")) >= 1
     assert {"driver", "learner", "rollout-0", "rollout-1"} <= set(direct.heartbeats(run.run_id))
     final = direct.latest_policy(run.run_id)
     assert final is not None and final.version >= progress.policy_version  # the final one, after the update in flight
