@@ -85,26 +85,23 @@ def result_path(out: Path, cell: Cell) -> Path:
 class ProgressLine:
     """``[cell 3/24] close-2b4a-30 mappo seed 1  0:35/1:00  steps ...  ETA 0:21:00`` on stderr."""
 
-    def __init__(self, total: int, budget_s: float, stream: Any = None, every_s: float = 10.0,
-                 parallel: int = 1) -> None:
-        self.total, self.budget_s, self.parallel = total, budget_s, parallel
+    def __init__(self, total: int, budget_s: float, stream: Any = None, every_s: float = 10.0) -> None:
+        self.total, self.budget_s = total, budget_s
         self.stream = stream or sys.stderr
         self.done_walls: list[float] = []  # wall seconds of the cells run in this sitting
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every_s = every_s  # a log file (no terminal) gets a line at most this often per cell
-        self._last: dict[int, float] = {}  # cell index -> when its last line was printed
-        self._lock = threading.Lock()
+        self._last: tuple[int, float] = (-1, 0.0)
 
     def eta(self, remaining_after: int, elapsed_in_cell: float) -> float:
         per_cell = sum(self.done_walls) / len(self.done_walls) if self.done_walls else self.budget_s + 30.0
-        return max(0.0, per_cell - elapsed_in_cell) + remaining_after * per_cell / self.parallel
+        return max(0.0, per_cell - elapsed_in_cell) + remaining_after * per_cell
 
     def show(self, index: int, cell: Cell, elapsed: float, remaining_after: int, detail: str = "") -> None:
         now = time.monotonic()
-        with self._lock:
-            if not self.tty and now - self._last.get(index, -1e9) < self.every_s:
-                return
-            self._last[index] = now
+        if not self.tty and self._last[0] == index and now - self._last[1] < self.every_s:
+            return
+        self._last = (index, now)
         line = (f"\r[cell {index}/{self.total}] {cell.scenario} {cell.algo} seed {cell.seed}  "
                 f"elapsed {_clock(elapsed)} (budget {_clock(self.budget_s)} + start-up and evaluation)  {detail}  "
                 f"ETA {_clock(self.eta(remaining_after, elapsed))}")
@@ -152,49 +149,32 @@ def run_comparison(
     train: Callable[..., dict[str, Any]] = train_cell,
     stop: threading.Event | None = None,
     stream: Any = None,
-    parallel: int = 1,
 ) -> tuple[int, int]:
-    """Train every cell without a stored result, ``parallel`` at a time (each its own run and Ray actors;
-    more than one is meant for a Ray cluster, where they do not share cores); returns (cells trained now,
-    cells skipped)."""
-    if parallel < 1:
-        raise ValueError(f"parallel must be >= 1, got {parallel}")
+    """Train every cell without a stored result; returns (cells trained now, cells skipped)."""
     stop = stop or threading.Event()
     todo = [c for c in cells if not result_path(out, c).is_file()]
     skipped = len(cells) - len(todo)
-    line = ProgressLine(len(cells), 60.0 * budget_minutes, stream, parallel=parallel)
+    line = ProgressLine(len(cells), 60.0 * budget_minutes, stream)
     if skipped:
         print(f"{skipped} of {len(cells)} cells already have results in {out / 'cells'}: skipped",
               file=line.stream)
-
-    def one(i: int) -> bool:
-        cell, index, left = todo[i], skipped + i + 1, len(todo) - i - 1
+    trained = 0
+    for i, cell in enumerate(todo):
         if stop.is_set():
-            return False
+            break
+        index = skipped + i + 1
         started = time.monotonic()
 
-        def report(p: Any) -> None:
+        def report(p: Any, cell: Cell = cell, index: int = index, left: int = len(todo) - i - 1) -> None:
             detail = f"steps {p.env_steps:,d} success {p.success_rate:4.0%}"
             line.show(index, cell, time.monotonic() - started, left, detail)
 
-        line.show(index, cell, 0.0, left, "starting")
+        line.show(index, cell, 0.0, len(todo) - i - 1, "starting")
         record = train(cell, out, budget_minutes, settings, report, stop)
         if stop.is_set():  # an interrupted cell stores no result: it runs again next time
-            return False
+            break
         line.done_walls.append(time.monotonic() - started)
         atomic_write_bytes(result_path(out, cell), json.dumps(record, indent=1).encode())
-        return True
-
-    if parallel == 1:
-        trained = 0
-        for i in range(len(todo)):
-            if not one(i):
-                break
-            trained += 1
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(max_workers=parallel) as pool:
-            trained = sum(pool.map(one, range(len(todo))))
+        trained += 1
     print(file=line.stream)
     return trained, skipped

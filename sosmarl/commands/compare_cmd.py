@@ -30,10 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
     parser.add_argument("--budget-minutes", type=float, metavar="M", help="training minutes per cell (required unless --tables-only)")
     parser.add_argument("--out", type=Path, default=Path("runs/compare"), metavar="DIR",
                         help="where cells, tables and plots go (default runs/compare)")
-    parser.add_argument("--address", metavar="ADDR", help="join this Ray cluster ('auto' or host:port)")
-    parser.add_argument("--parallel", type=int, default=1, metavar="K",
-                        help="cells trained at once (default 1; more is meant for a cluster: cells that share a "
-                        "machine's cores get less of the budget's compute)")
+    parser.add_argument("--address", metavar="ADDR", help="join this Ray cluster (cells still run one after another)")
     parser.add_argument("--set", action="append", default=[], dest="settings", metavar="KEY=VALUE",
                         help="override a run-config key in every cell (repeatable)")
     parser.add_argument("--no-ablations", action="store_true", help="leave the SOS grouping ablations out")
@@ -58,8 +55,6 @@ def _check(args: argparse.Namespace) -> tuple[list[str], list[str]]:
         raise UserError("--scenarios is required (or --tables-only)")
     if args.budget_minutes is None or args.budget_minutes <= 0:
         raise UserError("--budget-minutes must be given and > 0")
-    if args.parallel < 1:
-        raise UserError(f"--parallel must be >= 1, got {args.parallel}")
     if args.seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
@@ -119,8 +114,7 @@ def run(args: argparse.Namespace) -> int:
             start_ray(cluster)
             for sig in previous:  # ray.init installs its own SIGTERM handler
                 signal.signal(sig, lambda *_: stop.set())
-            trained, skipped = run_comparison(cells, out, args.budget_minutes, settings, stop=stop,
-                                              parallel=args.parallel)
+            trained, skipped = run_comparison(cells, out, args.budget_minutes, settings, stop=stop)
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)

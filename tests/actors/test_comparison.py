@@ -116,17 +116,3 @@ def test_compare_cli_tables_only_and_latency(tmp_path: Path, capsys: pytest.Capt
     for row in ("Single-group", "No-group", "Auto-group"):
         assert f"| {row} |" in table
     assert "100 agents" in table and "[89.6]" in table
-
-
-def test_cells_run_in_parallel(tmp_path: Path) -> None:
-    cells = plan(["s"], ["mappo", "qmix"], 2)
-    together = threading.Barrier(2, timeout=10)  # two cells must be in training at the same moment
-
-    def fake_train(cell: Cell, out: Path, budget: float, settings: Any, report: Any, stop: Any) -> dict[str, Any]:
-        together.wait()
-        return _record(cell, 1.0, 1.0, 10.0)
-
-    assert run_comparison(cells, tmp_path, 0.01, train=fake_train, stream=io.StringIO(), parallel=2) == (4, 0)
-    assert all(result_path(tmp_path, c).is_file() for c in cells)
-    with pytest.raises(ValueError, match="parallel"):
-        run_comparison(cells, tmp_path, 0.01, train=fake_train, parallel=0)
