@@ -29,6 +29,14 @@ def ppo_clip_loss(
     return -masked_mean(surrogate, mask)
 
 
+@torch.no_grad()
+def approx_kl(log_prob: torch.Tensor, old_log_prob: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """KL(pi_old || pi) of the taken actions, estimated without bias and never negative (Schulman's k3):
+    mean_valid (r - 1) - log r with r = pi / pi_old; a diagnostic of how far an update moved the policy."""
+    log_ratio = log_prob - old_log_prob
+    return masked_mean(torch.expm1(log_ratio) - log_ratio, mask)
+
+
 def entropy_bonus(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean policy entropy -sum_a pi log pi over valid positions: logits [..., A], mask [...].
 

@@ -40,6 +40,7 @@ from learner.critic_replay import CriticReplay
 from learner.grouping import GroupAssignment, GroupIndex, build_group_index
 from learner.losses import (
     anchor_loss,
+    approx_kl,
     aux_state_loss,
     entropy_bonus,
     ppo_clip_loss,
@@ -422,7 +423,8 @@ class Learner:
             + cfg.value_coef * value
             + cfg.aux_coef * aux
         )
-        return {"total": total, "actor": actor, "entropy": entropy, **critic, "value": value, "aux": aux}
+        kl = approx_kl(log_prob, old_log_prob[global_ids], mask)
+        return {"total": total, "actor": actor, "entropy": entropy, "kl": kl, **critic, "value": value, "aux": aux}
 
     # ------------------------------------------------------------------ weights and state
 

@@ -15,6 +15,7 @@ from learner.advantages import (
     sequential_advantages,
 )
 from learner.losses import (
+    approx_kl,
     aux_state_loss,
     entropy_bonus,
     ppo_clip_loss,
@@ -61,6 +62,17 @@ def test_ppo_clip_loss_gradient_only_reaches_the_new_log_prob() -> None:
     assert logp.grad is not None and old.grad is None and adv.grad is None
     # At ratio 1 the gradient is -A / count.
     torch.testing.assert_close(logp.grad, torch.tensor([-0.5, 0.5]))
+
+
+def test_approx_kl_matches_loop_and_is_zero_for_an_unchanged_policy() -> None:
+    gen = _rng(7)
+    new, old = torch.randn(4, 3, generator=gen) - 1.0, torch.randn(4, 3, generator=gen) - 1.0
+    mask = _mask(4, 3, gen)
+    values = [math.exp(new[i, m] - old[i, m]) - 1.0 - (new[i, m] - old[i, m]).item()
+              for i in range(4) for m in range(3) if mask[i, m]]
+    assert approx_kl(new, old, mask).item() == pytest.approx(sum(values) / len(values), rel=1e-5)
+    assert approx_kl(old, old, mask).item() == 0.0
+    assert min(values) >= 0.0
 
 
 def test_entropy_bonus_matches_loop() -> None:
