@@ -3,8 +3,14 @@
     ROOT/<run_id>/runstore/run.json            the registry record
     ROOT/<run_id>/runstore/heartbeats.json     worker -> Unix time of its newest heartbeat
     ROOT/<run_id>/runstore/policy.safetensors  the newest published policy, and policy.json its version
-    ROOT/<run_id>/runstore/evals.jsonl         one line per evaluation
+    ROOT/<run_id>/runstore/evals.jsonl         one line per evaluation, in env-step order
     ROOT/<run_id>/runstore/progress.jsonl      one line per learner update (trimmed to the newest records)
+
+As in the Redis store, a record appended at a score s (``updates`` of a progress record, ``env_steps`` of an
+evaluation) first drops the records scored above s, and a progress record also the one at s: a run resumed
+from a checkpoint logs again from that checkpoint's update, and what its crashed predecessor logged past the
+checkpoint must not stay behind as a repeat of those updates. (Evaluations keep an equal score: the final
+evaluation may share its env steps with a periodic one.)
 
 ROOT is the runs folder (``runs/``, or the parent of ``--run-dir``), so the record of a run sits in its own
 run directory. Every whole-file write is atomic (temp file + rename); appends are single ``write`` calls, so
@@ -30,7 +36,10 @@ class LocalRunStore(RunStore):
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
         self.description = f"local run store {self.root}"
-        self._progress_lines: dict[str, int] = {}
+        self._lines: dict[Path, int] = {}
+        """Records in each scored file this store appended to (read once, then counted)."""
+        self._top: dict[Path, float] = {}
+        """The highest score in each such file: an append at or above it needs no rewrite."""
 
     def _dir(self, run_id: str) -> Path:
         if not run_id or "/" in run_id or run_id.startswith("."):
@@ -71,18 +80,31 @@ class LocalRunStore(RunStore):
         self._write_json(folder / "policy.json", {"version": int(version), "published_at": at, "size": len(data)})
 
     def add_eval(self, run_id: str, record: dict[str, Any]) -> None:
-        _append(self._dir(run_id) / "evals.jsonl", record)
+        self._add_scored(self._dir(run_id) / "evals.jsonl", "env_steps", record, None, unique=False)
 
     def add_progress(self, run_id: str, record: dict[str, Any], keep: int) -> None:
-        path = self._dir(run_id) / "progress.jsonl"
+        self._add_scored(self._dir(run_id) / "progress.jsonl", "updates", record, keep, unique=True)
+
+    def _add_scored(self, path: Path, key: str, record: dict[str, Any], keep: int | None, unique: bool) -> None:
+        """Append ``record`` at score ``record[key]`` after dropping records scored above it (``unique``: and
+        at it); keep the newest ``keep`` (trimmed in rare large steps, not on every append)."""
+        score = _score(record, key)
+        if path not in self._lines:  # first write of this process (e.g. a resumed run): learn the file
+            existing = _read_lines(path)
+            self._lines[path] = len(existing)
+            self._top[path] = max((_score(r, key) for r in existing), default=float("-inf"))
+        if score < self._top[path] or (unique and score == self._top[path]):
+            # the run went back (resumed from a checkpoint): drop what lies past it
+            kept = [r for r in _read_lines(path) if (_score(r, key) < score if unique else _score(r, key) <= score)]
+            _rewrite(path, kept)
+            self._lines[path] = len(kept)
         _append(path, record)
-        count = self._progress_lines.get(run_id)
-        count = len(_read_lines(path)) if count is None else count + 1
-        if count > 2 * keep:  # trim in rare large steps, not on every append
+        self._lines[path] += 1
+        self._top[path] = score
+        if keep is not None and self._lines[path] > 2 * keep:
             kept = _read_lines(path)[-keep:]
-            atomic_write_bytes(path, "".join(json.dumps(r, default=float) + "\n" for r in kept).encode())
-            count = len(kept)
-        self._progress_lines[run_id] = count
+            _rewrite(path, kept)
+            self._lines[path] = len(kept)
 
     # -- reads --
     def runs(self) -> list[RunRecord]:
@@ -131,6 +153,14 @@ def _append(path: Path, record: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("a") as fh:
         fh.write(json.dumps(record, default=float) + "\n")
+
+
+def _score(record: dict[str, Any], key: str) -> float:
+    return float(record.get(key, 0))
+
+
+def _rewrite(path: Path, records: list[dict[str, Any]]) -> None:
+    atomic_write_bytes(path, "".join(json.dumps(r, default=float) + "\n" for r in records).encode())
 
 
 def _read_lines(path: Path) -> list[dict[str, Any]]:

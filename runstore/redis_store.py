@@ -14,7 +14,9 @@ Keys, for a run ``ID`` (everything under ``sosmarl:``; a database number of its 
 Every write is idempotent, so the buffered writer may send one again after a dropped connection without
 duplicating anything: hashes are overwritten, a policy is stored only if its version is newer, and a
 record appended at score s first removes the records scored above s (which also drops what a crashed driver
-logged past the checkpoint that a resumed run starts from).
+logged past the checkpoint that a resumed run starts from), and for progress records the one at s too (one
+record per update count; a final evaluation may share its env steps with a periodic one, so evaluations
+keep theirs).
 """
 
 from __future__ import annotations
@@ -119,10 +121,11 @@ class RedisRunStore(RunStore):
         with _unavailable(self.description):
             self._publish(keys=[self._key(run_id, "policy")], args=[int(version), data, repr(float(at))])
 
-    def _add_scored(self, key: str, score: float, record: dict[str, Any], keep: int | None) -> None:
+    def _add_scored(self, key: str, score: float, record: dict[str, Any], keep: int | None,
+                    unique: bool = False) -> None:
         with _unavailable(self.description):
             pipe = self.client.pipeline(transaction=True)
-            pipe.zremrangebyscore(key, f"({score}", "+inf")
+            pipe.zremrangebyscore(key, score if unique else f"({score}", "+inf")
             pipe.zadd(key, {json.dumps(record, default=float, sort_keys=True): score})
             if keep is not None:
                 pipe.zremrangebyrank(key, 0, -keep - 1)
@@ -132,7 +135,8 @@ class RedisRunStore(RunStore):
         self._add_scored(self._key(run_id, "evals"), float(record.get("env_steps", 0)), record, None)
 
     def add_progress(self, run_id: str, record: dict[str, Any], keep: int) -> None:
-        self._add_scored(self._key(run_id, "progress"), float(record.get("updates", 0)), record, keep)
+        self._add_scored(self._key(run_id, "progress"), float(record.get("updates", 0)), record, keep,
+                         unique=True)
 
     # -- reads --
     def runs(self) -> list[RunRecord]:

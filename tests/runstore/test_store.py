@@ -96,6 +96,24 @@ def test_evals_and_progress_in_order_and_trimmed(store: RunStore) -> None:
     assert [e["success_rate"] for e in store.evals(run_id)] == [0.25, 0.5, 0.75]
 
 
+def test_a_resumed_run_drops_what_was_logged_past_its_checkpoint(store: RunStore) -> None:
+    """A driver crashed after update 8 and the run resumes from its checkpoint at update 5: the records of
+    updates 6..8 (and an evaluation past the checkpoint's env steps) of the crashed driver go, none repeats."""
+    run_id = _new_run(store, "resume")
+    for u in range(1, 9):
+        store.add_progress(run_id, {"updates": u, "run": "crashed"}, keep=100)
+    store.add_eval(run_id, {"env_steps": 500, "success_rate": 0.25})
+    store.add_eval(run_id, {"env_steps": 800, "success_rate": 0.5})
+    # the resumed driver is a new process: for the local store, a new store object on the same files
+    resumed = LocalRunStore(store.root) if isinstance(store, LocalRunStore) else store
+    for u in range(6, 11):
+        resumed.add_progress(run_id, {"updates": u, "run": "resumed"}, keep=100)
+    resumed.add_eval(run_id, {"env_steps": 600, "success_rate": 0.75})
+    records = [(r["updates"], r["run"]) for r in store.progress(run_id)]
+    assert records == [(u, "crashed") for u in range(1, 6)] + [(u, "resumed") for u in range(6, 11)]
+    assert [e["env_steps"] for e in store.evals(run_id)] == [500, 600]
+
+
 def test_store_specs() -> None:
     for good in (None, "redis://127.0.0.1:6379/3", "rediss://:secret@redis.example:6380/0?ssl_ca_certs=/ca.pem",
                  "runs", "file:/tmp/runs"):
