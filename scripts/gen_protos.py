@@ -1,4 +1,4 @@
-"""Generate the Python code of protos/ (the one way it is made; tests/wire/test_generated.py checks it).
+"""Generate the Python code of protos/ (the one way it is made; tests/wire/test_generated_code.py checks it).
 
     .venv/bin/python scripts/gen_protos.py            # rewrite the committed code in protos/sosmarl/v1/
     .venv/bin/python scripts/gen_protos.py --out DIR  # write it under DIR instead (what the test does)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -38,3 +40,24 @@ def test_only_the_conversion_module_touches_message_types() -> None:
                for name in ("array", "env", "policy")):
             users.append(str(rel))
     assert users == [str(Path("protos") / "convert.py")]
+
+
+def test_the_wheel_carries_the_proto_files(tmp_path: Path) -> None:
+    """pyproject.toml's package data puts every .proto beside its generated code in a built wheel.
+
+    Built from a copy of the project file and the ``protos`` package (a build writes build/ and *.egg-info
+    where it runs), without build isolation: setuptools is the venv's, no download."""
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, tmp_path / name)
+    shutil.copytree(ROOT / "protos", tmp_path / "protos", ignore=shutil.ignore_patterns("__pycache__"))
+    code = "import sys; from setuptools import build_meta; print(build_meta.build_wheel(sys.argv[1]))"
+    built = subprocess.run([sys.executable, "-c", code, str(tmp_path / "dist")], cwd=tmp_path, check=True,
+                           capture_output=True, text=True)
+    wheel = tmp_path / "dist" / built.stdout.strip().splitlines()[-1]
+    with zipfile.ZipFile(wheel) as archive:
+        names = set(archive.namelist())
+    sources = sorted(p.name for p in (ROOT / GENERATED).glob("*.proto"))
+    assert len(sources) == 3
+    for name in sources:
+        assert f"{GENERATED.as_posix()}/{name}" in names, f"{name} is not packaged (pyproject.toml package-data)"
+        assert f"{GENERATED.as_posix()}/{name.replace('.proto', '_pb2.py')}" in names
