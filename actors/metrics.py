@@ -12,11 +12,12 @@ run directory gets the same figures as JSON lines (``metrics.jsonl``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, start_http_server
 
 if TYPE_CHECKING:
+    from actors.messages import RolloutInfo
     from runstore.buffered import OutboxStats
 
 _SECONDS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0)
@@ -98,14 +99,13 @@ class RunMetrics:
             if name in losses:
                 self.kl.set(losses[name])
 
-    def record_rollout(self, worker: int, info: dict[str, Any]) -> None:
+    def record_rollout(self, info: RolloutInfo) -> None:
         """The summary a rollout actor sends with its batch."""
-        label = str(worker)
-        self.rollout_env_steps.labels(worker=label).inc(info["env_steps"])
-        self.rollout_version.labels(worker=label).set(info["version"])
-        if "rollout_seconds" in info:
-            self.rollout_seconds.labels(worker=label).observe(info["rollout_seconds"])
-            self.weight_pull_seconds.labels(worker=label).observe(info["pull_seconds"])
+        label = str(info.worker_id)
+        self.rollout_env_steps.labels(worker=label).inc(info.env_steps)
+        self.rollout_version.labels(worker=label).set(info.version)
+        self.rollout_seconds.labels(worker=label).observe(info.rollout_seconds)
+        self.weight_pull_seconds.labels(worker=label).observe(info.pull_seconds)
 
     def record_eval(self, success_rate: float, reach_rate: float) -> None:
         self.eval_success.set(success_rate)

@@ -1,31 +1,36 @@
-"""Thin Ray actors around the plain classes (rollout worker, learner, weight store).
+"""Thin Ray actors around the plain classes (rollout worker, learner trainer, weight store).
 
 ``ray.remote`` is applied inside factory functions, never at import, so
 importing this module starts nothing and the plain classes stay testable
 in-process. The actors hold Ray handles; the plain classes they wrap do not.
+
+Restarts (docs/SERVICE.md, "Faults"): the learner and the weight store are
+created with Ray's ``max_restarts``, so Ray re-runs their constructors after a
+crash; a restarted learner loads the newest readable checkpoint of the run.
+Rollout and probe actors are replaced by the driver and the probe pool (a
+replacement gets a new name and seed slot, which Ray's restart cannot give).
 """
 
 from __future__ import annotations
 
 import time
+import uuid
 from typing import Any
 
-import numpy as np
 import ray
 import torch
 
+from actors.messages import RolloutInfo, RunCounters, UpdateReport
 from actors.probe import probe_actor_class
 from actors.rollout import RolloutWorker
-from actors.run_config import RunConfig, rollout_settings
+from actors.run_config import ClusterConfig, RunConfig, rollout_settings
 from actors.weights import WeightStore
 from env_server.scenarios import Scenario
 from learner.batch import TrajectoryBatch
-from learner.checkpoint import load_checkpoint, save_checkpoint
-from learner.baselines import make_learner
+from learner.checkpoint import load_checkpoint, readable_checkpoint, save_checkpoint
 from learner.label_batch import LabelBatch
-from learner.scoring_update import ScoringReplay, scoring_step
 from learner.policy import Policy
-from learner.update import Learner
+from learner.trainer import Trainer
 
 
 class RolloutActor:
@@ -34,9 +39,12 @@ class RolloutActor:
     def __init__(self, worker_id: int, scenario: Scenario, config: RunConfig, store: Any) -> None:
         settings = rollout_settings(config, seed=config.seed * 1000 + worker_id + 1)
         self.worker = RolloutWorker(worker_id, scenario, settings, config.model, config.grouping)
+        self.worker_id = worker_id
         self.store = store
 
     def _pull(self) -> None:
+        # The store is created with max_task_retries: while it restarts, this call waits for it, and a
+        # restarted store that has nothing yet answers None (the worker goes on with the weights it has).
         newer = ray.get(self.store.latest.remote(self.worker.version))
         if newer is not None:
             version, (ref,) = newer
@@ -46,90 +54,73 @@ class RolloutActor:
         self._pull()
         return self.worker.rollout()
 
-    def rollout_with_info(self) -> tuple[TrajectoryBatch, dict[str, Any]]:
-        """The batch (for the learner, by reference) and a small summary with the probe requests (for the driver)."""
+    def rollout_with_info(self) -> tuple[TrajectoryBatch, RolloutInfo]:
+        """The batch (for the learner, by reference) and its summary with the probe requests (for the driver)."""
         started = time.perf_counter()
         self._pull()
         pulled = time.perf_counter()
         batch, requests = self.worker.rollout_with_probes()
-        info = {"episodes": batch.episodes, "version": batch.policy_version, "env_steps": batch.env_steps,
-                "probe_requests": requests, "curriculum_radius": self.worker.curriculum_radius,
-                # this actor's own figures, pushed with the batch (actors/metrics.py records them per worker)
-                "pull_seconds": pulled - started, "rollout_seconds": time.perf_counter() - pulled}
-        return batch, info
+        return batch, RolloutInfo(self.worker_id, batch.policy_version, batch.env_steps, batch.episodes,
+                                  tuple(requests), pulled - started, time.perf_counter() - pulled)
 
     def version(self) -> int:
         return self.worker.version
 
 
 class LearnerActor:
-    """The learner in its own process: updates from batch references, returns stats and new weights."""
+    """A :class:`learner.trainer.Trainer` in its own process: updates from batch references.
 
-    def __init__(self, config: RunConfig, checkpoint: str | None) -> None:
+    ``checkpoint``: what a fresh actor starts from (None: new weights). ``checkpoint_dir``: where a
+    restarted one (Ray re-runs this constructor after a crash) finds the newest readable checkpoint.
+    """
+
+    def __init__(self, config: RunConfig, checkpoint: str | None, checkpoint_dir: str) -> None:
         torch.set_num_threads(config.learner.threads)
         torch.manual_seed(config.seed)
         device = "cuda" if config.cluster.learner_num_gpus > 0 and torch.cuda.is_available() else "cpu"
         policy = Policy(config.model, config.grouping, seed=config.seed).to(device)
-        self.learner = make_learner(config.algorithm.value, policy, config.learner, config.loss, config.baselines,
-                                    seed=config.seed)
-        self.replay = ScoringReplay(
-            config.learner.label_replay_capacity, config.learner.label_replay_capacity, config.probe.labels.window
-        )
-        self.scoring_rng = np.random.default_rng(config.seed + 17)
-        self.loss_config = config.loss
-        self.counters: dict[str, float] = {}
+        self.trainer = Trainer.build(config.algorithm.value, policy, config.learner, config.loss, config.baselines,
+                                     config.probe.labels.window, seed=config.seed)
+        self.counters = RunCounters()
+        self.incarnation_id = uuid.uuid4().hex  # tells the driver whether the process is new (a restart)
+        if ray.get_runtime_context().was_current_actor_reconstructed:
+            newest, _skipped = readable_checkpoint(checkpoint_dir)
+            checkpoint = checkpoint if newest is None else str(newest)
         if checkpoint is not None:
             payload = load_checkpoint(checkpoint)
-            self.learner.load_state_dict(payload["learner"])
-            self.counters = dict(payload["counters"])
+            self.trainer.load_state_dict(payload["learner"])
+            self.counters = RunCounters.from_dict(payload["counters"])
 
     def add_labels(self, batches: list[LabelBatch]) -> int:
         """Labelled samples from the probe pool (late ones too) into the scoring replay; returns its size."""
-        for label_batch in batches:
-            self.replay.add(label_batch)
-        return len(self.replay)
+        return self.trainer.add_labels(batches)
 
-    def _scoring_steps(self) -> dict[str, float]:
-        if not isinstance(self.learner, Learner):  # the baselines have no scoring nets to train
-            return {}
-        cfg = self.learner.config
-        if cfg.scoring_steps == 0 or len(self.replay) < cfg.scoring_batch:
-            return {}
-        totals: dict[str, float] = {}
-        for _ in range(cfg.scoring_steps):
-            sample = self.replay.sample(cfg.scoring_batch, cfg.scoring_batch, self.scoring_rng)
-            for name, value in scoring_step(self.learner.policy, self.learner.scoring_optimizer, sample,
-                                            self.loss_config).items():
-                totals[name] = totals.get(name, 0.0) + value / cfg.scoring_steps
-        return totals
-
-    def update(self, batch: TrajectoryBatch) -> tuple[dict[str, Any], bytes | None]:
-        stats = self.learner.update(batch)
-        scoring = {} if stats.dropped else self._scoring_steps()
-        report = {
-            "version": stats.version,
-            "lag": stats.lag,
-            "dropped": stats.dropped,
-            "seconds": stats.seconds,
-            "env_steps": batch.env_steps,
-            "agent_steps": batch.agent_steps,
-            "losses": {**stats.losses, **scoring},
-            "label_replay": len(self.replay),
-            "episodes": batch.episodes,
-            "worker_id": batch.worker_id,
-        }
-        return report, (None if stats.dropped else self.learner.weights())
+    def update(self, batch: TrajectoryBatch) -> tuple[UpdateReport, bytes | None]:
+        result = self.trainer.step(batch)
+        stats = result.stats
+        report = UpdateReport(stats.version, stats.lag, stats.dropped, stats.seconds, batch.env_steps,
+                              batch.agent_steps, result.losses, len(self.trainer.replay))
+        return report, (None if stats.dropped else self.trainer.weights())
 
     def weights(self) -> tuple[int, bytes]:
-        return self.learner.version, self.learner.weights()
+        return self.trainer.version, self.trainer.weights()
 
-    def save(self, path: str, counters: dict[str, float]) -> str:
-        payload = {"learner": self.learner.state_dict(), "counters": dict(counters), "saved_at": time.time()}
+    def continue_versions_after(self, version: int) -> int:
+        """After a restart: number new weights after ``version`` (the newest the workers may hold)."""
+        self.trainer.continue_versions_after(version)
+        return self.trainer.version
+
+    def save(self, path: str, counters: RunCounters) -> str:
+        payload = {"learner": self.trainer.state_dict(), "counters": counters.as_dict(), "saved_at": time.time()}
         return str(save_checkpoint(payload, path))
 
-    def counters_at_start(self) -> dict[str, float]:
-        return self.counters
+    def incarnation(self) -> str:
+        """A new value in every process this actor runs in (Ray's restarts included)."""
+        return self.incarnation_id
 
+    def counters_at_start(self) -> RunCounters:
+        """The counters of the checkpoint this actor (or its restart) loaded; zeros for a fresh run."""
+        return self.counters
 
 
 def rollout_actor(config: RunConfig) -> Any:
@@ -138,7 +129,10 @@ def rollout_actor(config: RunConfig) -> Any:
 
 
 def learner_actor(config: RunConfig) -> Any:
-    return ray.remote(num_cpus=config.cluster.learner_num_cpus, num_gpus=config.cluster.learner_num_gpus)(LearnerActor)
+    # No task retries: an update in flight when the learner dies is lost with its batch (the driver sees
+    # the error and waits for the restart); retrying it on the restored learner would apply it twice.
+    return ray.remote(num_cpus=config.cluster.learner_num_cpus, num_gpus=config.cluster.learner_num_gpus,
+                      max_restarts=config.cluster.max_learner_restarts, max_task_retries=0)(LearnerActor)
 
 
 def probe_actor(config: RunConfig) -> Any:
@@ -146,7 +140,9 @@ def probe_actor(config: RunConfig) -> Any:
     return probe_actor_class(num_cpus=config.probe.num_cpus, max_restarts=0)
 
 
-def weight_store_actor() -> Any:
-    # The store only moves references: it needs no CPU of its own.
-    return ray.remote(num_cpus=0)(WeightStore)
-
+def weight_store_actor(config: RunConfig | None = None) -> Any:
+    # The store only moves references: it needs no CPU of its own. Its calls are idempotent (publish
+    # ignores stale versions, latest only reads), so Ray retries them across a restart (-1: as often as
+    # it restarts); the restarted store is empty until the driver publishes again.
+    restarts = (ClusterConfig() if config is None else config.cluster).max_store_restarts
+    return ray.remote(num_cpus=0, max_restarts=restarts, max_task_retries=-1)(WeightStore)

@@ -154,10 +154,17 @@ class ClusterConfig:
     """GPUs the learner actor requests (the learner then trains on CUDA)."""
     metrics_port: int = 0
     """Serve Prometheus metrics on 127.0.0.1:PORT (0 = off)."""
+    max_learner_restarts: int = 3
+    """Times Ray restarts a crashed learner actor (from the run's newest readable checkpoint) before the run ends."""
+    max_store_restarts: int = 3
+    """Times Ray restarts a crashed weight-store actor before the run ends (with a final checkpoint)."""
 
     def __post_init__(self) -> None:
         if self.num_cpus < 0 or self.learner_num_cpus < 0 or self.learner_num_gpus < 0:
             raise ConfigError("cluster CPU/GPU requests must be >= 0")
+        for name in ("max_learner_restarts", "max_store_restarts"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"cluster.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 <= self.metrics_port <= 65535:
             raise ConfigError(f"cluster.metrics_port must be a port number, got {self.metrics_port}")
 

@@ -1,16 +1,15 @@
 """Learning smoke benchmark: train SOS-MARL in-process (no Ray) for a wall-clock budget and record the curve.
 
-It runs the classes the service runs: :class:`actors.rollout.RolloutWorker`
-replicas produce trajectory batches with the latest weights, the
-:class:`learner.update.Learner` updates from them, and, when the grouping
-uses the scoring nets (``auto``) and ``probe.num_workers > 0``, an in-process
-:class:`actors.probe.ProbeWorker` labels the rollouts' probe requests and the
-scoring nets take ``learner.scoring_steps`` steps from a
-:class:`learner.scoring_update.ScoringReplay` after every update (as
-``actors.ray_actors.LearnerActor`` does). Every ``--eval-seconds`` of
-training the policy is evaluated greedily (``actors.evaluation.evaluate_policy``,
-``limits.eval_episodes`` episodes, fixed seed); evaluation time is excluded
-from the training clock.
+It runs :class:`actors.local_runner.LocalRunner`, the service's classes in one
+process: :class:`actors.rollout.RolloutWorker` replicas produce trajectory
+batches with the latest weights, a :class:`learner.trainer.Trainer` (the
+learner, its scoring replay and scoring steps, as ``actors.ray_actors.LearnerActor``
+runs it) updates from them, and, when the grouping uses the scoring nets
+(``auto``) and ``probe.num_workers > 0``, an in-process
+:class:`actors.probe.ProbeWorker` labels the rollouts' probe requests. Every
+``--eval-seconds`` of training the policy is evaluated greedily
+(``actors.evaluation.evaluate_policy``, ``limits.eval_episodes`` episodes, fixed
+seed); evaluation time is excluded from the training clock.
 
 Usage::
 
@@ -29,46 +28,17 @@ import json
 import os
 import platform
 import sys
-import time
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from actors.evaluation import evaluate_policy  # noqa: E402
-from actors.probe import ProbeWorker  # noqa: E402
-from actors.rollout import RolloutSettings, RolloutWorker  # noqa: E402
-from actors.run_config import RunConfig, load_run_config, rollout_settings, run_config_dict  # noqa: E402
+from actors.local_runner import Budget, CurvePoint, LocalRunner  # noqa: E402
+from actors.run_config import RunConfig, load_run_config, run_config_dict  # noqa: E402
 from env_server.scenarios import Scenario, apply_overrides, get_scenario, scenario_from_ascii  # noqa: E402
-from learner.config import GroupingMode  # noqa: E402
-from learner.policy import Policy  # noqa: E402
-from learner.scoring_update import ScoringReplay, scoring_step  # noqa: E402
-from learner.update import Learner  # noqa: E402
 
-
-@dataclass(frozen=True)
-class CurvePoint:
-    """One greedy evaluation during training."""
-
-    env_steps: int
-    """Environment steps (all copies) learned from so far."""
-    train_seconds: float
-    """Training wall time so far (evaluation excluded)."""
-    updates: int
-    """Learner updates so far."""
-    success_rate: float
-    """Greedy success rate over the evaluation episodes."""
-    reach_rate: float
-    """Greedy mean fraction of boxes delivered."""
-    mean_return: float
-    """Greedy mean team return."""
-    train_success: float
-    """Success rate of the (sampled) training episodes finished since the previous point."""
-    entropy: float
-    """Mean policy entropy of the last update."""
+__all__ = ["CurvePoint", "main", "plot", "train"]
 
 
 def _scenario(args: argparse.Namespace, config: RunConfig) -> Scenario:
@@ -77,81 +47,23 @@ def _scenario(args: argparse.Namespace, config: RunConfig) -> Scenario:
     return apply_overrides(get_scenario(config.scenario), config.scenario_set)
 
 
+def _print_point(point: CurvePoint, radius: int) -> None:
+    print(f"steps {point.env_steps:8d}  train {point.train_seconds:6.0f}s  updates {point.updates:4d}  "
+          f"greedy success {point.success_rate:.2f}  reach {point.reach_rate:.2f}  "
+          f"return {point.mean_return:6.2f}  train success {point.train_success:.2f}  "
+          f"entropy {point.entropy:.2f}  radius {radius}", flush=True)
+
+
 def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: float,
           save: Path | None = None, max_updates: int = 0, eval_updates: int = 0) -> list[CurvePoint]:
-    """Train for ``minutes`` of wall time; returns the evaluation curve (first point before any update).
+    """Train for ``minutes`` of wall time with :class:`actors.local_runner.LocalRunner`, printing each point.
 
     With ``max_updates`` > 0 the budget is that many updates instead, and with ``eval_updates`` > 0 the
-    evaluations come every that many updates: a budget in updates compares variants on a machine too busy
-    for wall-time budgets. With ``save``, the final policy is written there (safetensors weights, as the
-    service's policy file)."""
-    torch.set_num_threads(config.learner.threads)
-    torch.manual_seed(config.seed)
-    uses_scores = config.grouping.mode is GroupingMode.AUTO and config.probe.num_workers > 0
-    settings = rollout_settings(config, seed=config.seed + 1,
-                                probe_fraction=config.probe.request_fraction if uses_scores else 0.0)
-    workers = [
-        RolloutWorker(i, scenario, RolloutSettings(**{**settings.__dict__, "seed": settings.seed + 1000 * i}),
-                      config.model, config.grouping)
-        for i in range(config.rollout.num_workers)
-    ]
-    learner = Learner(Policy(config.model, config.grouping, seed=config.seed), config.learner, config.loss,
-                      seed=config.seed)
-    probe = ProbeWorker(scenario, config.probe.labels, layout_seed=config.map_seed,
-                        obs_boxes=config.model.obs_boxes, seed=config.seed) if uses_scores else None
-    replay = ScoringReplay(config.learner.label_replay_capacity, config.learner.label_replay_capacity,
-                           config.probe.labels.window)
-    scoring_rng = np.random.default_rng(config.seed + 17)
-    curve: list[CurvePoint] = []
-    env_steps, train_seconds, entropy = 0, 0.0, float("nan")
-    finished: list[np.ndarray] = []
-
-    def evaluate() -> None:
-        result = evaluate_policy(learner.policy, learner.version, scenario, config.map_seed,
-                                 config.limits.eval_episodes, seed=12345)
-        learner.policy.train()
-        recent = np.concatenate(finished) if finished else np.zeros(0, bool)
-        finished.clear()
-        point = CurvePoint(env_steps, train_seconds, learner.updates, result.success_rate, result.reach_rate,
-                           result.mean_return, float(recent.mean()) if recent.size else float("nan"), entropy)
-        curve.append(point)
-        print(f"steps {point.env_steps:8d}  train {point.train_seconds:6.0f}s  updates {point.updates:4d}  "
-              f"greedy success {point.success_rate:.2f}  reach {point.reach_rate:.2f}  "
-              f"return {point.mean_return:6.2f}  train success {point.train_success:.2f}  "
-              f"entropy {point.entropy:.2f}  radius {workers[0].curriculum_radius}", flush=True)
-
-    evaluate()
-    next_eval = eval_seconds
-    turn = 0
-    while (learner.updates < max_updates) if max_updates > 0 else (train_seconds < minutes * 60.0):
-        start = time.perf_counter()
-        worker = workers[turn % len(workers)]
-        turn += 1
-        worker.set_weights(learner.weights())
-        batch, requests = worker.rollout_with_probes()
-        stats = learner.update(batch)
-        if probe is not None:
-            for request in requests:
-                replay.add(probe.compute(request))
-            if config.learner.scoring_steps and len(replay) >= config.learner.scoring_batch:
-                for _ in range(config.learner.scoring_steps):
-                    sample = replay.sample(config.learner.scoring_batch, config.learner.scoring_batch, scoring_rng)
-                    scoring_step(learner.policy, learner.scoring_optimizer, sample, config.loss)
-        train_seconds += time.perf_counter() - start
-        env_steps += batch.env_steps
-        entropy = stats.losses.get("entropy", float("nan"))
-        finished.append(batch.episodes.success)
-        if eval_updates > 0:
-            if learner.updates % eval_updates == 0:
-                evaluate()
-        elif train_seconds >= next_eval:
-            evaluate()
-            next_eval += eval_seconds
-    if not curve or curve[-1].updates != learner.updates:
-        evaluate()
+    evaluations come every that many updates. With ``save``, the final policy is written there."""
+    runner = LocalRunner(config, scenario)
+    curve = runner.run(Budget(minutes, eval_seconds, max_updates, eval_updates), on_eval=_print_point)
     if save is not None:
-        save.parent.mkdir(parents=True, exist_ok=True)
-        learner.policy.save(save, learner.version)
+        runner.save_policy(save)
     return curve
 
 

@@ -1,6 +1,6 @@
 """Which learner an ``algorithm`` name builds: SOS-MARL's own or one of the baselines (docs/BASELINES.md).
 
-Every learner has the same face to the service (``actors.ray_actors.LearnerActor``): ``policy``,
+Every learner has the same face to its runners (``learner.trainer.Trainer``): ``policy``,
 ``version``, ``update(batch) -> UpdateStats``, ``weights()``, ``state_dict()`` / ``load_state_dict()``.
 """
 

@@ -214,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
     resume_from = _resume_checkpoint(run_dir) if args.resume is not None else None
 
     from actors.cluster import start_ray, stop_ray
-    from actors.wiring import LearnerDiedError, resolve_scenario, run_training
+    from actors.wiring import LearnerDiedError, WeightStoreLostError, resolve_scenario, run_training
     from runstore.recorder import RunRecorder
 
     store = _open_run_store(store_spec, run_dir, config)
@@ -241,8 +241,11 @@ def run(args: argparse.Namespace) -> int:
             progress = run_training(config, run_dir, resume_from=resume_from, on_progress=_print_progress, stop=stop,
                                     recorder=RunRecorder(store, run_dir.root.name, config.store))
         except LearnerDiedError as err:
-            print(f"\nerror: the learner died ({err.__class__.__name__}); continue with "
+            print(f"\nerror: the learner died ({err}); continue with "
                   f"`sosmarl train --resume {run_dir.root}`", file=sys.stderr)
+            return 1
+        except WeightStoreLostError as err:
+            print(f"\nerror: {err}; continue with `sosmarl train --resume {run_dir.root}`", file=sys.stderr)
             return 1
     finally:
         for sig, handler in previous.items():

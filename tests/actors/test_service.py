@@ -10,7 +10,7 @@ import ray
 
 from actors.run_config import RunConfig, load_run_config
 from actors.run_dir import RunDirectory
-from actors.wiring import ActorNames, LearnerDiedError, Progress, run_training
+from actors.wiring import ActorNames, LearnerDiedError, Progress, WeightStoreLostError, run_training
 from learner.checkpoint import latest_checkpoint, load_checkpoint, readable_checkpoint
 
 TINY = [
@@ -102,12 +102,13 @@ def test_killed_rollout_worker_is_replaced(ray_cluster: object, tmp_path: Path) 
 
 
 def test_killed_learner_resumes_from_its_checkpoint(ray_cluster: object, tmp_path: Path) -> None:
-    config = _config("limits.env_steps=640")
+    # With no restarts allowed a dead learner ends the run; `--resume` continues from its checkpoint.
+    config = _config("limits.env_steps=640", "cluster.max_learner_restarts=0")
     names = ActorNames("learner-kill")
 
     def kill_learner(p: Progress) -> None:
         if p.updates >= 5:
-            ray.kill(ray.get_actor(names.learner))
+            ray.kill(ray.get_actor(names.learner), no_restart=False)
 
     with pytest.raises(LearnerDiedError):
         _run(tmp_path, "learner-kill", config, hook=kill_learner)
@@ -123,3 +124,59 @@ def test_killed_learner_resumes_from_its_checkpoint(ray_cluster: object, tmp_pat
     assert progress.env_steps >= 640
     logged = [r["updates"] for r in run_dir.read_jsonl("metrics.jsonl")]
     assert logged == sorted(set(logged))  # no update logged twice after the resume
+
+
+def test_killed_learner_is_restarted_from_its_checkpoint(ray_cluster: object, tmp_path: Path) -> None:
+    config = _config("limits.env_steps=640")
+    names = ActorNames("learner-restart")
+    killed: list[int] = []
+
+    def kill_once(p: Progress) -> None:
+        if p.updates >= 5 and not killed:
+            killed.append(p.updates)
+            ray.kill(ray.get_actor(names.learner), no_restart=False)  # a crash: Ray may restart it
+
+    progress, run_dir, seen = _run(tmp_path, "learner-restart", config, hook=kill_once)
+    assert killed and progress.learner_restarts == 1
+    assert progress.env_steps >= 640
+    assert 'sosmarl_worker_restarts_total{role="learner"} 1.0' in (run_dir.root / "metrics.prom").read_text()
+    logged = [r["updates"] for r in run_dir.read_jsonl("metrics.jsonl")]
+    assert logged == sorted(set(logged))  # the records past the checkpoint it restarted from were dropped
+    assert any(p.updates <= killed[0] for p in seen[seen.index(next(p for p in seen if p.learner_restarts)):])
+    ckpt = latest_checkpoint(run_dir.checkpoints)
+    assert ckpt is not None and load_checkpoint(ckpt)["counters"]["updates"] == progress.updates
+    assert [p.policy_version for p in seen] == sorted(p.policy_version for p in seen)  # versions never go back
+
+
+def test_killed_weight_store_is_restarted(ray_cluster: object, tmp_path: Path) -> None:
+    config = _config("limits.env_steps=480")
+    names = ActorNames("store-restart")
+    killed = threading.Event()
+
+    def kill_once(p: Progress) -> None:
+        if p.updates >= 3 and not killed.is_set():
+            ray.kill(ray.get_actor(names.store), no_restart=False)
+            killed.set()
+
+    progress, run_dir, seen = _run(tmp_path, "store-restart", config, hook=kill_once)
+    assert killed.is_set() and progress.env_steps >= 480
+    assert seen[-1].worker_version > 3  # the workers got weights published after the restart
+    assert latest_checkpoint(run_dir.checkpoints) is not None
+
+
+def test_weight_store_gone_ends_the_run_with_a_checkpoint(ray_cluster: object, tmp_path: Path) -> None:
+    config = _config("limits.env_steps=100000")
+    names = ActorNames("store-gone")
+    seen_updates: list[int] = []
+
+    def kill_for_good(p: Progress) -> None:
+        seen_updates.append(p.updates)
+        if p.updates == 3:
+            ray.kill(ray.get_actor(names.store))  # no restart: the store is gone
+
+    with pytest.raises(WeightStoreLostError):
+        _run(tmp_path, "store-gone", config, hook=kill_for_good)
+    run_dir = RunDirectory(tmp_path / "store-gone")
+    ckpt = latest_checkpoint(run_dir.checkpoints)
+    assert ckpt is not None and load_checkpoint(ckpt)["counters"]["updates"] == seen_updates[-1]
+    assert run_dir.policy_path.is_file()

@@ -1,0 +1,107 @@
+"""The learner with its scoring replay: one update step as the service and the in-process runner both take it.
+
+A :class:`Trainer` owns the learner of the run's algorithm (``learner.baselines.make_learner``), the
+:class:`learner.scoring_update.ScoringReplay` the probe labels go into, and the scoring steps that
+follow every update that was not dropped. ``actors.ray_actors.LearnerActor`` wraps one in a Ray actor
+and ``actors.local_runner`` drives one in-process: neither repeats this maths. No Ray in here.
+
+The replay is not checkpointed (``state_dict`` holds the learner only): a learner restored from a
+checkpoint starts with an empty replay that the probe pool fills again (docs/SERVICE.md, "Faults").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from learner.baseline_config import BaselineConfig
+from learner.baselines import AnyLearner, make_learner
+from learner.config import LossConfig
+from learner.label_batch import LabelBatch
+from learner.policy import Policy
+from learner.scoring_update import ScoringReplay, scoring_step
+from learner.train_config import LearnerConfig
+from learner.update import Learner, UpdateStats
+
+SCORING_SEED_OFFSET = 17
+"""The scoring minibatches' generator is seeded with ``seed + 17`` (the figures published so far used it)."""
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One :meth:`Trainer.step`: the learner's update and the scoring steps after it."""
+
+    stats: UpdateStats
+    """What the learner's update did (dropped batches included)."""
+    scoring_losses: dict[str, float] = field(default_factory=dict)
+    """Mean scoring losses over the steps taken (empty: none taken)."""
+
+    @property
+    def losses(self) -> dict[str, float]:
+        return {**self.stats.losses, **self.scoring_losses}
+
+
+class Trainer:
+    """The learner, its scoring replay and the scoring steps (module docstring)."""
+
+    def __init__(self, learner: AnyLearner, learner_config: LearnerConfig, loss: LossConfig, label_window: int,
+                 seed: int = 0) -> None:
+        self.learner = learner
+        self.config = learner_config
+        self.loss = loss
+        capacity = learner_config.label_replay_capacity
+        self.replay = ScoringReplay(capacity, capacity, label_window)
+        self.scoring_rng = np.random.default_rng(seed + SCORING_SEED_OFFSET)
+
+    @classmethod
+    def build(cls, algorithm: str, policy: Policy, learner_config: LearnerConfig, loss: LossConfig,
+              baselines: BaselineConfig, label_window: int, seed: int = 0) -> Trainer:
+        """The trainer of ``algorithm`` around ``policy`` (``make_learner`` picks the learner)."""
+        learner = make_learner(algorithm, policy, learner_config, loss, baselines, seed=seed)
+        return cls(learner, learner_config, loss, label_window, seed=seed)
+
+    @property
+    def version(self) -> int:
+        return self.learner.version
+
+    def add_labels(self, batches: Iterable[LabelBatch]) -> int:
+        """Labelled samples (late ones too) into the scoring replay; returns its size."""
+        for label_batch in batches:
+            self.replay.add(label_batch)
+        return len(self.replay)
+
+    def step(self, batch: object) -> StepResult:
+        """The learner's update from ``batch``, then the scoring steps unless the batch was dropped."""
+        stats = self.learner.update(batch)  # type: ignore[arg-type]
+        return StepResult(stats, {} if stats.dropped else self.scoring_steps())
+
+    def scoring_steps(self) -> dict[str, float]:
+        """``scoring_steps`` MSE steps of the scoring nets on replay minibatches; their mean losses."""
+        if not isinstance(self.learner, Learner):  # the baselines have no scoring nets to train
+            return {}
+        cfg = self.config
+        if cfg.scoring_steps == 0 or len(self.replay) < cfg.scoring_batch:
+            return {}
+        totals: dict[str, float] = {}
+        for _ in range(cfg.scoring_steps):
+            sample = self.replay.sample(cfg.scoring_batch, cfg.scoring_batch, self.scoring_rng)
+            for name, value in scoring_step(self.learner.policy, self.learner.scoring_optimizer, sample,
+                                            self.loss).items():
+                totals[name] = totals.get(name, 0.0) + value / cfg.scoring_steps
+        return totals
+
+    def continue_versions_after(self, version: int) -> None:
+        """Number the current weights after ``version``: a learner restored from an older checkpoint must not
+        publish versions the workers already hold (the weight store ignores those, the lag would be negative)."""
+        self.learner.version = max(self.learner.version, int(version) + 1)
+
+    def weights(self) -> bytes:
+        return self.learner.weights()
+
+    def state_dict(self) -> dict[str, object]:
+        return self.learner.state_dict()
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.learner.load_state_dict(state)

@@ -1,0 +1,228 @@
+"""The driver's handlers on plain objects: a fake port to the actors, no Ray cluster."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from ray.exceptions import ActorDiedError
+
+from actors.checkpoints import CheckpointSchedule
+from actors.driver import LearnerDiedError, TrainingLoop
+from actors.evaluation import EvalResult
+from actors.messages import RolloutInfo, RunCounters, UpdateReport
+from actors.metrics import RunMetrics
+from actors.run_config import load_run_config
+from actors.run_dir import RunDirectory
+from learner.batch import EpisodeStats
+from runstore.recorder import NullRecorder
+
+
+class FakeLinks:
+    """Records what the loop asks of the actors; refs are plain strings."""
+
+    def __init__(self) -> None:
+        self.launched: list[int] = []
+        self.replaced: list[int] = []
+        self.published: list[tuple[int, Any]] = []
+        self.saved: list[tuple[Path, RunCounters]] = []
+        self.evals: list[tuple[Any, int]] = []
+        self.labels: list[Any] = []
+        self.updates: list[Any] = []
+        self.store_gone = False
+        self.restarts_left = 3
+        self.unreachable_only = False
+        self._n = 0
+
+    def _ref(self, kind: str) -> str:
+        self._n += 1
+        return f"{kind}{self._n}"
+
+    def launch_rollout(self, worker_id: int) -> tuple[Any, Any]:
+        self.launched.append(worker_id)
+        return self._ref("batch"), self._ref("info")
+
+    def replace_rollout(self, worker_id: int) -> None:
+        self.replaced.append(worker_id)
+
+    def submit_update(self, batch_ref: Any) -> tuple[Any, Any]:
+        self.updates.append(batch_ref)
+        return self._ref("report"), self._ref("weights")
+
+    def publish(self, version: int, weights_ref: Any) -> None:
+        if self.store_gone:
+            raise ActorDiedError()
+        self.published.append((version, weights_ref))
+
+    def add_labels(self, labels: list[Any]) -> None:
+        self.labels.extend(labels)
+
+    def start_eval(self, weights_ref: Any, seed: int) -> Any:
+        self.evals.append((weights_ref, seed))
+        return self._ref("eval")
+
+    def save(self, path: Path, counters: RunCounters) -> Any:
+        path.write_bytes(b"checkpoint")
+        self.saved.append((path, counters))
+        return self._ref("save")
+
+    def restarted_learner(self, after_version: int) -> tuple[RunCounters, int, Any] | None:
+        if self.restarts_left == 0:
+            raise ActorDiedError()  # Ray restarts no more
+        self.restarts_left -= 1
+        if self.unreachable_only:
+            return None
+        return RunCounters(env_steps=64, agent_steps=128, updates=2, episodes=3), after_version + 1, "restored"
+
+    def final_weights(self) -> tuple[int, bytes]:
+        raise NotImplementedError
+
+    def put(self, value: Any) -> Any:
+        return value
+
+    def get(self, ref: Any) -> Any:
+        return None
+
+    def wait(self, refs: list[Any], timeout: float) -> list[Any]:
+        return []
+
+
+def _episodes(successes: list[bool]) -> EpisodeStats:
+    k = len(successes)
+    return EpisodeStats(np.ones(k, np.float32), np.array(successes, bool), np.ones(k, np.float32), np.ones(k, np.int32))
+
+
+def _loop(tmp_path: Path, *overrides: str) -> tuple[TrainingLoop, FakeLinks]:
+    config = load_run_config(None, ["rollout.num_workers=2", "rollout.max_queued_batches=2",
+                                    "limits.checkpoint_every=2", "limits.eval_every=3", "limits.keep_checkpoints=2",
+                                    *overrides])
+    run_dir = RunDirectory(tmp_path / "run")
+    run_dir.create(config)
+    links = FakeLinks()
+    loop = TrainingLoop(config, links, run_dir, RunMetrics(), NullRecorder(), None, RunCounters(), 0, "w0")
+    return loop, links
+
+
+def _report(version: int, dropped: bool = False) -> UpdateReport:
+    return UpdateReport(version, 0, dropped, 0.01, 32, 64, {"td": 1.0}, 5)
+
+
+def test_a_finished_rollout_queues_its_batch_and_relaunches_the_worker(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    loop.on_rollout_done("b1", RolloutInfo(0, 0, 32, _episodes([True, False])))
+    assert list(loop.queue) == ["b1"] and links.launched == [0]
+    assert loop.progress.episodes == 2 and loop.recent.means()[0] == 0.5
+    loop.start_next_update()
+    assert links.updates == ["b1"] and loop.update is not None and not loop.queue
+
+
+def test_flow_control_parks_a_worker_while_the_queue_is_full(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    loop.on_rollout_done("b1", RolloutInfo(0, 0, 32, _episodes([])))
+    loop.on_rollout_done("b2", RolloutInfo(1, 0, 32, _episodes([])))
+    assert list(loop.parked) == [1] and links.launched == [0]
+    loop.start_next_update()  # the learner takes a batch: the parked worker goes on
+    assert links.launched == [0, 1] and not loop.parked
+
+
+def test_without_flow_control_the_oldest_batch_is_dropped(tmp_path: Path) -> None:
+    loop, _ = _loop(tmp_path, "rollout.flow_control=false")
+    for i, ref in enumerate(("b1", "b2", "b3")):
+        loop.on_rollout_done(ref, RolloutInfo(i % 2, 0, 32, _episodes([])))
+    assert list(loop.queue) == ["b2", "b3"] and loop.progress.dropped_batches == 1
+
+
+def test_a_lost_rollout_worker_is_replaced_and_relaunched(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    loop.on_rollout_lost(1)
+    assert links.replaced == [1] and links.launched == [1] and loop.progress.worker_restarts == 1
+
+
+def test_updates_publish_count_checkpoint_and_evaluate_when_due(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    for version in (1, 2, 3):
+        loop.on_update_done(_report(version), f"w{version}")
+    p = loop.progress
+    assert [v for v, _ in links.published] == [1, 2, 3] and p.updates == 3 and p.env_steps == 96
+    assert p.agent_steps == 192 and p.label_replay == 5 and p.policy_version == 3
+    assert [path.name for path, _ in links.saved] == ["ckpt_000000002.pt"]  # checkpoint_every=2
+    assert links.saved[0][1].updates == 2
+    assert links.evals == [("w3", links.evals[0][1])]  # eval_every=3, on the newest weights
+    assert len(loop.run_dir.read_jsonl("metrics.jsonl")) == 3
+
+
+def test_a_dropped_update_counts_as_dropped_and_publishes_nothing(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    loop.on_update_done(_report(0, dropped=True), None)
+    assert not links.published and loop.progress.updates == 0 and loop.progress.dropped_batches == 1
+
+
+def test_an_evaluation_is_logged_and_frees_the_slot(tmp_path: Path) -> None:
+    loop, _ = _loop(tmp_path)
+    loop.evaluation = "eval1"
+    loop.on_eval_done(EvalResult(3, 2, 0.5, 0.5, -1.0, 20.0))
+    assert loop.evaluation is None and loop.progress.last_eval is not None
+    assert loop.run_dir.read_jsonl("eval.jsonl")[0]["success_rate"] == 0.5
+
+
+def test_labels_go_to_the_learner(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    loop, links = _loop(tmp_path)
+    batch = SimpleNamespace(labels_computed=7, compute_seconds=0.01)
+    loop.on_labels([batch])  # type: ignore[list-item]
+    assert links.labels == [batch]
+
+
+def test_a_restarted_learner_continues_from_its_checkpoint(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    for version in (1, 2, 3):
+        loop.on_update_done(_report(version), f"w{version}")
+    loop.on_learner_lost()
+    p = loop.progress
+    assert p.updates == 2 and p.env_steps == 64 and p.learner_restarts == 1
+    assert links.published[-1] == (4, "restored") and p.policy_version == 4  # versions never go back
+    assert [r["updates"] for r in loop.run_dir.read_jsonl("metrics.jsonl")] == [1, 2]
+    assert loop.checkpoints.pending is None  # the lost learner's save is not waited on
+
+
+def test_a_learner_that_keeps_dying_ends_the_run(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    links.restarts_left = 1
+    loop.on_learner_lost()
+    with pytest.raises(LearnerDiedError, match="after 1 restarts"):
+        loop.on_learner_lost()
+
+
+def test_a_learner_that_was_only_unreachable_keeps_its_counters(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    loop.on_update_done(_report(1), "w1")
+    links.unreachable_only = True
+    loop.on_learner_lost()
+    assert loop.progress.updates == 1 and loop.progress.learner_restarts == 0 and loop.update is None
+
+
+def test_a_store_that_is_gone_ends_the_loop(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    links.store_gone = True
+    loop.on_update_done(_report(1), "w1")
+    assert loop.store_lost and loop.done(threading.Event()) and loop.progress.updates == 1
+
+
+def test_checkpoints_are_named_by_update_and_pruned_when_complete(tmp_path: Path) -> None:
+    waited: list[Any] = []
+    schedule = CheckpointSchedule(tmp_path, every=5, keep=2, wait=waited.append)
+
+    def save(path: Path) -> Any:
+        path.write_bytes(b"x")
+        return path.name
+
+    assert schedule.due(10) and not schedule.due(11)
+    for updates in (5, 10, 15):
+        schedule.start(updates, save)
+    assert schedule.pending == "ckpt_000000015.pt" and waited == ["ckpt_000000005.pt", "ckpt_000000010.pt"]
+    assert schedule.write_now(20, save).name == "ckpt_000000020.pt"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt_000000015.pt", "ckpt_000000020.pt"]

@@ -1,0 +1,57 @@
+"""The Trainer: the learner, its scoring replay and the scoring steps after every update (no actors, no Ray)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from learner.baseline_config import BaselineConfig
+from learner.config import LossConfig, ModelConfig
+from learner.policy import Policy
+from learner.train_config import LearnerConfig
+from learner.trainer import Trainer
+from learner.update import UpdateStats
+
+from test_scoring_update import HS, make_batch  # tests/learner is on sys.path (pytest's rootless test modules)
+
+
+class _StubLearner:
+    """A learner with the service's face whose update only counts (the baselines' path: no scoring nets)."""
+
+    def __init__(self, dropped: bool = False) -> None:
+        self.version, self.updates, self.dropped = 0, 0, dropped
+        self.policy = None
+
+    def update(self, batch: object) -> UpdateStats:
+        if not self.dropped:
+            self.version += 1
+        return UpdateStats(self.version, 0, self.dropped, 0.0, 4, {"td": 1.0})
+
+    def weights(self) -> bytes:
+        return b"w%d" % self.version
+
+
+def test_labels_fill_the_replay_and_a_learner_without_scoring_nets_takes_no_scoring_steps() -> None:
+    trainer = Trainer(_StubLearner(), LearnerConfig(scoring_batch=4), LossConfig(), label_window=4)  # type: ignore[arg-type]
+    assert trainer.add_labels([make_batch(np.random.default_rng(0), s=6, p=3, w=4, first_id=0)]) == 6
+    result = trainer.step(object())
+    assert result.stats.version == 1 and result.losses == {"td": 1.0} and result.scoring_losses == {}
+
+
+def test_versions_continue_after_the_newest_the_workers_hold() -> None:
+    trainer = Trainer(_StubLearner(), LearnerConfig(), LossConfig(), label_window=4)  # type: ignore[arg-type]
+    trainer.continue_versions_after(7)
+    assert trainer.version == 8 and trainer.weights() == b"w8"
+    trainer.continue_versions_after(2)  # never backwards
+    assert trainer.version == 8
+
+
+def test_scoring_steps_train_the_scoring_nets_from_the_replay() -> None:
+    torch.manual_seed(0)
+    policy = Policy(ModelConfig(scoring_hidden=HS))
+    config = LearnerConfig(scoring_batch=8, scoring_steps=2)
+    trainer = Trainer.build("sos", policy, config, LossConfig(), BaselineConfig(), label_window=4, seed=3)
+    assert trainer.scoring_steps() == {}  # fewer samples than a minibatch
+    trainer.add_labels([make_batch(np.random.default_rng(1), s=12, p=6, w=4, first_id=0)])
+    losses = trainer.scoring_steps()
+    assert {"affect_loss", "related_loss"} <= set(losses) and all(np.isfinite(v) for v in losses.values())
