@@ -1,4 +1,4 @@
-"""What both services share on the wire: binding, TLS, the shared-token check, health and reflection.
+"""What both services share on the wire: binding, TLS, the shared-token check, health, reflection, metrics.
 
 A server built by :func:`start_server` binds 127.0.0.1 unless told
 otherwise, serves ``grpc.health.v1.Health`` and server reflection beside its
@@ -7,6 +7,9 @@ services that lacks ``authorization: Bearer <token>`` metadata with
 UNAUTHENTICATED. Health and reflection stay open: they reveal nothing but
 liveness and the public .proto schema, and probes (Kubernetes, load
 balancers) carry no token. With a certificate and key it speaks TLS only.
+Every unary call that reaches a handler is counted and timed in Prometheus
+metrics of the server's own registry (:class:`GrpcMetrics`), which
+:meth:`RunningServer.serve_metrics` serves over HTTP on loopback.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import hmac
 import ipaddress
 import os
+import time
 from collections.abc import Callable, Sequence
 from concurrent import futures
 from dataclasses import dataclass
@@ -23,6 +27,7 @@ from typing import Any
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
+from prometheus_client import CollectorRegistry, Counter, Histogram, start_http_server
 
 TOKEN_ENV = "SOSMARL_TOKEN"
 """Environment variable a client (or ``sosmarl serve-*``) reads the shared token from when none is given."""
@@ -89,12 +94,15 @@ class TokenInterceptor(grpc.ServerInterceptor):
         self, continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
         handler_call_details: grpc.HandlerCallDetails,
     ) -> grpc.RpcMethodHandler | None:
-        if handler_call_details.method.startswith(_OPEN_PREFIXES):
-            return continuation(handler_call_details)
+        handler = continuation(handler_call_details)
+        # An unknown method stays UNIMPLEMENTED (the schema is public through reflection anyway): a refusal
+        # would be a handler, and the metrics would count a label for every name a caller makes up.
+        if handler is None or handler_call_details.method.startswith(_OPEN_PREFIXES):
+            return handler
         for key, value in handler_call_details.invocation_metadata or ():
             # compare_digest: the time taken does not reveal how much of the token was right
             if key == _AUTH_KEY and hmac.compare_digest(str(value).encode(), self._expected):
-                return continuation(handler_call_details)
+                return handler
         return self._denied
 
 
@@ -134,6 +142,69 @@ class DecodeGuard(grpc.ServerInterceptor):
                                                    response_serializer=handler.response_serializer)
 
 
+_RPC_SECONDS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
+"""Histogram buckets of a call's handler time: a health check takes well under a millisecond, a big Step or
+Act call tens to hundreds of milliseconds."""
+
+
+class GrpcMetrics:
+    """Request counts and latencies of one server, in a registry of its own: a process (a test, a benchmark)
+    may run several servers, and each serves only its own figures."""
+
+    def __init__(self, registry: CollectorRegistry | None = None) -> None:
+        self.registry = registry if registry is not None else CollectorRegistry()
+        self.requests = Counter("sosmarl_grpc_requests_total",
+                                "gRPC calls answered, by service, method and status code",
+                                ["service", "method", "code"], registry=self.registry)
+        self.seconds = Histogram("sosmarl_grpc_request_seconds",
+                                 "Handler time of one gRPC call, from the decoded request to the reply",
+                                 ["service", "method"], buckets=_RPC_SECONDS, registry=self.registry)
+
+    def observe(self, full_method: str, code: str, seconds: float) -> None:
+        """One finished call of ``/package.Service/Method``."""
+        service, _, method = full_method.lstrip("/").rpartition("/")
+        self.requests.labels(service=service, method=method, code=code).inc()
+        self.seconds.labels(service=service, method=method).observe(seconds)
+
+
+class MetricsInterceptor(grpc.ServerInterceptor):
+    """Counts and times every unary call that has a handler, whatever its outcome.
+
+    It is the outermost interceptor, so calls the token check or the decode guard refuse are counted with
+    their codes too. Unknown methods (gRPC answers UNIMPLEMENTED without a handler) are not: their names are
+    the caller's to choose, and labels must stay a bounded set. Streaming calls (health Watch, reflection)
+    are passed through; limits gRPC enforces before any handler (message size, calls in progress) are not
+    seen here either.
+    """
+
+    def __init__(self, metrics: GrpcMetrics) -> None:
+        self.metrics = metrics
+
+    def intercept_service(
+        self, continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
+        handler_call_details: grpc.HandlerCallDetails,
+    ) -> grpc.RpcMethodHandler | None:
+        handler = continuation(handler_call_details)
+        if handler is None or handler.unary_unary is None:
+            return handler
+        behaviour, method, metrics = handler.unary_unary, handler_call_details.method, self.metrics
+
+        def measured(request: Any, context: grpc.ServicerContext) -> Any:
+            started, failed = time.perf_counter(), False
+            try:
+                return behaviour(request, context)
+            except BaseException:  # context.abort raises; the code it set is in the context
+                failed = True
+                raise
+            finally:
+                code = context.code()  # set by abort or set_code; None after a plain return
+                name = code.name if isinstance(code, grpc.StatusCode) else ("UNKNOWN" if failed else "OK")
+                metrics.observe(method, name, time.perf_counter() - started)
+
+        return grpc.unary_unary_rpc_method_handler(measured, request_deserializer=handler.request_deserializer,
+                                                   response_serializer=handler.response_serializer)
+
+
 @dataclass
 class RunningServer:
     """A started server: its port, its health servicer, and how to stop it."""
@@ -144,21 +215,42 @@ class RunningServer:
     """The bound port."""
     health: health.HealthServicer
     """Health servicer (SERVING once started; NOT_SERVING while stopping)."""
+    metrics: GrpcMetrics
+    """The server's request counts and latencies."""
+    _metrics_http: Any = None
+    """The HTTP server of :meth:`serve_metrics`, once started."""
+
+    def serve_metrics(self, port: int, host: str = "127.0.0.1") -> int:
+        """Serve the metrics as ``http://host:port/metrics`` (loopback by default) until :meth:`stop`;
+        returns the bound port (``port`` 0 picks a free one). OSError when the port is taken."""
+        httpd, _ = start_http_server(port, addr=host, registry=self.metrics.registry)
+        self._metrics_http = httpd
+        return int(httpd.server_port)
 
     def stop(self, grace: float = 1.0) -> None:
         """Mark every service NOT_SERVING, then stop, letting calls in progress finish for ``grace`` seconds."""
         self.health.enter_graceful_shutdown()
         self.server.stop(grace).wait()
+        if self._metrics_http is not None:
+            self._metrics_http.shutdown()
+            self._metrics_http.server_close()
+            self._metrics_http = None
 
 
 def start_server(
     config: TransportConfig,
     register: Callable[[grpc.Server], None],
     service_names: Sequence[str],
+    metrics: GrpcMetrics | None = None,
 ) -> RunningServer:
-    """Build, bind and start a server: ``register`` adds the project's servicers, named ``service_names``."""
-    # the token first: a caller without it learns nothing, not even whether its bytes parse
-    interceptors: list[grpc.ServerInterceptor] = [TokenInterceptor(config.token)] if config.token else []
+    """Build, bind and start a server: ``register`` adds the project's servicers, named ``service_names``;
+    its calls are counted in ``metrics`` (a fresh registry of its own when None)."""
+    metrics = metrics if metrics is not None else GrpcMetrics()
+    # metrics outermost: refused calls count too; then the token: a caller without it learns nothing, not
+    # even whether its bytes parse
+    interceptors: list[grpc.ServerInterceptor] = [MetricsInterceptor(metrics)]
+    if config.token:
+        interceptors.append(TokenInterceptor(config.token))
     interceptors.append(DecodeGuard())
     options = [("grpc.max_receive_message_length", config.max_message_bytes),
                ("grpc.max_send_message_length", config.max_message_bytes),
@@ -182,7 +274,7 @@ def start_server(
     server.start()
     for name in ("", *service_names):  # "" is the whole server's status
         health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
-    return RunningServer(server, port, health_servicer)
+    return RunningServer(server, port, health_servicer, metrics)
 
 
 def _read(path: str) -> bytes:

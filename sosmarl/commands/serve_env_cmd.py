@@ -43,4 +43,4 @@ def run(args: argparse.Namespace) -> int:
         server = EnvServer(transport, hosting)
     except (OSError, RuntimeError, ValueError) as err:
         raise UserError(f"cannot serve on {transport.host}:{transport.port}: {err}") from None
-    return serve_until_stopped(server, SERVICE_NAME, transport.host)
+    return serve_until_stopped(server, SERVICE_NAME, transport.host, args.metrics_port)

@@ -77,4 +77,4 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, RuntimeError, ValueError) as err:
         raise UserError(f"cannot serve on {transport.host}:{transport.port}: {err}") from None
     print(f"policy version {version} from {args.checkpoint}", flush=True)
-    return serve_until_stopped(server, POLICY_SERVICE_NAME, transport.host)
+    return serve_until_stopped(server, POLICY_SERVICE_NAME, transport.host, args.metrics_port)

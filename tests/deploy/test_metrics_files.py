@@ -10,8 +10,10 @@ from pathlib import Path
 
 import pytest
 import yaml
+from prometheus_client import generate_latest
 
 from actors.metrics import RunMetrics
+from protos.transport import GrpcMetrics
 
 ROOT = Path(__file__).resolve().parents[2]
 DIMENSIONLESS_HISTOGRAMS = {"sosmarl_policy_lag"}
@@ -19,8 +21,9 @@ DIMENSIONLESS_HISTOGRAMS = {"sosmarl_policy_lag"}
 
 
 def _metric_types() -> dict[str, str]:
-    """Name -> type of every metric a run exports (the TYPE lines, present for labelled metrics too)."""
-    text = RunMetrics().exposition().decode()
+    """Name -> type of every metric a run or a gRPC server exports (the TYPE lines, present for labelled
+    metrics too)."""
+    text = RunMetrics().exposition().decode() + generate_latest(GrpcMetrics().registry).decode()
     types = dict(re.findall(r"^# TYPE (\S+) (\S+)$", text, flags=re.M))
     return {name: kind for name, kind in types.items() if not name.endswith("_created")}
 
@@ -42,7 +45,8 @@ def test_metric_names_follow_prometheus_conventions() -> None:
     for name in ("sosmarl_loss", "sosmarl_policy_kl", "sosmarl_policy_entropy", "sosmarl_policy_lag",
                  "sosmarl_policy_version", "sosmarl_queue_depth", "sosmarl_probe_labels_total",
                  "sosmarl_probe_label_lag_seconds", "sosmarl_learner_update_seconds", "sosmarl_weight_broadcast_seconds",
-                 "sosmarl_rollout_seconds", "sosmarl_probe_compute_seconds"):
+                 "sosmarl_rollout_seconds", "sosmarl_probe_compute_seconds", "sosmarl_grpc_requests_total",
+                 "sosmarl_grpc_request_seconds"):
         assert name in types, name
 
 
@@ -52,6 +56,7 @@ def test_prometheus_config_parses_and_promtool_accepts_it() -> None:
     jobs = {job["job_name"]: job for job in config["scrape_configs"]}
     assert jobs["sosmarl"]["static_configs"][0]["targets"] == ["127.0.0.1:9100"]
     assert jobs["ray"]["file_sd_configs"][0]["files"] == ["/tmp/ray/prom_metrics_service_discovery.json"]
+    assert jobs["sosmarl-serve"]["static_configs"][0]["targets"] == ["127.0.0.1:9101", "127.0.0.1:9102"]
     if shutil.which("promtool") is None:
         pytest.skip("no promtool (Debian package prometheus, installed by scripts/setup.sh)")
     check = subprocess.run(["promtool", "check", "config", str(path)], capture_output=True, text=True, timeout=60)

@@ -2,23 +2,19 @@
 
 from __future__ import annotations
 
-import os
 import re
 import signal
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from wire_helpers import sosmarl_process
 
 from learner.config import ModelConfig
 from learner.policy import Policy
 from learner.serving import PolicyClient
 from sosmarl.cli import main
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize(("argv", "message"), [
@@ -55,13 +51,8 @@ def test_serve_policy_command_serves_a_policy_file(tmp_path: Path) -> None:
     torch.manual_seed(0)
     Policy(ModelConfig(embed_dim=16, num_heads=2)).save(tmp_path / "p.safetensors", version=5)
     (tmp_path / "token").write_text("tok\n")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sosmarl", "serve-policy", "--checkpoint", str(tmp_path / "p.safetensors"),
-         "--port", "0", "--token-file", str(tmp_path / "token")],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    try:
+    with sosmarl_process("serve-policy", "--checkpoint", str(tmp_path / "p.safetensors"), "--port", "0",
+                         "--token-file", str(tmp_path / "token")) as proc:
         assert proc.stdout is not None
         lines = [proc.stdout.readline(), proc.stdout.readline()]
         assert lines[0].startswith("policy version 5 from"), lines
@@ -74,10 +65,6 @@ def test_serve_policy_command_serves_a_policy_file(tmp_path: Path) -> None:
         assert (info.policy_version, info.source) == (5, str(tmp_path / "p.safetensors"))
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=30) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
 
 
 def test_train_with_an_env_address_nobody_serves_is_one_line(tmp_path: Path,
