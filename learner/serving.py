@@ -4,7 +4,8 @@ The maths stays in ``learner.policy``; this module only puts the wire in
 front of ``Policy.act`` and swaps in newer weights while serving:
 :class:`RunWatcher` polls a run directory and loads each newly written
 policy version (a checkpoint or the final ``policy.safetensors``) without a
-restart. Calls are served one at a time per policy (a lock): the decision
+restart, and :class:`StoreFollower` waits on a run store for each version a
+run publishes there (``serve-policy --follow``). Calls are served one at a time per policy (a lock): the decision
 of one call samples from the policy's own generator, and a swap never lands
 in the middle of one.
 """
@@ -17,7 +18,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import grpc
 import numpy as np
@@ -29,6 +30,7 @@ from learner.serving_types import ActInput, ActOutput, PolicyInfo
 from protos import convert
 from protos.sosmarl.v1 import policy_pb2_grpc
 from protos.transport import ClientAuth, RunningServer, TransportConfig, call_metadata, open_channel, start_server
+from runstore.base import RunStore, StoreUnavailable
 
 Loader = Callable[[Path], tuple[Policy, int]]
 """Reads one weights file (policy .safetensors or learner checkpoint .pt) into a policy and its version."""
@@ -131,24 +133,35 @@ def newest_weights(run_dir: Path) -> Path | None:
     return max(dated)[1] if dated else None
 
 
-class RunWatcher:
-    """Polls a run directory and swaps each newer policy version into the holder (a daemon thread)."""
+class PolicyUpdater:
+    """A daemon thread that swaps newer versions into ``holder`` (``_loop``) until ``stop``."""
 
-    def __init__(self, holder: PolicyHolder, run_dir: Path, loader: Loader, poll_s: float = 1.0,
-                 log: Callable[[str], None] | None = None) -> None:
-        self.holder, self.run_dir, self.loader, self.poll_s = holder, run_dir, loader, poll_s
+    def __init__(self, holder: PolicyHolder, name: str, log: Callable[[str], None] | None) -> None:
+        self.holder = holder
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
-        self._seen: tuple[str, int, int] | None = None  # the file last looked at (loaded or rejected)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="sosmarl-policy-watch", daemon=True)
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
 
-    def start(self) -> RunWatcher:
+    def start(self) -> Self:
         self._thread.start()
         return self
 
     def stop(self) -> None:
         self._stop.set()
         self._thread.join()
+
+    def _loop(self) -> None:
+        raise NotImplementedError
+
+
+class RunWatcher(PolicyUpdater):
+    """Polls a run directory and swaps each newer policy version into the holder (a daemon thread)."""
+
+    def __init__(self, holder: PolicyHolder, run_dir: Path, loader: Loader, poll_s: float = 1.0,
+                 log: Callable[[str], None] | None = None) -> None:
+        super().__init__(holder, "sosmarl-policy-watch", log)
+        self.run_dir, self.loader, self.poll_s = run_dir, loader, poll_s
+        self._seen: tuple[str, int, int] | None = None  # the file last looked at (loaded or rejected)
 
     def poll(self) -> bool:
         """Look once; True when a newer version was swapped in."""
@@ -173,11 +186,60 @@ class RunWatcher:
             self.poll()
 
 
+class StoreFollower(PolicyUpdater):
+    """Swaps in each newer version a run publishes to its run store (a daemon thread).
+
+    It waits on the store's notification (Redis pub/sub; the local store polls its version file) in waits
+    of at most ``wait_s``, so that ``stop`` returns promptly. A store that is away is one line on stderr,
+    retried with backoff, and another once it is back; a version that does not load is skipped with a line.
+    Either way the version served keeps serving.
+    """
+
+    def __init__(self, holder: PolicyHolder, store: RunStore, run_id: str, wait_s: float = 1.0,
+                 retry_s: tuple[float, float] = (0.5, 30.0), log: Callable[[str], None] | None = None) -> None:
+        super().__init__(holder, "sosmarl-policy-follow", log)
+        self.store, self.run_id, self.wait_s, self.retry_s = store, run_id, wait_s, retry_s
+        self._after = holder.current.version  # versions up to this one are served or were skipped
+
+    def poll(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` seconds; True when a newer version was swapped in. Raises StoreUnavailable."""
+        published = self.store.wait_for_policy(self.run_id, self._after, timeout)
+        if published is None or published.version <= self._after:
+            return False
+        self._after = published.version
+        try:
+            policy, _ = Policy.from_bytes(published.data)
+        except (ConfigError, ValueError, RuntimeError) as err:  # not policy weights, or not of this model
+            self.log(f"follow: skipped version {published.version} of {self.run_id}: {err}")
+            return False
+        self.holder.swap(ServedPolicy(policy, published.version, f"{self.run_id} in the {self.store.description}"))
+        self.log(f"follow: now serving policy version {published.version} of {self.run_id}")
+        return True
+
+    def _loop(self) -> None:
+        delay, away = self.retry_s[0], False
+        while not self._stop.is_set():
+            try:
+                self.poll(self.wait_s)
+            except StoreUnavailable as err:
+                if not away:
+                    self.log(f"follow: warning: run store unavailable, still serving version "
+                             f"{self.holder.current.version}, retrying: {err}")
+                away = True
+                self._stop.wait(delay)
+                delay = min(2 * delay, self.retry_s[1])
+                continue
+            if away:
+                self.log(f"follow: the run store is back, following {self.run_id} again")
+            delay, away = self.retry_s[0], False
+
+
 class PolicyServer:
-    """A started policy server (and its watcher, when given a run directory)."""
+    """A started policy server (and its watcher, when given a run directory, or its follower of a run store)."""
 
     def __init__(self, transport: TransportConfig, served: ServedPolicy, watch: Path | None = None,
-                 loader: Loader | None = None, poll_s: float = 1.0, max_agents: int = 20_000) -> None:
+                 loader: Loader | None = None, poll_s: float = 1.0, max_agents: int = 20_000,
+                 follow: Callable[[PolicyHolder], PolicyUpdater] | None = None) -> None:
         self.holder = PolicyHolder(served, max_agents)
         servicer = PolicyServicer(self.holder)
         self.running: RunningServer = start_server(
@@ -185,11 +247,15 @@ class PolicyServer:
             [convert.POLICY_SERVICE_NAME],
         )
         self.port = self.running.port
-        self.watcher: RunWatcher | None = None
+        if watch is not None and follow is not None:
+            raise ValueError("a server either watches a run directory or follows a run store")
+        self.watcher: PolicyUpdater | None = None
         if watch is not None:
             if loader is None:
                 raise ValueError("watching a run directory needs a loader")
             self.watcher = RunWatcher(self.holder, watch, loader, poll_s).start()
+        elif follow is not None:
+            self.watcher = follow(self.holder).start()
 
     def stop(self, grace: float = 1.0) -> None:
         if self.watcher is not None:

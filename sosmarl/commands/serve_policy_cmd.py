@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -11,9 +12,13 @@ from sosmarl.errors import UserError
 
 if TYPE_CHECKING:
     from learner.policy import Policy
+    from protos.transport import TransportConfig
+    from runstore.base import RunStore
 
 NAME = "serve-policy"
 DEFAULT_PORT = 50052
+WAIT_SECONDS = 5.0
+"""Longest single wait for a run's first published policy (Ctrl-C ends the wait between two)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> str:
@@ -22,12 +27,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
         help="serve a trained policy over gRPC (Act on a batch of observations, GetConfig)",
         description="Serve sosmarl.v1.PolicyService from a policy .safetensors file, a run directory or a "
         "learner checkpoint. With --watch RUN_DIR each newly written version of that run (its checkpoints, "
-        "its final policy) is served as soon as it appears, without a restart.",
+        "its final policy) is served as soon as it appears, without a restart. With --follow RUN_ID instead of "
+        "--checkpoint: the run's newest policy published to the run store, and each newer one as it is published.",
     )
-    parser.add_argument("--checkpoint", required=True, type=Path, metavar="PATH",
+    parser.add_argument("--checkpoint", type=Path, metavar="PATH",
                         help="policy weights: a .safetensors file, a run directory or RUN_DIR/checkpoints/ckpt_*.pt")
     parser.add_argument("--watch", type=Path, metavar="RUN_DIR",
                         help="run directory to poll for newer policy versions")
+    parser.add_argument("--follow", metavar="RUN_ID",
+                        help="instead of --checkpoint: serve the policy RUN_ID publishes to the run store, and each "
+                        "newer version as it is published (waits for the first one)")
+    from sosmarl.commands.runs_cmd import add_store_argument
+
+    add_store_argument(parser)
     parser.add_argument("--poll", type=float, default=1.0, metavar="S", help="seconds between polls (default 1)")
     parser.add_argument("--max-agents", type=int, default=20_000, metavar="N",
                         help="copies x agents one Act call may ask for (default 20000)")
@@ -57,12 +69,49 @@ def load_versioned(path: Path) -> tuple[Policy, int]:
     return policy, version
 
 
-def run(args: argparse.Namespace) -> int:
-    transport = transport_config(args)
-    if args.watch is not None and not args.watch.is_dir():
-        raise UserError(f"--watch {str(args.watch)!r} is not a run directory")
+def _check_sources(args: argparse.Namespace) -> None:
+    """Exactly one source of versions: a file (optionally watched) or a run in a run store."""
+    if (args.checkpoint is None) == (args.follow is None):
+        raise UserError("give one of --checkpoint PATH or --follow RUN_ID")
+    if args.follow is not None and args.watch is not None:
+        raise UserError("--watch RUN_DIR polls a run directory, --follow RUN_ID a run store: give one of them")
+    if args.run_store is not None and args.follow is None:
+        raise UserError("--run-store names the store of --follow RUN_ID: give --follow too")
+
+
+def _first_published(store: RunStore, run_id: str) -> tuple[Policy, int, str]:
+    """The run's newest published policy; waits for its first one when it has none yet."""
+    from learner.config import ConfigError
+    from learner.policy import Policy
+
+    if store.run(run_id) is None:
+        raise UserError(f"no run {run_id!r} in the {store.description}")
+    published = store.latest_policy(run_id)
+    if published is None:
+        print(f"waiting for {run_id}'s first published policy in the {store.description}", file=sys.stderr,
+              flush=True)
+        while published is None:
+            published = store.wait_for_policy(run_id, -1, WAIT_SECONDS)
+    try:
+        policy, _ = Policy.from_bytes(published.data)
+    except (ConfigError, ValueError) as err:
+        raise UserError(f"version {published.version} of {run_id} does not load: {err}") from None
+    return policy, published.version, f"{run_id} in the {store.description}"
+
+
+def _check_limits(args: argparse.Namespace) -> None:
     if args.poll <= 0 or args.max_agents < 1:
         raise UserError(f"--poll must be > 0 and --max-agents >= 1, got {args.poll} and {args.max_agents}")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_sources(args)
+    transport = transport_config(args)
+    if args.follow is not None:
+        return _serve_followed(args, transport)
+    if args.watch is not None and not args.watch.is_dir():
+        raise UserError(f"--watch {str(args.watch)!r} is not a run directory")
+    _check_limits(args)
     import torch
 
     from learner.serving import PolicyServer, ServedPolicy
@@ -78,3 +127,32 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"cannot serve on {transport.host}:{transport.port}: {err}") from None
     print(f"policy version {version} from {args.checkpoint}", flush=True)
     return serve_until_stopped(server, POLICY_SERVICE_NAME, transport.host, args.metrics_port)
+
+
+def _serve_followed(args: argparse.Namespace, transport: TransportConfig) -> int:
+    """``--follow RUN_ID``: serve the run's published versions from its run store."""
+    from runstore.base import StoreUnavailable
+    from sosmarl.commands.runs_cmd import open_cli_store
+
+    store = open_cli_store(args.run_store)
+    try:
+        _check_limits(args)
+        import torch
+
+        from learner.serving import PolicyServer, ServedPolicy, StoreFollower
+        from protos.convert import POLICY_SERVICE_NAME
+
+        torch.set_num_threads(1)
+        try:
+            policy, version, source = _first_published(store, args.follow)
+        except StoreUnavailable as err:
+            raise UserError(f"cannot read the run store: {err}") from None
+        try:
+            server = PolicyServer(transport, ServedPolicy(policy, version, source), max_agents=args.max_agents,
+                                  follow=lambda holder: StoreFollower(holder, store, args.follow))
+        except (OSError, RuntimeError, ValueError) as err:
+            raise UserError(f"cannot serve on {transport.host}:{transport.port}: {err}") from None
+        print(f"policy version {version} from {source}", flush=True)
+        return serve_until_stopped(server, POLICY_SERVICE_NAME, transport.host, args.metrics_port)
+    finally:
+        store.close()
