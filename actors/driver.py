@@ -54,8 +54,9 @@ class Links(Protocol):
     def submit_update(self, batch_ref: Any) -> tuple[Any, Any]:
         """Start an update from the batch: (report ref, weights ref)."""
 
-    def publish(self, version: int, weights_ref: Any) -> None:
-        """Make the weights the newest in the weight store (raises RayActorError when the store is gone)."""
+    def publish(self, version: int, weights_ref: Any) -> int:
+        """Make the weights the newest in the weight store; the version it held before (raises RayActorError
+        when the store is gone)."""
 
     def add_labels(self, labels: list[LabelBatch]) -> None: ...
 
@@ -113,6 +114,7 @@ class TrainingLoop:
         self.update: tuple[Any, Any] | None = None  # (report ref, weights ref) of the update in flight
         self.evaluation: Any = None  # ref of the evaluation in flight
         self.weights_ref = weights_ref  # the newest published weights
+        self.published = version  # their version
         self.checkpoints = CheckpointSchedule(run_dir.checkpoints, config.limits.checkpoint_every,
                                               config.limits.keep_checkpoints, links.get)
         self.store_lost = False
@@ -235,12 +237,15 @@ class TrainingLoop:
     def _publish(self, version: int, weights_ref: Any) -> None:
         started = time.perf_counter()
         try:
-            self.links.publish(version, weights_ref)
+            held = self.links.publish(version, weights_ref)
         except RayActorError:
             self.on_store_lost()
             return
         self.metrics.broadcast_seconds.observe(time.perf_counter() - started)
-        self.weights_ref = weights_ref
+        if held < self.published:  # Ray restarted the store (empty): this publish refilled it
+            self.metrics.worker_restarts.labels(role="weight_store").inc()
+            self.progress.store_restarts += 1
+        self.weights_ref, self.published = weights_ref, version
 
     def _dropped(self) -> None:
         self.metrics.batches_dropped.inc()

@@ -32,6 +32,7 @@ class Progress:
     dropped_batches: int = 0
     worker_restarts: int = 0
     learner_restarts: int = 0
+    store_restarts: int = 0
     probe_labels: int = 0
     probe_label_lag: float = 0.0
     probe_restarts: int = 0

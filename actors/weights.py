@@ -23,13 +23,15 @@ class WeightStore:
         self._version = -1
         self._ref: list[Any] = []  # the ObjectRef wrapped in a list so Ray does not resolve it on the way in
 
-    def publish(self, version: int, ref: list[Any]) -> bool:
-        """Make ``ref`` (a one-element list holding an ObjectRef of weight bytes) the newest; stale publishes are ignored."""
-        if version <= self._version:
-            return False
-        self._version = int(version)
-        self._ref = ref
-        return True
+    def publish(self, version: int, ref: list[Any]) -> int:
+        """Make ``ref`` (a one-element list holding an ObjectRef of weight bytes) the newest; stale publishes are
+        ignored. Returns the version held before (-1: none, so a publisher that published before knows the
+        store was restarted and lost it)."""
+        held = self._version
+        if version > held:
+            self._version = int(version)
+            self._ref = ref
+        return held
 
     def latest(self, have_version: int) -> tuple[int, list[Any]] | None:
         """(version, [ref]) when a version newer than ``have_version`` is published, else None."""

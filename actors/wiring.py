@@ -108,8 +108,8 @@ class RayLinks:
     def submit_update(self, batch_ref: Any) -> tuple[Any, Any]:
         return self.learner.update.options(num_returns=2).remote(batch_ref)
 
-    def publish(self, version: int, weights_ref: Any) -> None:
-        ray.get(self.store.publish.remote(version, [weights_ref]))
+    def publish(self, version: int, weights_ref: Any) -> int:
+        return ray.get(self.store.publish.remote(version, [weights_ref]))
 
     def add_labels(self, labels: list[LabelBatch]) -> None:
         self.learner.add_labels.remote(labels)
@@ -191,7 +191,7 @@ def connect(config: RunConfig, run_dir: RunDirectory, resume_from: Path | None, 
         metrics.serve(config.cluster.metrics_port)
     scenario, names = resolve_scenario(config), ActorNames(run_dir.root.name)
     links = RayLinks(config, scenario, names, run_dir.checkpoints, resume_from)
-    counters, version, weights_ref = links.start()
+    counters, version, weights_ref = links.start()  # publishes the starting weights
     if resume_from is not None:
         # A crashed driver may have logged updates past its last checkpoint: the resumed run logs them again.
         run_dir.drop_records_after(counters.updates, counters.env_steps)

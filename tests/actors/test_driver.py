@@ -33,6 +33,7 @@ class FakeLinks:
         self.labels: list[Any] = []
         self.updates: list[Any] = []
         self.store_gone = False
+        self.store_held = 0  # the version the store holds when the loop starts (connect published it)
         self.restarts_left = 3
         self.unreachable_only = False
         self._n = 0
@@ -52,10 +53,12 @@ class FakeLinks:
         self.updates.append(batch_ref)
         return self._ref("report"), self._ref("weights")
 
-    def publish(self, version: int, weights_ref: Any) -> None:
+    def publish(self, version: int, weights_ref: Any) -> int:
         if self.store_gone:
             raise ActorDiedError()
+        held = self.published[-1][0] if self.published else self.store_held
         self.published.append((version, weights_ref))
+        return held
 
     def add_labels(self, labels: list[Any]) -> None:
         self.labels.extend(labels)
@@ -210,6 +213,15 @@ def test_a_store_that_is_gone_ends_the_loop(tmp_path: Path) -> None:
     links.store_gone = True
     loop.on_update_done(_report(1), "w1")
     assert loop.store_lost and loop.done(threading.Event()) and loop.progress.updates == 1
+
+
+def test_a_restarted_store_is_refilled_by_the_next_publish_and_counted(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path)
+    loop.on_update_done(_report(1), "w1")
+    links.published.clear()
+    links.store_held = -1  # Ray restarted it: it lost what it held
+    loop.on_update_done(_report(2), "w2")
+    assert links.published == [(2, "w2")] and loop.progress.store_restarts == 1 and not loop.store_lost
 
 
 def test_checkpoints_are_named_by_update_and_pruned_when_complete(tmp_path: Path) -> None:

@@ -159,7 +159,7 @@ def test_killed_weight_store_is_restarted(ray_cluster: object, tmp_path: Path) -
             killed.set()
 
     progress, run_dir, seen = _run(tmp_path, "store-restart", config, hook=kill_once)
-    assert killed.is_set() and progress.env_steps >= 480
+    assert killed.is_set() and progress.env_steps >= 480 and progress.store_restarts == 1
     assert seen[-1].worker_version > 3  # the workers got weights published after the restart
     assert latest_checkpoint(run_dir.checkpoints) is not None
 
