@@ -200,10 +200,14 @@ class StoreFollower(PolicyUpdater):
         super().__init__(holder, "sosmarl-policy-follow", log)
         self.store, self.run_id, self.wait_s, self.retry_s = store, run_id, wait_s, retry_s
         self._after = holder.current.version  # versions up to this one are served or were skipped
+        self._away = False  # the store failed the last wait
 
     def poll(self, timeout: float) -> bool:
         """Wait up to ``timeout`` seconds; True when a newer version was swapped in. Raises StoreUnavailable."""
         published = self.store.wait_for_policy(self.run_id, self._after, timeout)
+        if self._away:  # said before a swap, so that the lines come in the order things happened
+            self._away = False
+            self.log(f"follow: the run store is back, following {self.run_id} again")
         if published is None or published.version <= self._after:
             return False
         self._after = published.version
@@ -217,21 +221,19 @@ class StoreFollower(PolicyUpdater):
         return True
 
     def _loop(self) -> None:
-        delay, away = self.retry_s[0], False
+        delay = self.retry_s[0]
         while not self._stop.is_set():
             try:
                 self.poll(self.wait_s)
             except StoreUnavailable as err:
-                if not away:
+                if not self._away:
                     self.log(f"follow: warning: run store unavailable, still serving version "
                              f"{self.holder.current.version}, retrying: {err}")
-                away = True
+                self._away = True
                 self._stop.wait(delay)
                 delay = min(2 * delay, self.retry_s[1])
                 continue
-            if away:
-                self.log(f"follow: the run store is back, following {self.run_id} again")
-            delay, away = self.retry_s[0], False
+            delay = self.retry_s[0]
 
 
 class PolicyServer:

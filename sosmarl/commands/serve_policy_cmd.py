@@ -79,7 +79,7 @@ def _check_sources(args: argparse.Namespace) -> None:
         raise UserError("--run-store names the store of --follow RUN_ID: give --follow too")
 
 
-def _first_published(store: RunStore, run_id: str) -> tuple[Policy, int, str]:
+def first_published(store: RunStore, run_id: str) -> tuple[Policy, int, str]:
     """The run's newest published policy; waits for its first one when it has none yet."""
     from learner.config import ConfigError
     from learner.policy import Policy
@@ -144,7 +144,7 @@ def _serve_followed(args: argparse.Namespace, transport: TransportConfig) -> int
 
         torch.set_num_threads(1)
         try:
-            policy, version, source = _first_published(store, args.follow)
+            policy, version, source = first_published(store, args.follow)
         except StoreUnavailable as err:
             raise UserError(f"cannot read the run store: {err}") from None
         try:

@@ -27,7 +27,7 @@ from runstore.base import PublishedPolicy, RunRecord, RunStatus, RunStore, Store
 from runstore.local import LocalRunStore
 from protos.transport import TransportConfig
 from sosmarl.cli import main
-from sosmarl.commands.serve_policy_cmd import _first_published
+from sosmarl.commands.serve_policy_cmd import first_published
 
 REDIS_URL = "redis://127.0.0.1:6379/14"
 """A database of its own (the run-store tests use 13); the test deletes its run's keys."""
@@ -109,7 +109,7 @@ def test_a_server_follows_a_run_in_the_local_store(tmp_path: Path) -> None:
     store = LocalRunStore(tmp_path)
     run_id = _new_run(store)
     store.publish_policy(run_id, 1, _weights(1, 1), time.time())
-    policy, version, source = _first_published(store, run_id)
+    policy, version, source = first_published(store, run_id)
     server = PolicyServer(TransportConfig(), ServedPolicy(policy, version, source),
                           follow=lambda holder: StoreFollower(holder, store, run_id, log=lambda line: None))
     try:
