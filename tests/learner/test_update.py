@@ -196,7 +196,8 @@ def test_double_q_updates_run() -> None:
 
 
 def test_entropy_schedule_starts_when_the_curriculum_is_done() -> None:
-    loss = LossConfig(entropy_coef=0.03, entropy_coef_final=0.01, entropy_decay_updates=2)
+    loss = LossConfig(entropy_coef=0.03, entropy_coef_final=0.01, entropy_decay_updates=2,
+                      entropy_decay_after_curriculum=True)
     torch.manual_seed(0)
     learner = Learner(Policy(MODEL, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), loss, seed=3)
     worker = _worker()
