@@ -88,7 +88,8 @@ def rollout_alone(config: RunConfig, seconds: float) -> float:
 def object_store_mib() -> tuple[float, int]:
     from ray._private.internal_api import memory_summary
 
-    text = memory_summary(stats_only=True)
+    # This driver's own cluster: with no address Ray looks for one and fails when several run on the machine.
+    text = memory_summary(address=ray.get_runtime_context().gcs_address, stats_only=True)
     match = re.search(r"Plasma memory usage (\d+) MiB, (\d+) objects", text)
     return (float(match.group(1)), int(match.group(2))) if match else (float("nan"), -1)
 
