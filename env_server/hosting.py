@@ -8,11 +8,12 @@ different environments run side by side in the server's worker threads.
 
 from __future__ import annotations
 
+
 import secrets
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 
 from env_server.ascii_map import parse_ascii
@@ -200,10 +201,8 @@ class EnvRegistry:
                     if now - h.last_used > self.config.idle_timeout_s and not h.lock.locked()]
         count = 0
         for env_id in idle:
-            try:
+            with suppress(UnknownEnvironment):  # closed by its client meanwhile: nothing to reap
                 self.close(env_id)
                 count += 1
-            except UnknownEnvironment:
-                pass  # closed by its client meanwhile
         self.reaped += count
         return count

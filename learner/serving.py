@@ -12,6 +12,7 @@ in the middle of one.
 
 from __future__ import annotations
 
+import abc
 import json
 import sys
 import threading
@@ -133,7 +134,7 @@ def newest_weights(run_dir: Path) -> Path | None:
     return max(dated)[1] if dated else None
 
 
-class PolicyUpdater:
+class PolicyUpdater(abc.ABC):
     """A daemon thread that swaps newer versions into ``holder`` (``_loop``) until ``stop``."""
 
     def __init__(self, holder: PolicyHolder, name: str, log: Callable[[str], None] | None) -> None:
@@ -150,8 +151,9 @@ class PolicyUpdater:
         self._stop.set()
         self._thread.join()
 
+    @abc.abstractmethod
     def _loop(self) -> None:
-        raise NotImplementedError
+        """The thread's body: look for newer versions until ``self._stop`` is set (each source its own way)."""
 
 
 class RunWatcher(PolicyUpdater):

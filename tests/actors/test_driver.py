@@ -81,7 +81,7 @@ class FakeLinks:
         return RunCounters(env_steps=64, agent_steps=128, updates=2, episodes=3), after_version + 1, "restored"
 
     def final_weights(self) -> tuple[int, bytes]:
-        raise NotImplementedError
+        raise AssertionError("the handlers under test never ask for the final weights")
 
     def put(self, value: Any) -> Any:
         return value
