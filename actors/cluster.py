@@ -54,10 +54,11 @@ def _single_machine() -> Iterator[None]:
             os.environ[SINGLE_MACHINE_SWITCH] = env_before
 
 
-def local_ray(num_cpus: int, worker_niceness: int = 0, **kwargs: Any) -> Any:
+def local_ray(num_cpus: int, worker_niceness: int = 0, task_events_kept: int = 1000, **kwargs: Any) -> Any:
     """``ray.init`` of a single-node cluster whose every process listens on 127.0.0.1 only.
 
-    Its actors run at ``worker_niceness`` (``ClusterConfig.worker_niceness``; Ray's default is 15).
+    Its actors run at ``worker_niceness`` (``ClusterConfig.worker_niceness``; Ray's default is 15), and its
+    GCS keeps the events of the last ``task_events_kept`` tasks (``ClusterConfig.task_events_kept``).
 
     No dashboard (its HTTP server, the job API, is not started; Ray's dashboard process still runs
     with its usage-stats module and a metrics port, on loopback too). The tests' shared cluster
@@ -65,7 +66,9 @@ def local_ray(num_cpus: int, worker_niceness: int = 0, **kwargs: Any) -> Any:
     """
     with _single_machine():
         return ray.init(num_cpus=num_cpus, include_dashboard=False, dashboard_host=LOOPBACK,
-                        _node_ip_address=LOOPBACK, _system_config={"worker_niceness": worker_niceness}, **kwargs)
+                        _node_ip_address=LOOPBACK, _system_config={"worker_niceness": worker_niceness,
+                                                "task_events_max_num_task_in_gcs": task_events_kept},
+                        **kwargs)
 
 
 def start_ray(cluster: ClusterConfig, *, quiet: bool = True) -> dict[str, object]:
@@ -77,7 +80,8 @@ def start_ray(cluster: ClusterConfig, *, quiet: bool = True) -> dict[str, object
     if address:
         ctx = ray.init(address=address, **common)
     else:
-        ctx = local_ray(cluster.num_cpus or os.cpu_count() or 1, cluster.worker_niceness, **common)
+        ctx = local_ray(cluster.num_cpus or os.cpu_count() or 1, cluster.worker_niceness, cluster.task_events_kept,
+                        **common)
     return dict(ctx.address_info)
 
 

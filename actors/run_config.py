@@ -134,6 +134,12 @@ class ClusterConfig:
     work (measured: a test suite's Ray actors at 3-5% CPU beside two nice-0 jobs on 2 cores). 0 = the
     driver's priority; 19 = yield to everything. A joined cluster (``address``) keeps its own setting
     (``ray start --system-config='{"worker_niceness": 0}'``)."""
+    task_events_kept: int = 1000
+    """Tasks whose events the local cluster's GCS keeps for ``ray list tasks`` and the dashboard (Ray's
+    ``task_events_max_num_task_in_gcs``; Ray's default is 100,000). A run submits tasks without end (rollouts,
+    updates, weight pulls, evaluations), and at Ray's default the GCS grew by about 0.8 MiB a minute for the
+    whole of a 30-minute soak; 1,000 keeps the last few minutes of a run inspectable. A joined cluster keeps
+    its own setting."""
 
     def __post_init__(self) -> None:
         require(
@@ -145,6 +151,7 @@ class ClusterConfig:
         require(
             0 <= self.worker_niceness <= 19, f"cluster.worker_niceness must lie in 0..19, got {self.worker_niceness}"
         )
+        require(self.task_events_kept >= 1, f"cluster.task_events_kept must be >= 1, got {self.task_events_kept}")
         require(
             self.learner_restart_wait_seconds > 0,
             f"cluster.learner_restart_wait_seconds must be > 0, got {self.learner_restart_wait_seconds}",

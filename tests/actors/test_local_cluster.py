@@ -8,7 +8,9 @@ autoscaler monitor, dashboard and runtime-env agents, workers) is read from /pro
 
 from __future__ import annotations
 
+import base64
 import ipaddress
+import json
 import os
 import signal
 import socket
@@ -108,6 +110,7 @@ def test_a_local_run_listens_on_loopback_only(tmp_path: Path) -> None:
         listening = listening_sockets()
         bound = {}  # (process name, pid) -> the addresses it listens on
         environ = {}
+        gcs_config = {}  # the system config the GCS was started with
         niceness = {}  # (worker process title, pid) -> its scheduling niceness
         for pid in process_tree(proc.pid):
             title = _title(pid)
@@ -120,6 +123,7 @@ def test_a_local_run_listens_on_loopback_only(tmp_path: Path) -> None:
             if _name(pid) == "gcs_server":  # a C++ binary: its environment block is intact
                 environ = dict(item.split("=", 1) for item in
                                Path(f"/proc/{pid}/environ").read_text().split("\0") if "=" in item)
+                gcs_config = _system_config(pid)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=120) == 143
     finally:
@@ -135,6 +139,16 @@ def test_a_local_run_listens_on_loopback_only(tmp_path: Path) -> None:
     # the run's actors compete for the CPU at the driver's priority (cluster.worker_niceness), not Ray's 15
     assert any("Actor" in title for title, _pid in niceness), niceness
     assert set(niceness.values()) == {0}, niceness
+    # the GCS keeps the events of the last cluster.task_events_kept tasks, not Ray's 100,000 (flat memory in a soak)
+    assert gcs_config.get("task_events_max_num_task_in_gcs") == 1000, gcs_config
+
+
+def _system_config(pid: int) -> dict:
+    """The ``--config_list`` (base64 JSON) on a GCS's command line."""
+    for arg in Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0"):
+        if arg.startswith("--config_list="):
+            return json.loads(base64.b64decode(arg.split("=", 1)[1] + "=="))
+    return {}
 
 
 def _title(pid: int) -> str:
@@ -161,3 +175,5 @@ def test_worker_niceness_is_validated() -> None:
     for bad in (-1, 20):
         with pytest.raises(ConfigError, match="cluster.worker_niceness must lie in 0..19"):
             ClusterConfig(worker_niceness=bad)
+    with pytest.raises(ConfigError, match="cluster.task_events_kept must be >= 1"):
+        ClusterConfig(task_events_kept=0)
