@@ -1,11 +1,14 @@
-"""``sosmarl compare``: train and evaluate every (scenario, algorithm, seed) cell, one after another.
+"""``sosmarl compare``: train and evaluate every (scenario, algorithm, seed) cell, one or several at a time.
 
 Each cell is an ordinary training run (``actors.wiring.run_training``, the scenario's recipe from
-configs/ when the project ships one, then the algorithm's settings) limited by a wall-clock budget,
+configs/ when the project ships one, then the algorithm's settings) limited by a :class:`Budget` (env steps,
+the usual unit of a MARL comparison and independent of the machine's load, and/or wall-clock minutes),
 in ``OUT/runs/<cell>``; its final greedy evaluation (``limits.eval_episodes`` episodes, seeds disjoint
 from training) and learning curve go to ``OUT/cells/<cell>.json``, written atomically once the run has
 finished. A cell whose result exists is skipped, so a long comparison can be built over several
-sittings; a cell interrupted before its result was written starts again from scratch.
+sittings; a cell interrupted before its result was written starts again from scratch. ``parallel`` cells
+train at once, each in a thread that calls ``train`` (the CLI passes one that runs each cell in its own process,
+sosmarl/commands/compare_cell.py, on a local cluster of its own or on the joined one).
 
 The SOS-MARL grouping ablations (``sos-single``, ``sos-random``, ``sos-none``: grouping.mode single,
 random, none) join every comparison that names ``sos``, unless ``ablations=False``.
@@ -19,6 +22,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -72,10 +76,42 @@ def plan(scenarios: Sequence[str], algos: Sequence[str], seeds: int) -> list[Cel
     return [Cell(s, a, k) for s in scenarios for k in range(seeds) for a in algos]
 
 
-def cell_overrides(cell: Cell, budget_minutes: float, settings: Sequence[str] = ()) -> list[str]:
+NO_STEP_LIMIT = 10**12
+"""``limits.env_steps`` of a cell with a budget in minutes only."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How long each cell trains: whichever limit comes first."""
+
+    env_steps: int = 0
+    """Environment steps consumed by the learner (0 = no step limit)."""
+    minutes: float = 0.0
+    """Wall-clock minutes of training (0 = no time limit)."""
+
+    def __post_init__(self) -> None:
+        if self.env_steps < 0 or self.minutes < 0 or not (self.env_steps or self.minutes):
+            raise ValueError("a budget needs --budget-steps > 0 or --budget-minutes > 0 (or both), none negative")
+
+    def fraction_done(self, env_steps: int, elapsed_s: float) -> float:
+        """How much of the budget a cell has used (the nearer limit)."""
+        steps = env_steps / self.env_steps if self.env_steps else 0.0
+        minutes = elapsed_s / (60.0 * self.minutes) if self.minutes else 0.0
+        return min(1.0, max(steps, minutes))
+
+    def describe(self) -> str:
+        parts = ([f"{self.env_steps:,d} env steps"] if self.env_steps else []) + (
+            [f"{self.minutes:g} min"] if self.minutes else [])
+        return " or ".join(parts)
+
+    def as_record(self) -> dict[str, float]:
+        return {"env_steps": self.env_steps, "minutes": self.minutes}
+
+
+def cell_overrides(cell: Cell, budget: Budget, settings: Sequence[str] = ()) -> list[str]:
     """The run-config overrides of a cell (after the scenario's recipe): its algorithm, seed and budget."""
     return [f"scenario={cell.scenario}", f"seed={cell.seed}", *ALGO_SETTINGS[cell.algo],
-            f"limits.minutes={budget_minutes}", "limits.env_steps=1000000000000", *settings]
+            f"limits.minutes={budget.minutes}", f"limits.env_steps={budget.env_steps or NO_STEP_LIMIT}", *settings]
 
 
 def result_path(out: Path, cell: Cell) -> Path:
@@ -83,37 +119,56 @@ def result_path(out: Path, cell: Cell) -> Path:
 
 
 class ProgressLine:
-    """``[cell 3/24] close-2b4a-30 mappo seed 1  0:35/1:00  steps ...  ETA 0:21:00`` on stderr."""
+    """``[cell 3/24] close-2b4a-30 mappo seed 1  elapsed 0:35  steps ...  ETA 0:21:00`` on stderr.
 
-    def __init__(self, total: int, budget_s: float, stream: Any = None, every_s: float = 10.0) -> None:
-        self.total, self.budget_s = total, budget_s
+    The ETA assumes every cell costs what the finished ones cost on average (before the first one finishes:
+    what the running cell projects from the share of its budget used), shared by ``parallel`` slots.
+    """
+
+    def __init__(self, total: int, budget: Budget, stream: Any = None, every_s: float = 10.0,
+                 parallel: int = 1) -> None:
+        self.total, self.budget, self.parallel = total, budget, parallel
         self.stream = stream or sys.stderr
         self.done_walls: list[float] = []  # wall seconds of the cells run in this sitting
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every_s = every_s  # a log file (no terminal) gets a line at most this often per cell
-        self._last: tuple[int, float] = (-1, 0.0)
+        self._last: dict[int, float] = {}
+        self._lock = threading.Lock()
 
-    def eta(self, remaining_after: int, elapsed_in_cell: float) -> float:
-        per_cell = sum(self.done_walls) / len(self.done_walls) if self.done_walls else self.budget_s + 30.0
-        return max(0.0, per_cell - elapsed_in_cell) + remaining_after * per_cell
+    def eta(self, remaining_after: int, elapsed_in_cell: float, fraction_done: float = 0.0) -> float:
+        if self.done_walls:
+            per_cell = sum(self.done_walls) / len(self.done_walls)
+        elif fraction_done > 0.02:
+            per_cell = elapsed_in_cell / fraction_done + 30.0  # + evaluation and shutdown
+        else:
+            per_cell = 60.0 * self.budget.minutes + 30.0 if self.budget.minutes else float("nan")
+        return max(0.0, per_cell - elapsed_in_cell) + remaining_after * per_cell / self.parallel
 
-    def show(self, index: int, cell: Cell, elapsed: float, remaining_after: int, detail: str = "") -> None:
+    def show(self, index: int, cell: Cell, elapsed: float, remaining_after: int, detail: str = "",
+             fraction_done: float = 0.0) -> None:
         now = time.monotonic()
-        if not self.tty and self._last[0] == index and now - self._last[1] < self.every_s:
-            return
-        self._last = (index, now)
-        line = (f"\r[cell {index}/{self.total}] {cell.scenario} {cell.algo} seed {cell.seed}  "
-                f"elapsed {_clock(elapsed)} (budget {_clock(self.budget_s)} + start-up and evaluation)  {detail}  "
-                f"ETA {_clock(self.eta(remaining_after, elapsed))}")
-        print(line, end="" if self.tty else "\n", file=self.stream, flush=True)
+        with self._lock:
+            if not self.tty and now - self._last.get(index, -1e9) < self.every_s:
+                return
+            self._last[index] = now
+            line = (f"\r[cell {index}/{self.total}] {cell.scenario} {cell.algo} seed {cell.seed}  "
+                    f"elapsed {_clock(elapsed)} ({fraction_done:4.0%} of {self.budget.describe()})  {detail}  "
+                    f"ETA {_clock(self.eta(remaining_after, elapsed, fraction_done))}")
+            print(line, end="" if self.tty and self.parallel == 1 else "\n", file=self.stream, flush=True)
 
 
 def _clock(seconds: float) -> str:
+    if seconds != seconds:  # NaN: nothing to estimate from yet
+        return "?"
     s = int(max(0.0, seconds))
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
-def train_cell(cell: Cell, out: Path, budget_minutes: float, settings: Sequence[str],
+Train = Callable[[Cell, Path, Budget, Sequence[str], Callable[[Any], None], threading.Event], dict[str, Any]]
+"""Trains one cell and returns its result record: (cell, out, budget, settings, on_progress, stop)."""
+
+
+def train_cell(cell: Cell, out: Path, budget: Budget, settings: Sequence[str],
                on_progress: Callable[[Any], None], stop: threading.Event) -> dict[str, Any]:
     """Train one cell in ``OUT/runs/<cell>`` (Ray already initialised) and return its result record."""
     from actors.run_config import load_run_config
@@ -121,7 +176,7 @@ def train_cell(cell: Cell, out: Path, budget_minutes: float, settings: Sequence[
     from actors.wiring import run_training
     from sosmarl.commands.train_cmd import scenario_config
 
-    config = load_run_config(scenario_config(cell.scenario), cell_overrides(cell, budget_minutes, settings))
+    config = load_run_config(scenario_config(cell.scenario), cell_overrides(cell, budget, settings))
     run_dir = RunDirectory(out / "runs" / cell.key)
     if run_dir.root.exists():  # interrupted before its result was written: start the cell again
         shutil.rmtree(run_dir.root)
@@ -135,7 +190,7 @@ def train_cell(cell: Cell, out: Path, budget_minutes: float, settings: Sequence[
     assert final is not None
     episodes = {} if final.length is None or final.success is None else {
         "length": final.length.tolist(), "success": final.success.tolist()}  # per fixed evaluation start
-    return {"scenario": cell.scenario, "algo": cell.algo, "seed": cell.seed, "budget_minutes": budget_minutes,
+    return {"scenario": cell.scenario, "algo": cell.algo, "seed": cell.seed, "budget": budget.as_record(),
             "settings": list(settings), "env_steps": progress.env_steps, "updates": progress.updates,
             "wall_seconds": progress.wall_seconds, "eval": final.summary(), "episodes": episodes, "curve": curve,
             "evals": evals, "run_dir": str(run_dir.root), "stopped": stop.is_set()}
@@ -144,37 +199,53 @@ def train_cell(cell: Cell, out: Path, budget_minutes: float, settings: Sequence[
 def run_comparison(
     cells: Sequence[Cell],
     out: Path,
-    budget_minutes: float,
+    budget: Budget,
     settings: Sequence[str] = (),
-    train: Callable[..., dict[str, Any]] = train_cell,
+    train: Train = train_cell,
     stop: threading.Event | None = None,
     stream: Any = None,
+    parallel: int = 1,
 ) -> tuple[int, int]:
-    """Train every cell without a stored result; returns (cells trained now, cells skipped)."""
+    """Train every cell without a stored result, ``parallel`` at a time; returns (trained now, skipped)."""
+    if parallel < 1:
+        raise ValueError(f"parallel must be >= 1, got {parallel}")
     stop = stop or threading.Event()
     todo = [c for c in cells if not result_path(out, c).is_file()]
     skipped = len(cells) - len(todo)
-    line = ProgressLine(len(cells), 60.0 * budget_minutes, stream)
+    line = ProgressLine(len(cells), budget, stream, parallel=parallel)
     if skipped:
         print(f"{skipped} of {len(cells)} cells already have results in {out / 'cells'}: skipped",
               file=line.stream)
-    trained = 0
-    for i, cell in enumerate(todo):
-        if stop.is_set():
-            break
-        index = skipped + i + 1
-        started = time.monotonic()
 
-        def report(p: Any, cell: Cell = cell, index: int = index, left: int = len(todo) - i - 1) -> None:
+    def one(i: int, cell: Cell) -> bool:
+        index, left, started = skipped + i + 1, len(todo) - i - 1, time.monotonic()
+
+        def report(p: Any) -> None:
+            elapsed = time.monotonic() - started
             detail = f"steps {p.env_steps:,d} success {p.success_rate:4.0%}"
-            line.show(index, cell, time.monotonic() - started, left, detail)
+            line.show(index, cell, elapsed, left, detail, budget.fraction_done(p.env_steps, elapsed))
 
-        line.show(index, cell, 0.0, len(todo) - i - 1, "starting")
-        record = train(cell, out, budget_minutes, settings, report, stop)
+        line.show(index, cell, 0.0, left, "starting")
+        record = train(cell, out, budget, settings, report, stop)
         if stop.is_set():  # an interrupted cell stores no result: it runs again next time
-            break
+            return False
         line.done_walls.append(time.monotonic() - started)
         atomic_write_bytes(result_path(out, cell), json.dumps(record, indent=1).encode())
-        trained += 1
+        return True
+
+    trained = 0
+    with ThreadPoolExecutor(max_workers=parallel, thread_name_prefix="cell") as pool:
+        queue = list(enumerate(todo))
+        running: set[Future[bool]] = set()
+        while (queue or running) and not (stop.is_set() and not running):
+            while queue and len(running) < parallel and not stop.is_set():
+                running.add(pool.submit(one, *queue.pop(0)))
+            finished, running = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                try:
+                    trained += future.result()
+                except BaseException:  # a cell that failed ends the comparison: stop the others, then raise
+                    stop.set()
+                    raise
     print(file=line.stream)
     return trained, skipped

@@ -25,6 +25,7 @@ from actors.probe import ProbeWorker
 from actors.rollout import RolloutWorker
 from actors.run_config import RunConfig, rollout_settings
 from env_server.scenarios import Scenario
+from env_server.seeds import Stream, stream_seed
 from learner.config import GroupingMode
 from learner.policy import Policy
 from learner.weights_io import save_policy
@@ -82,9 +83,10 @@ class LocalRunner:
         torch.manual_seed(config.seed)
         self.config, self.scenario = config, scenario
         uses_scores = config.grouping.mode is GroupingMode.AUTO and config.probe.num_workers > 0
-        settings = rollout_settings(config, seed=config.seed + 1,
+        settings = rollout_settings(config, seed=0,
                                     probe_fraction=config.probe.request_fraction if uses_scores else 0.0)
-        self.workers = [RolloutWorker(i, scenario, replace(settings, seed=settings.seed + 1000 * i),
+        # the same worker seeds as the service's rollout actors (actors/ray_actors.py)
+        self.workers = [RolloutWorker(i, scenario, replace(settings, seed=stream_seed(config.seed, Stream.ROLLOUT, i)),
                                       config.model, config.grouping)
                         for i in range(config.rollout.num_workers)]
         self.trainer = Trainer.build(config.algorithm.value, Policy(config.model, config.grouping, seed=config.seed),

@@ -27,6 +27,7 @@ from actors.run_config import ClusterConfig, RunConfig, rollout_settings
 from actors.weights import WeightStore
 from env_server.input_error import InputError
 from env_server.scenarios import Scenario
+from env_server.seeds import Stream, stream_seed
 from learner.batch import TrajectoryBatch
 from learner.checkpoint import load_checkpoint, readable_checkpoint, save_checkpoint
 from learner.device import REMEDY, cuda_problem
@@ -39,7 +40,7 @@ class RolloutActor:
     """A rollout worker that pulls the newest weights from the store before every batch."""
 
     def __init__(self, worker_id: int, scenario: Scenario, config: RunConfig, store: Any) -> None:
-        settings = rollout_settings(config, seed=config.seed * 1000 + worker_id + 1)
+        settings = rollout_settings(config, seed=stream_seed(config.seed, Stream.ROLLOUT, worker_id))
         self.worker = RolloutWorker(worker_id, scenario, settings, config.model, config.grouping)
         self.worker_id = worker_id
         self.store = store

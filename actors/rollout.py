@@ -22,6 +22,7 @@ from actors.shaping import PushCellShaping
 from env_server.client import EnvClient, spec_for_scenario
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
+from env_server.seeds import Stream, stream_seed
 from learner.batch import EpisodeStats, TrajectoryBatch
 from learner.config import GroupingConfig, ModelConfig
 from learner.policy import Policy, PolicyOutput
@@ -91,7 +92,7 @@ class RolloutWorker:
             PushCellShaping(layout.walls, self.core.best_push_dir, explore.shaping_coef, explore.shaping_cap)
             if explore.shaping_coef > 0 else None
         )
-        self.curriculum = StartCurriculum(explore, self.core, seed=settings.seed + 7919)
+        self.curriculum = StartCurriculum(explore, self.core, seed=stream_seed(settings.seed, Stream.CURRICULUM))
         if self.curriculum.active:
             self.curriculum.restart(np.arange(settings.n_envs))
         self._phi = self._potential()  # [E] Phi of each copy's current state

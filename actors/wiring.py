@@ -36,6 +36,7 @@ from actors.ray_actors import LearnerDeviceError, learner_actor, probe_actor, ro
 from actors.run_config import RunConfig, run_config_dict
 from actors.run_dir import RunDirectory
 from env_server.scenarios import Scenario, apply_overrides, get_scenario
+from env_server.seeds import Stream, stream_seed
 from learner.label_batch import LabelBatch
 from runstore.base import RunStatus
 from runstore.recorder import NullRecorder, RunRecorder
@@ -183,7 +184,7 @@ def probe_pool(config: RunConfig, scenario: Scenario, names: ActorNames) -> Prob
     return ProbePool(
         lambda slot: probe_cls.options(name=f"{names.probe(slot)}@{time.monotonic_ns()}").remote(
             scenario, config.probe, layout_seed=config.map_seed, obs_boxes=config.model.obs_boxes,
-            seed=config.seed * 1000 + 500 + slot,
+            seed=stream_seed(config.seed, Stream.PROBE, slot),
         ),
         config.probe,
     )

@@ -34,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import torch  # noqa: E402
 
+from actors.cluster import local_ray  # noqa: E402
 from actors.probe import ProbeConfig, ProbeRequest, ProbeWorker, probe_actor_class  # noqa: E402
 from actors.probe_pool import ProbePool  # noqa: E402
 from actors.probe_scenes import SCENES, record_scene, window_requests  # noqa: E402
@@ -169,7 +170,7 @@ def pool_lag() -> None:
     print(f"   one rollout worker (16 copies, Policy.act): {env_rate:,.0f} env steps/s; at request_fraction "
           f"{config.request_fraction} that is {rate:.1f} requests/s")
     _, requests = random_windows("close-2b4a-30", 64)
-    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+    local_ray(2, log_to_driver=False)  # the service's local mode: loopback only, actors at niceness 0
     try:
         cls = probe_actor_class(num_cpus=1.0)
         pool = ProbePool(lambda slot: cls.remote("close-2b4a-30", config, seed=slot), config)  # one actor

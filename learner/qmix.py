@@ -27,6 +27,7 @@ import time
 import numpy as np
 import torch
 
+from env_server.seeds import Stream, stream_seed
 from learner.agent_nets import agent_q
 from learner.baseline_config import QmixConfig
 from learner.batch import TrajectoryBatch
@@ -81,7 +82,7 @@ class QmixLearner:
         if not config.vdn:
             params += [*policy.mixer.parameters(), *policy.state_encoder.parameters()]
         self.optimizer = torch.optim.RMSprop(params, lr=config.lr, alpha=config.rms_alpha, eps=config.rms_eps)
-        self.replay = EpisodeReplay(config.replay_transitions, seed + 101)
+        self.replay = EpisodeReplay(config.replay_transitions, stream_seed(seed, Stream.EPISODE_REPLAY))
         self.version = 0
         self.updates = 0
         self.grad_steps = 0

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from env_server.seeds import Stream, stream_seed
 from learner.baseline_config import BaselineConfig
 from learner.baselines import AnyLearner, make_learner
 from learner.config import LossConfig
@@ -24,10 +25,6 @@ from learner.policy import Policy
 from learner.scoring_update import ScoringReplay, scoring_step
 from learner.train_config import LearnerConfig
 from learner.update import Learner, UpdateStats
-
-SCORING_SEED_OFFSET = 17
-"""The scoring minibatches' generator is seeded with ``seed + 17`` (the figures published so far used it)."""
-
 
 @dataclass(frozen=True)
 class StepResult:
@@ -53,7 +50,7 @@ class Trainer:
         self.loss = loss
         capacity = learner_config.label_replay_capacity
         self.replay = ScoringReplay(capacity, capacity, label_window)
-        self.scoring_rng = np.random.default_rng(seed + SCORING_SEED_OFFSET)
+        self.scoring_rng = np.random.default_rng(stream_seed(seed, Stream.SCORING))
 
     @classmethod
     def build(cls, algorithm: str, policy: Policy, learner_config: LearnerConfig, loss: LossConfig,

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from env_server.seeds import Stream, stream_seed
 from learner.advantages import gae, lambda_returns, n_step_returns, normalise_advantages, sequential_advantages
 from learner.batch import TrajectoryBatch
 from learner.config import AdvantageForm, LossConfig, ReturnTarget
@@ -252,7 +253,7 @@ class Learner:
         self.updates = 0
         self.schedule_updates = 0  # updates the entropy schedule has counted (LossConfig.entropy_weight)
         self.rng = np.random.default_rng(seed)
-        self.replay = CriticReplay(config.replay_batches, seed + 101) if config.replay_batches else None
+        self.replay = CriticReplay(config.replay_batches, stream_seed(seed, Stream.CRITIC_REPLAY)) if config.replay_batches else None
 
     # ------------------------------------------------------------------ update
 

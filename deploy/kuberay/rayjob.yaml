@@ -7,7 +7,16 @@
 # GCS fault tolerance: the head's GCS keeps its tables in the external Redis, so a restarted head pod picks up
 # the cluster where it was (actors and the job's driver are recreated; the run resumes from its checkpoint via
 # `sosmarl train --resume`). The same Redis, on a database number of its own (1), is the run store that
-# `sosmarl runs` and `sosmarl dashboard` read. Requires KubeRay >= 1.3 (gcsFaultToleranceOptions).
+# `sosmarl runs` and `sosmarl dashboard` read.
+#
+# Token authentication (authOptions.mode: token): the operator makes a Secret with a random token and sets
+# RAY_AUTH_MODE=token and RAY_AUTH_TOKEN in every Ray container, so the GCS, the raylets and the dashboard's job
+# API refuse requests without it. The dashboard listens on the pod's address (0.0.0.0): the job's submitter pod
+# reaches it through the head service, and the token guards it. Do not expose the head service outside the
+# cluster; `kubectl port-forward svc/sosmarl-large-head-svc 8265` reaches it from your machine, and
+# `kubectl get secret <cluster>-... -o jsonpath='{.data.auth_token}' | base64 -d` gives the token for
+# `RAY_AUTH_MODE=token RAY_AUTH_TOKEN=... ray job ...` (deploy/README.md).
+# Requires KubeRay >= 1.5.1 (authOptions; gcsFaultToleranceOptions since 1.3) and Ray >= 2.52.
 apiVersion: ray.io/v1
 kind: RayJob
 metadata:
@@ -25,6 +34,8 @@ spec:
   backoffLimit: 0
   rayClusterSpec:
     rayVersion: "2.60.0"
+    authOptions:
+      mode: token   # every request to the GCS, raylets and dashboard (job API) needs the cluster's token
     gcsFaultToleranceOptions:
       redisAddress: "sosmarl-redis:6379"
       redisPassword:
@@ -34,7 +45,7 @@ spec:
             key: password
     headGroupSpec:
       rayStartParams:
-        dashboard-host: "0.0.0.0"
+        dashboard-host: "0.0.0.0"   # the submitter pod reaches the job API via the head service; the token guards it
         num-cpus: "0"   # the head runs the driver and the GCS only; actors go to the workers
       template:
         spec:

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from actors.comparison import Cell, expand_algos, plan, result_path, run_comparison, train_cell
+from actors.comparison import Budget, Cell, expand_algos, plan, result_path, run_comparison, train_cell
 from actors.comparison_tables import mean_ci, write_curves, write_tables
 from tests.actors.test_service import TINY
 
@@ -35,7 +35,7 @@ def test_finished_cells_are_skipped_and_progress_shows_an_eta(tmp_path: Path) ->
     cells = plan(["s"], ["mappo", "qmix"], 2)
     trained: list[Cell] = []
 
-    def fake_train(cell: Cell, out: Path, budget: float, settings: Any, report: Any, stop: Any) -> dict[str, Any]:
+    def fake_train(cell: Cell, out: Path, budget: Budget, settings: Any, report: Any, stop: Any) -> dict[str, Any]:
         trained.append(cell)
         report(type("P", (), {"env_steps": 10, "success_rate": 0.5})())
         return _record(cell, 0.5, 0.75, 30.0)
@@ -43,13 +43,13 @@ def test_finished_cells_are_skipped_and_progress_shows_an_eta(tmp_path: Path) ->
     (tmp_path / "cells").mkdir()
     result_path(tmp_path, cells[1]).write_text(json.dumps(_record(cells[1], 1.0, 1.0, 20.0)))
     stream = io.StringIO()
-    assert run_comparison(cells, tmp_path, 0.01, train=fake_train, stream=stream) == (3, 1)
+    assert run_comparison(cells, tmp_path, Budget(minutes=0.01), train=fake_train, stream=stream) == (3, 1)
     assert cells[1] not in trained and len(trained) == 3
     text = stream.getvalue()
     assert "1 of 4 cells already have results" in text and "[cell 2/4] s mappo seed 1" not in text
     assert "[cell 4/4] s qmix seed 1" in text and "ETA" in text
     trained.clear()
-    assert run_comparison(cells, tmp_path, 0.01, train=fake_train, stream=io.StringIO()) == (0, 4)
+    assert run_comparison(cells, tmp_path, Budget(minutes=0.01), train=fake_train, stream=io.StringIO()) == (0, 4)
     assert not trained
 
 
@@ -79,13 +79,13 @@ def test_tables_and_curves_from_stored_results(tmp_path: Path) -> None:
 def test_one_real_cell_then_skipped(ray_cluster: object, tmp_path: Path) -> None:
     cells = [Cell("close-1b2a-10", "mappo", 0)]
     settings = [s for s in TINY if not s.startswith("scenario=")] + [
-        "rollout.num_workers=1", "baselines.mappo.ppo_epochs=1", "limits.eval_every=0",
-        "limits.env_steps=64"]  # two updates, whatever the machine's load; the budget is only a ceiling
-    assert run_comparison(cells, tmp_path, 2.0, settings, train=train_cell, stream=io.StringIO()) == (1, 0)
+        "rollout.num_workers=1", "baselines.mappo.ppo_epochs=1", "limits.eval_every=0"]
+    budget = Budget(env_steps=64, minutes=2.0)  # two updates, whatever the machine's load; the minutes a ceiling
+    assert run_comparison(cells, tmp_path, budget, settings, train=train_cell, stream=io.StringIO()) == (1, 0)
     record = json.loads(result_path(tmp_path, cells[0]).read_text())
     assert record["algo"] == "mappo" and record["updates"] >= 2 and len(record["curve"]) >= 2
     assert 0.0 <= record["eval"]["success_rate"] <= 1.0 and "success_ci95" in record["eval"]
-    assert run_comparison(cells, tmp_path, 2.0, settings, train=train_cell, stop=threading.Event(),
+    assert run_comparison(cells, tmp_path, budget, settings, train=train_cell, stop=threading.Event(),
                           stream=io.StringIO()) == (0, 1)
     assert write_tables(tmp_path)
 
@@ -111,8 +111,67 @@ def test_compare_cli_tables_only_and_latency(tmp_path: Path, capsys: pytest.Capt
     assert "| MAPPO | 55.0 | 90.0 (1/2) | 70.0 (1/2) | 40.0 | 58.3 |" in fixed
     assert "| QMIX |" not in fixed  # a result without per-start episodes has no row
     assert main(["compare", "--scenarios", "close-1b2a-10", "--budget-minutes", "0"]) == 2
-    assert "--budget-minutes must be given and > 0" in capsys.readouterr().err
+    assert "a budget needs --budget-steps > 0 or --budget-minutes > 0" in capsys.readouterr().err
+    assert main(["compare", "--scenarios", "close-1b2a-10", "--budget-steps", "100", "--parallel", "0"]) == 2
+    assert "--parallel must be >= 1, got 0" in capsys.readouterr().err
     table = write_latency(tmp_path, rounds=1).read_text()
     for row in ("Single-group", "No-group", "Auto-group"):
         assert f"| {row} |" in table
     assert "100 agents" in table and "[89.6]" in table
+
+
+def test_budget_is_validated_and_measures_the_nearer_limit() -> None:
+    for bad in ({}, {"env_steps": -1, "minutes": 1.0}, {"minutes": -1.0}):
+        with pytest.raises(ValueError, match="a budget needs"):
+            Budget(**bad)
+    both = Budget(env_steps=1000, minutes=10.0)
+    assert both.fraction_done(250, 60.0) == pytest.approx(0.25)  # steps nearer than minutes (0.1)
+    assert both.fraction_done(100, 300.0) == pytest.approx(0.5)  # minutes nearer
+    assert Budget(env_steps=1000).fraction_done(5000, 1e9) == 1.0
+    assert both.describe() == "1,000 env steps or 10 min"
+
+
+def test_parallel_cells_train_at_once_and_a_failure_stops_the_rest(tmp_path: Path) -> None:
+    cells = plan(["s"], ["mappo"], 4)
+    together = threading.Barrier(2, timeout=10)  # only passes if two cells are in train() at the same time
+
+    def paired_train(cell: Cell, out: Path, budget: Budget, settings: Any, report: Any, stop: Any) -> dict[str, Any]:
+        together.wait()
+        return _record(cell, 0.5, 0.5, 10.0)
+
+    stream = io.StringIO()
+    assert run_comparison(cells, tmp_path, Budget(env_steps=10), train=paired_train, stream=stream, parallel=2) == (4, 0)
+    assert all(result_path(tmp_path, c).is_file() for c in cells)
+
+    stopped: list[Cell] = []
+
+    def failing_train(cell: Cell, out: Path, budget: Budget, settings: Any, report: Any, stop: Any) -> dict[str, Any]:
+        if cell.seed == 0:
+            raise RuntimeError("cell 0 broke")
+        assert stop.wait(10), "the failure did not stop the cell beside it"
+        stopped.append(cell)
+        return {}
+
+    other = tmp_path / "other"
+    with pytest.raises(RuntimeError, match="cell 0 broke"):
+        run_comparison(cells, other, Budget(env_steps=10), train=failing_train, stream=io.StringIO(), parallel=2)
+    assert stopped == [cells[1]]  # the cell beside it was stopped; the queued ones never started
+    assert not (other / "cells").exists() or not any((other / "cells").iterdir())
+
+
+def test_two_real_cells_in_processes_of_their_own_on_a_joined_cluster(ray_cluster: Any, tmp_path: Path) -> None:
+    from sosmarl.commands.compare_cell import train_cell_in_process_of_its_own
+
+    cells = [Cell("close-1b2a-10", "mappo", 0), Cell("close-1b2a-10", "qmix", 0)]
+    address = ray_cluster.get_runtime_context().gcs_address  # both children join the session's cluster
+    settings = [s for s in TINY if not s.startswith("scenario=")] + [
+        "rollout.num_workers=1", "baselines.mappo.ppo_epochs=1", "limits.eval_every=0", f"cluster.address={address}",
+        "rollout.num_cpus=0.25", "cluster.learner_num_cpus=0.25"]  # both runs fit beside other tests' actors
+    stream = io.StringIO()
+    assert run_comparison(cells, tmp_path, Budget(env_steps=64, minutes=3.0), settings,
+                          train=train_cell_in_process_of_its_own, stream=stream, parallel=2) == (2, 0)
+    for cell in cells:
+        record = json.loads(result_path(tmp_path, cell).read_text())
+        assert record["algo"] == cell.algo and record["updates"] >= 2 and record["budget"]["env_steps"] == 64
+        assert (tmp_path / "logs" / f"{cell.key}.log").is_file()
+    assert "steps " in stream.getvalue()  # progress lines came back from the children

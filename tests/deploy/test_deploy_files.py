@@ -54,6 +54,9 @@ def test_rayjob_manifest() -> None:
     assert (job["apiVersion"], job["kind"]) == ("ray.io/v1", "RayJob")
     cluster = job["spec"]["rayClusterSpec"]
     assert cluster["rayVersion"] == _pinned("ray")  # the cluster runs the Ray the image has
+    # the dashboard (job API) listens beyond loopback for the submitter pod, so token authentication must be on
+    assert cluster["authOptions"] == {"mode": "token"}
+    assert cluster["headGroupSpec"]["rayStartParams"]["dashboard-host"] == "0.0.0.0"
     ft = cluster["gcsFaultToleranceOptions"]
     assert ft["redisAddress"] and ft["redisPassword"]["valueFrom"]["secretKeyRef"]["name"]
     _check_sosmarl_command(shlex.split(job["spec"]["entrypoint"]))
