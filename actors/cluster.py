@@ -11,7 +11,9 @@ run listens on".
 
 from __future__ import annotations
 
+import ipaddress
 import os
+import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -77,12 +79,42 @@ def start_ray(cluster: ClusterConfig, *, quiet: bool = True) -> dict[str, object
         return {"address": "already initialised"}
     address = cluster.address or os.environ.get("RAY_ADDRESS", "")
     common = {"log_to_driver": not quiet, "configure_logging": True, "logging_level": "WARNING"}
-    if address:
+    if address and _is_loopback(address) and not _gcs_beyond_loopback(address):
+        # A cluster on this machine's loopback only (another local-mode run, or `ray start --node-ip-address
+        # 127.0.0.1`): Ray would otherwise rewrite 127.0.0.1 to the host's network address, where
+        # nothing listens, and retry for ever.
+        with _single_machine():
+            ctx = ray.init(address=address, _node_ip_address=LOOPBACK, **common)
+    elif address:
         ctx = ray.init(address=address, **common)
     else:
         ctx = local_ray(cluster.num_cpus or os.cpu_count() or 1, cluster.worker_niceness, cluster.task_events_kept,
                         **common)
     return dict(ctx.address_info)
+
+
+def _is_loopback(address: str) -> bool:
+    """Whether a ``host:port`` address names this machine's loopback ("auto" and cluster names do not)."""
+    host = address.rsplit(":", 1)[0].strip("[]") if ":" in address else ""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _gcs_beyond_loopback(address: str) -> bool:
+    """Whether the GCS at a loopback ``address`` also listens on the host's network address (a usual head
+    node, which Ray joins by that address) rather than on loopback only (the local mode)."""
+    from ray._private.services import node_ip_address_from_perspective
+
+    port = int(address.rsplit(":", 1)[1])
+    try:
+        with socket.create_connection((node_ip_address_from_perspective(), port), timeout=2.0):
+            return True
+    except OSError:
+        return False
 
 
 def stop_ray() -> None:

@@ -163,7 +163,8 @@ def test_two_real_cells_in_processes_of_their_own_on_a_joined_cluster(ray_cluste
     from sosmarl.commands.compare_cell import train_cell_in_process_of_its_own
 
     cells = [Cell("close-1b2a-10", "mappo", 0), Cell("close-1b2a-10", "qmix", 0)]
-    address = ray_cluster.get_runtime_context().gcs_address  # both children join the session's cluster
+    # both children join the session's cluster, which listens on loopback only (the context names the host's IP)
+    address = "127.0.0.1:" + ray_cluster.get_runtime_context().gcs_address.rsplit(":", 1)[1]
     settings = [s for s in TINY if not s.startswith("scenario=")] + [
         "rollout.num_workers=1", "baselines.mappo.ppo_epochs=1", "limits.eval_every=0", f"cluster.address={address}",
         "rollout.num_cpus=0.25", "cluster.learner_num_cpus=0.25"]  # both runs fit beside other tests' actors

@@ -177,3 +177,10 @@ def test_worker_niceness_is_validated() -> None:
             ClusterConfig(worker_niceness=bad)
     with pytest.raises(ConfigError, match="cluster.task_events_kept must be >= 1"):
         ClusterConfig(task_events_kept=0)
+
+
+def test_loopback_addresses_are_recognised() -> None:
+    from actors.cluster import _is_loopback
+
+    assert [_is_loopback(a) for a in ("127.0.0.1:6380", "localhost:1", "[::1]:5")] == [True, True, True]
+    assert not any(_is_loopback(a) for a in ("10.0.0.1:6379", "auto", "ray://head:10001", ""))
