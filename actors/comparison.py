@@ -23,7 +23,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -103,9 +103,6 @@ class Budget:
         parts = ([f"{self.env_steps:,d} env steps"] if self.env_steps else []) + (
             [f"{self.minutes:g} min"] if self.minutes else [])
         return " or ".join(parts)
-
-    def as_record(self) -> dict[str, float]:
-        return {"env_steps": self.env_steps, "minutes": self.minutes}
 
 
 def cell_overrides(cell: Cell, budget: Budget, settings: Sequence[str] = ()) -> list[str]:
@@ -190,7 +187,7 @@ def train_cell(cell: Cell, out: Path, budget: Budget, settings: Sequence[str],
     assert final is not None
     episodes = {} if final.length is None or final.success is None else {
         "length": final.length.tolist(), "success": final.success.tolist()}  # per fixed evaluation start
-    return {"scenario": cell.scenario, "algo": cell.algo, "seed": cell.seed, "budget": budget.as_record(),
+    return {"scenario": cell.scenario, "algo": cell.algo, "seed": cell.seed, "budget": asdict(budget),
             "settings": list(settings), "env_steps": progress.env_steps, "updates": progress.updates,
             "wall_seconds": progress.wall_seconds, "eval": final.summary(), "episodes": episodes, "curve": curve,
             "evals": evals, "run_dir": str(run_dir.root), "stopped": stop.is_set()}

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -83,11 +83,10 @@ class LocalRunner:
         torch.manual_seed(config.seed)
         self.config, self.scenario = config, scenario
         uses_scores = config.grouping.mode is GroupingMode.AUTO and config.probe.num_workers > 0
-        settings = rollout_settings(config, seed=0,
-                                    probe_fraction=config.probe.request_fraction if uses_scores else 0.0)
+        probe_fraction = config.probe.request_fraction if uses_scores else 0.0
         # the same worker seeds as the service's rollout actors (actors/ray_actors.py)
-        self.workers = [RolloutWorker(i, scenario, replace(settings, seed=stream_seed(config.seed, Stream.ROLLOUT, i)),
-                                      config.model, config.grouping)
+        self.workers = [RolloutWorker(i, scenario, rollout_settings(config, stream_seed(config.seed, Stream.ROLLOUT, i),
+                                                                    probe_fraction), config.model, config.grouping)
                         for i in range(config.rollout.num_workers)]
         self.trainer = Trainer.build(config.algorithm.value, Policy(config.model, config.grouping, seed=config.seed),
                                      config.learner, config.loss, config.baselines, config.probe.window,

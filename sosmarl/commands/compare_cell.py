@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Callable, Sequence
+from dataclasses import asdict
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -41,7 +42,7 @@ def train_cell_in_process_of_its_own(cell: Cell, out: Path, budget: Budget, sett
     """:data:`actors.comparison.Train` that runs the cell in a child process (module docstring)."""
     log_path = out / "logs" / f"{cell.key}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    request = {"cell": [cell.scenario, cell.algo, cell.seed], "out": str(out), "budget": budget.as_record(),
+    request = {"cell": [cell.scenario, cell.algo, cell.seed], "out": str(out), "budget": asdict(budget),
                "settings": list(settings)}
     with log_path.open("w") as log:  # the child runs in this directory: relative paths mean the same there
         child = subprocess.Popen([sys.executable, "-m", "sosmarl.commands.compare_cell", json.dumps(request)],
