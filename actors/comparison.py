@@ -27,11 +27,15 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from actors.probe_types import ProbeConfig
 from learner.checkpoint import atomic_write_bytes
 
 BASELINE_SETTINGS = ["grouping.mode=none", "probe.num_workers=0"]
 ALGO_SETTINGS: dict[str, list[str]] = {
-    "sos": ["algorithm=sos"],
+    # The paper's method: learned grouping fed by the probe pool. Both are spelled out because a scenario's
+    # recipe may choose otherwise (configs/close-1b2a-10.yaml trains with single grouping and no probe pool),
+    # which would silently make the `sos` cell a copy of `sos-single`.
+    "sos": ["algorithm=sos", "grouping.mode=auto", f"probe.num_workers={ProbeConfig().num_workers}"],
     # The ablations use no learned scores (single: one group; random: random scores; none: no groups),
     # so they run without the probe pool that labels them.
     "sos-single": ["algorithm=sos", "grouping.mode=single", "probe.num_workers=0"],

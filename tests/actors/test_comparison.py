@@ -31,6 +31,28 @@ def test_plan_expands_the_sos_ablations() -> None:
     assert len(cells) == 12 and cells[0] == Cell("a", "sos", 0) and cells[-1] == Cell("b", "qmix", 2)
 
 
+def test_each_cell_gets_its_algorithm_whatever_the_scenario_recipe_chose() -> None:
+    # configs/close-1b2a-10.yaml trains SOS with single grouping and no probe pool; its `sos` cell must still be
+    # the paper's learned grouping with the probe pool, not a copy of `sos-single`.
+    from actors.comparison import cell_overrides
+    from actors.run_config import load_run_config
+    from sosmarl.commands.train_cmd import scenario_config
+
+    recipe = scenario_config("close-1b2a-10")
+    assert recipe is not None
+    budget = Budget(env_steps=1000)
+    expected = {"sos": ("auto", 1), "sos-single": ("single", 0), "sos-random": ("random", 0),
+                "sos-none": ("none", 0), "mappo": ("none", 0), "qmix": ("none", 0)}
+    for algo, (mode, probes) in expected.items():
+        config = load_run_config(recipe, cell_overrides(Cell("close-1b2a-10", algo, 2), budget))
+        assert (config.grouping.mode.value, config.probe.num_workers) == (mode, probes), algo
+        assert config.algorithm.value == algo.split("-")[0] and config.seed == 2
+        assert config.limits.env_steps == 1000
+    # A user's --set still comes last and wins.
+    config = load_run_config(recipe, cell_overrides(Cell("close-1b2a-10", "sos", 0), budget, ["probe.num_workers=2"]))
+    assert config.probe.num_workers == 2
+
+
 def test_finished_cells_are_skipped_and_progress_shows_an_eta(tmp_path: Path) -> None:
     cells = plan(["s"], ["mappo", "qmix"], 2)
     trained: list[Cell] = []
