@@ -22,7 +22,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
         NAME,
         help="train and evaluate every algorithm x scenario x seed, then write the paper's tables and curves",
         description="Train every (scenario, algorithm, seed) cell for a budget of env steps and/or minutes, "
-        "--parallel at a time (each in its own process; on a Ray cluster with --address), evaluate each final policy, and write Markdown/CSV tables (mean and 95%% interval over seeds) and "
+        "--parallel at a time (each in its own process; on a Ray cluster with --address), evaluate each final policy, and write Markdown/CSV tables (mean and 95% interval over seeds) and "
         "learning-curve plots under --out. Resumable: cells whose result exists are skipped. The SOS grouping "
         "ablations (single, random, none) join every comparison that names sos. docs/BASELINES.md.",
     )
