@@ -24,7 +24,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
         NAME,
         help="evaluate a trained policy: success, reach rate and steps to finish with 95%% intervals",
         description="Play N episodes of a scenario with a trained policy (greedy unless --sample) and print "
-        "success rate, reach rate and mean steps to finish with 95%% confidence intervals.",
+        "success rate, reach rate and mean steps to finish with 95% confidence intervals.",
     )
     parser.add_argument("--checkpoint", type=Path, metavar="PATH",
                         help="policy weights (a policy .safetensors file, e.g. policies/NAME.safetensors) or a run directory")

@@ -252,3 +252,16 @@ def test_config_errors_show_before_torch_and_ray_are_imported(tmp_path: Path) ->
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert np.char.startswith(result.stderr.strip(), "error: ")
+
+
+def test_every_help_text_prints_its_percent_signs_once(capsys: pytest.CaptureFixture[str]) -> None:
+    # argparse %-formats argument and sub-command help but prints a description as written: "95%%" there
+    # reaches the user doubled.
+    from sosmarl.cli import _build_parser
+
+    parser, handlers = _build_parser()
+    for command in ["", *handlers]:
+        with pytest.raises(SystemExit):
+            parser.parse_args([command, "--help"] if command else ["--help"])
+        text = capsys.readouterr().out
+        assert "usage:" in text and "%%" not in text, command
