@@ -142,9 +142,32 @@ def write_fixed_starts(out: Path, runs: int = 5, prefix: str = "arena-") -> list
     return written
 
 
+def seed_band(curves: Sequence[np.ndarray], points: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                         np.ndarray] | None:
+    """Each seed's curve (``[K, 2]`` rows of x, y, x ascending) interpolated onto a common grid up to the
+    shortest curve's end: (grid, mean, min, max) over seeds, each ``[points]``; None when no curve has x > 0."""
+    curves = [c for c in curves if len(c)]
+    if not curves:
+        return None
+    end = min(float(c[-1, 0]) for c in curves)
+    if end <= 0:
+        return None
+    grid = np.linspace(0.0, end, points)
+    ys = np.stack([np.interp(grid, c[:, 0], c[:, 1]) for c in curves])  # [seeds, points]
+    return grid, ys.mean(0), ys.min(0), ys.max(0)
+
+
+def _eval_curve(record: dict[str, Any]) -> np.ndarray:
+    """A cell's periodic greedy evaluations as ``[K, 2]`` rows of (env steps, success rate)."""
+    rows = [(e["env_steps"], e["success_rate"]) for e in record.get("evals") or []
+            if e.get("env_steps") is not None and e.get("success_rate") is not None]
+    return np.asarray(rows, np.float64).reshape(-1, 2)
+
+
 def write_curves(out: Path, algo_order: Sequence[str] = tuple(PAPER_ROW_NAMES), points: int = 50) -> list[Path]:
-    """One PNG per scenario: the training success rate (last 100 episodes) against env steps, one band per
-    algorithm (mean over seeds, shaded min..max), each seed's curve interpolated onto a common grid."""
+    """One PNG per scenario, one band per algorithm (mean over seeds, shaded min..max) against env steps: the
+    training success rate (last 100 episodes, the curriculum's starts) and, where the cells evaluated more
+    than once, the greedy success of the periodic evaluations on the scenario's own starts."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -153,22 +176,27 @@ def write_curves(out: Path, algo_order: Sequence[str] = tuple(PAPER_ROW_NAMES), 
     results = load_results(out)
     written = []
     for scenario in sorted({r["scenario"] for r in results}):
-        fig, ax = plt.subplots(figsize=(6, 4))
-        cells = [r for r in results if r["scenario"] == scenario and r.get("curve")]
-        for algo in _order(sorted({r["algo"] for r in cells}), algo_order):
-            curves = [np.asarray(r["curve"], np.float64) for r in cells if r["algo"] == algo]
-            end = min(c[-1, 0] for c in curves)
-            if end <= 0:
-                continue
-            grid = np.linspace(0.0, end, points)
-            ys = np.stack([np.interp(grid, c[:, 0], c[:, 1]) for c in curves])
-            ax.plot(grid, ys.mean(0), label=f"{PAPER_ROW_NAMES.get(algo, algo)} ({len(curves)} seeds)")
-            ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2)
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("training success rate (last 100 episodes)")
-        ax.set_title(scenario)
-        ax.set_ylim(-0.02, 1.02)
-        ax.legend(fontsize=7)
+        cells = [r for r in results if r["scenario"] == scenario]
+        with_evals = any(len(_eval_curve(r)) > 1 for r in cells)
+        fig, axes = plt.subplots(1, 2 if with_evals else 1, figsize=(11 if with_evals else 6, 4), squeeze=False)
+        panels = [(axes[0, 0], "training success rate (last 100 episodes)",
+                   lambda r: np.asarray(r.get("curve") or [], np.float64).reshape(-1, 4)[:, :2])]
+        if with_evals:
+            panels.append((axes[0, 1], "greedy evaluation success (scenario's starts)", _eval_curve))
+        for ax, ylabel, curve_of in panels:
+            for algo in _order(sorted({r["algo"] for r in cells}), algo_order):
+                curves = [curve_of(r) for r in cells if r["algo"] == algo]
+                band = seed_band(curves, points)
+                if band is None:
+                    continue
+                grid, mean, lo, hi = band
+                ax.plot(grid, mean, label=f"{PAPER_ROW_NAMES.get(algo, algo)} ({len(curves)} seeds)")
+                ax.fill_between(grid, lo, hi, alpha=0.2)
+            ax.set_xlabel("environment steps")
+            ax.set_ylabel(ylabel)
+            ax.set_title(scenario)
+            ax.set_ylim(-0.02, 1.02)
+            ax.legend(fontsize=7)
         fig.tight_layout()
         path = out / f"curves_{scenario}.png"
         fig.savefig(path, dpi=100)

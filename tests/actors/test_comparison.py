@@ -9,10 +9,11 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from actors.comparison import Budget, Cell, expand_algos, plan, result_path, run_comparison, train_cell
-from actors.comparison_tables import mean_ci, write_curves, write_tables
+from actors.comparison_tables import mean_ci, seed_band, write_curves, write_tables
 from tests.actors.test_service import TINY
 
 
@@ -96,6 +97,49 @@ def test_tables_and_curves_from_stored_results(tmp_path: Path) -> None:
     assert float(rows[("sos", "mean_steps_to_finish")]["mean"]) == pytest.approx(41.0)
     (png,) = write_curves(tmp_path)
     assert png.name == "curves_close-2b4a-30.png" and png.stat().st_size > 1000
+    import matplotlib.image
+
+    assert matplotlib.image.imread(png).shape[1] == 600  # no periodic evaluations: the training panel alone
+    for path in (tmp_path / "cells").glob("*.json"):  # cells that evaluated along the way get a second panel
+        record = json.loads(path.read_text())
+        record["evals"] = [{"env_steps": 0, "success_rate": 0.0}, {"env_steps": 200, "success_rate": 0.5}]
+        path.write_text(json.dumps(record))
+    (png,) = write_curves(tmp_path)
+    assert matplotlib.image.imread(png).shape[1] == 1100
+
+
+def _band_reference(curves: list[np.ndarray], points: int) -> tuple[list[float], list[float], list[float],
+                                                                   list[float]]:
+    # One grid point and one seed at a time, with linear interpolation written out.
+    end = min(c[-1][0] for c in curves)
+    grid = [end * k / (points - 1) for k in range(points)]
+    means, lows, highs = [], [], []
+    for x in grid:
+        ys = []
+        for c in curves:
+            j = max(i for i in range(len(c)) if c[i][0] <= x)
+            if j == len(c) - 1:
+                ys.append(c[j][1])
+            else:
+                (x0, y0), (x1, y1) = c[j], c[j + 1]
+                ys.append(y0 + (y1 - y0) * (x - x0) / (x1 - x0))
+        means.append(sum(ys) / len(ys))
+        lows.append(min(ys))
+        highs.append(max(ys))
+    return grid, means, lows, highs
+
+
+def test_seed_band_matches_a_loop_reference() -> None:
+    rng = np.random.default_rng(0)
+    curves = []
+    for length in (5, 9, 3):
+        xs = np.concatenate([[0.0], np.sort(rng.uniform(1, 1000, length - 1))])
+        curves.append(np.stack([xs, rng.uniform(0, 1, length)], 1))
+    band = seed_band(curves, points=17)
+    assert band is not None
+    for got, want in zip(band, _band_reference(curves, 17)):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert seed_band([np.zeros((1, 2))]) is None and seed_band([np.zeros((0, 2))]) is None
 
 
 def test_one_real_cell_then_skipped(ray_cluster: object, tmp_path: Path) -> None:
