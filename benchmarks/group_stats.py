@@ -6,10 +6,12 @@
 Plays ``--episodes`` episodes from the evaluation seeds (greedy unless ``--sample``) and counts, per step:
 
 - ``grouped``: the share of agent-steps spent in a group of two or more;
-- ``together``: the share of steps in which some pair of agents touches the same undelivered box (each
-  side-adjacent to its 2x2 block): the states in which a close push is possible;
-- ``grouped_when_together``: of those touching pairs, the share in the same group (the decision over them is
+- ``together``: the share of steps in which some pair of agents stands on the same side of the same
+  undelivered box (both side-adjacent to that edge of its 2x2 block): the states in which the pair can push it
+  together, where the probes label the pair coupled;
+- ``grouped_when_together``: of those pairs, the share in the same group (the decision over them is
   sequential, the second conditioned on the first);
+- ``touching`` / ``grouped_when_touching``: the same for pairs touching the same box from any sides;
 - the success rate of the episodes played.
 
 Prints one JSON object. docs/RESULTS.md, "close-1b2a-10", uses it to say why auto grouping lags there.
@@ -29,15 +31,29 @@ sys.path.insert(0, str(ROOT))
 
 
 def touching(agent_pos: np.ndarray, box_pos: np.ndarray, delivered: np.ndarray) -> np.ndarray:
-    """bool [N, M]: agent i is side-adjacent to (outside, next to an edge cell of) box m's 2x2 block.
+    """int8 [N, M]: the side of box m's 2x2 block that agent i is next to (outside, next to an edge cell):
+    1 above, 2 below, 3 left, 4 right; 0 when not next to it or the box is delivered.
 
     agent_pos int [N, 2] (row, col); box_pos int [M, 2] anchors (top-left cells); delivered bool [M].
     """
     dr = agent_pos[:, None, 0] - box_pos[None, :, 0]  # [N, M] row offset from the anchor
     dc = agent_pos[:, None, 1] - box_pos[None, :, 1]
-    above_below = ((dr == -1) | (dr == 2)) & ((dc == 0) | (dc == 1))
-    left_right = ((dc == -1) | (dc == 2)) & ((dr == 0) | (dr == 1))
-    return (above_below | left_right) & ~delivered[None, :]
+    in_cols, in_rows = (dc == 0) | (dc == 1), (dr == 0) | (dr == 1)
+    side = np.select([(dr == -1) & in_cols, (dr == 2) & in_cols, (dc == -1) & in_rows, (dc == 2) & in_rows],
+                     [1, 2, 3, 4], 0).astype(np.int8)
+    return np.where(delivered[None, :], np.int8(0), side)
+
+
+def pairs_at_boxes(side: np.ndarray, same_side: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) with i < j of the agent pairs next to a common box (on the same side of it when ``same_side``);
+    ``side`` int [N, M] from :func:`touching`."""
+    if same_side:
+        shared = ((side[:, None, :] == side[None, :, :]) & (side[:, None, :] > 0)).any(-1)  # [N, N]
+    else:
+        touch = (side > 0).astype(np.int64)
+        shared = touch @ touch.T > 0
+    i, j = np.nonzero(np.triu(shared, k=1))
+    return i, j
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     policy = load_policy(args.checkpoint)
     env = _env(scenario, trained_map_seed(args.checkpoint), EVAL_SEED)
     n = len(env.possible_agents)
-    agent_steps = grouped = steps = together_steps = pairs = pairs_grouped = successes = 0
+    agent_steps = grouped = steps = successes = 0
+    counts = {key: [0, 0, 0] for key in ("together", "touching")}  # steps with a pair, pairs, pairs grouped
     for episode in range(args.episodes):
         env.begin_episode(seed=EVAL_SEED + episode)
         hidden = policy.initial_hidden(1, n)
@@ -73,21 +90,23 @@ def main(argv: list[str] | None = None) -> int:
             sizes = np.bincount(group_id, minlength=n)[group_id]  # [N] size of each agent's group
             agent_steps += n
             grouped += int((sizes >= 2).sum())
-            touch = touching(positions, env.box_positions(), env.boxes_delivered())  # [N, M]
-            shared = touch.astype(np.int64) @ touch.T.astype(np.int64)  # [N, N] boxes both touch
-            i, j = np.nonzero(np.triu(shared > 0, k=1))
+            side = touching(positions, env.box_positions(), env.boxes_delivered())  # [N, M]
             steps += 1
-            together_steps += int(len(i) > 0)
-            pairs += len(i)
-            pairs_grouped += int((group_id[i] == group_id[j]).sum())
+            for key, same_side in (("together", True), ("touching", False)):
+                i, j = pairs_at_boxes(side, same_side)
+                counts[key][0] += int(len(i) > 0)
+                counts[key][1] += len(i)
+                counts[key][2] += int((group_id[i] == group_id[j]).sum())
             _, terminated, truncated, info = env.step_joint(np.asarray(out.actions[0]))
             done = terminated or truncated
         successes += int(info["success"])
     print(json.dumps({
         "checkpoint": str(args.checkpoint), "scenario": scenario.name, "episodes": args.episodes,
         "greedy": not args.sample, "success_rate": successes / args.episodes,
-        "grouped": grouped / agent_steps, "together": together_steps / steps,
-        "grouped_when_together": pairs_grouped / pairs if pairs else None, "touching_pairs": pairs,
+        "grouped": grouped / agent_steps,
+        **{k: v for key, (with_pair, pairs, pairs_grouped) in counts.items() for k, v in (
+            (key, with_pair / steps), (f"{key}_pairs", pairs),
+            (f"grouped_when_{key}", pairs_grouped / pairs if pairs else None))},
     }))
     return 0
 
