@@ -12,8 +12,8 @@ import json
 import sys
 from pathlib import Path
 
-NAMES = {"sos": "SoS-MARL (auto)", "mappo": "MAPPO", "qmix": "QMIX", "sos-single": "Single-group",
-         "sos-random": "Rand-group", "sos-none": "No-group", "ippo": "IPPO", "vdn": "VDN"}
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from actors.comparison_tables import PAPER_ROW_NAMES as NAMES  # noqa: E402  (the compare tables' row names)
 
 
 def main(paths: list[str]) -> int:
