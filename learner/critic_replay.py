@@ -8,7 +8,9 @@ extra critic-only steps on state rows drawn from them, a fraction of the rows fr
 r + gamma Q_tot'(s', greedy joint action) of the current target networks, which are valid for
 transitions of any behaviour policy (Q-learning), unlike the TD(lambda) returns of the on-policy pass.
 
-Memory is bounded by ``capacity`` batches (each about 2.2 MB for 2 agents x 1024 env steps).
+Memory is bounded by ``capacity`` batches (each about 2.2 MB for 2 agents x 1024 env steps, and as much again
+for its prepared rows: the learner stores each batch with its :class:`learner.rows.StateRows`, so that a
+replayed row is never prepared twice).
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from learner.batch import TrajectoryBatch
+from learner.rows import StateRows
 
 REWARDED = 0.5
 """Team reward above which a transition counts as rewarded (a push that moved a box: +1, a delivery +11;
@@ -33,6 +37,41 @@ class ReplaySample:
     """The stored batch."""
     rows: np.ndarray
     """int64 [R] sorted distinct state rows r = t * E + e of that batch (t < T)."""
+    data: StateRows | None = None
+    """The batch's prepared rows, when it was stored with them."""
+
+
+@dataclass(frozen=True)
+class ReplayRows:
+    """A replay sample ready for a critic step: the rows with their rewards, ends and actions as tensors."""
+
+    data: StateRows
+    """The stored batch's prepared rows."""
+    rows: np.ndarray
+    """int64 [R]: the sampled state rows."""
+    n_envs: int
+    """E of the stored batch (row r + E is r's next state)."""
+    truncated: np.ndarray
+    """bool [R]: the row's transition hit the step limit (its next row starts a new episode)."""
+    reward: torch.Tensor
+    """float [R]: team reward of each row's transition."""
+    terminated: torch.Tensor
+    """bool [R]."""
+    actions: torch.Tensor
+    """int64 [R * N]: the joint actions of the rows, flat agent layout."""
+
+    @staticmethod
+    def of(sample: ReplaySample) -> ReplayRows:
+        batch, rows = sample.batch, sample.rows
+        if sample.data is None:
+            raise ValueError("the replay holds this batch without its prepared rows (CriticReplay.add(batch, data))")
+        data = sample.data
+        agents = data.agent_ids(rows)
+        return ReplayRows(
+            data=data, rows=rows, n_envs=batch.n_envs, truncated=batch.truncated.reshape(-1)[rows],
+            reward=data.tensor(batch.reward.reshape(-1)[rows]), terminated=data.tensor(batch.terminated.reshape(-1)[rows]),
+            actions=data.tensor(batch.actions.reshape(-1)[agents].astype(np.int64)),
+        )
 
 
 class CriticReplay:
@@ -42,30 +81,30 @@ class CriticReplay:
         if capacity < 1:
             raise ValueError(f"replay capacity must be >= 1, got {capacity}")
         self.capacity = capacity
-        self._batches: deque[tuple[TrajectoryBatch, np.ndarray]] = deque(maxlen=capacity)
+        self._batches: deque[tuple[TrajectoryBatch, np.ndarray, StateRows | None]] = deque(maxlen=capacity)
         self.rng = np.random.default_rng(seed)
 
     def __len__(self) -> int:
         return len(self._batches)
 
-    def add(self, batch: TrajectoryBatch) -> None:
-        """Store ``batch`` (the oldest one goes when the replay is full)."""
+    def add(self, batch: TrajectoryBatch, data: StateRows | None = None) -> None:
+        """Store ``batch`` with its prepared rows (the oldest one goes when the replay is full)."""
         rewarded = np.flatnonzero(batch.reward.reshape(-1) > REWARDED)  # rows t * E + e
-        self._batches.append((batch, rewarded))
+        self._batches.append((batch, rewarded, data))
 
     @property
     def rewarded_rows(self) -> int:
         """Rewarded rows held in all stored batches."""
-        return sum(len(r) for _, r in self._batches)
+        return sum(len(r) for _, r, _ in self._batches)
 
     def sample(self, n_rows: int, rewarded_fraction: float) -> ReplaySample:
         """Up to ``n_rows`` distinct rows of one stored batch chosen uniformly; about ``rewarded_fraction`` of
         them from its rewarded rows (drawn with replacement, so repeats merge), the rest uniform."""
         if not self._batches:
             raise ValueError("the replay is empty")
-        batch, rewarded = self._batches[int(self.rng.integers(len(self._batches)))]
+        batch, rewarded, data = self._batches[int(self.rng.integers(len(self._batches)))]
         total = batch.steps * batch.n_envs
         n_rewarded = int(round(n_rows * rewarded_fraction)) if len(rewarded) else 0
         picked = [self.rng.choice(rewarded, size=n_rewarded)] if n_rewarded else []
         picked.append(self.rng.choice(total, size=min(n_rows - n_rewarded, total), replace=False))
-        return ReplaySample(batch, np.unique(np.concatenate(picked)).astype(np.int64))
+        return ReplaySample(batch, np.unique(np.concatenate(picked)).astype(np.int64), data)

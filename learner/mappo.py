@@ -34,7 +34,8 @@ from learner.networks.state_encoder import GlobalStateEncoder
 from learner.policy import Policy
 from learner.state_features import EntitySets
 from learner.learner_state import counters_state, load_counters
-from learner.update import UpdateStats, _Rows
+from learner.rows import StateRows as _Rows
+from learner.update import UpdateStats
 from learner.weights_io import policy_bytes
 
 

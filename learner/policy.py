@@ -30,6 +30,8 @@ from learner.networks.mixer import GroupMixer, group_states
 from learner.networks.obs_encoder import ObsEncoder
 from learner.networks.scoring import AffectScorer, RelatedScorer
 from learner.networks.state_encoder import GlobalStateEncoder
+from learner.observations import AgentObservations, prepare_observations
+from learner.precision import float32
 from learner.state_features import EntitySets
 
 
@@ -256,6 +258,10 @@ class Policy(nn.Module):
             q_taken=q.gather(-1, actions[:, None])[:, 0].float().cpu().numpy().reshape(shape), hidden=hidden,
         )
 
+    def prepare(self, grid: torch.Tensor, box_mask: torch.Tensor) -> AgentObservations:
+        """The weight-free part of every pass: grid [B, C, 11, 11], box_mask [B, x] -> prepared observations."""
+        return prepare_observations(self.obs_encoder, grid, box_mask, self.model_config.mask_wall_moves)
+
     def evaluate(
         self,
         grid: torch.Tensor,
@@ -266,23 +272,37 @@ class Policy(nn.Module):
         *,
         critic_trains_encoder: bool = True,
     ) -> GroupEvaluation:
-        """Teacher-forced pass: grid [B, C, 11, 11], box_mask [B, x], index/mask [G, K], actions [G, K].
+        """Teacher-forced pass: grid [B, C, 11, 11], box_mask [B, x], index/mask [G, K], actions [G, K]
+        (:meth:`evaluate_prepared` on :meth:`prepare`'s observations)."""
+        return self.evaluate_prepared(self.prepare(grid, box_mask), index, mask, actions,
+                                      critic_trains_encoder=critic_trains_encoder)
+
+    def evaluate_prepared(
+        self,
+        obs: AgentObservations,
+        index: torch.Tensor,
+        mask: torch.Tensor,
+        actions: torch.Tensor,
+        *,
+        critic_trains_encoder: bool = True,
+    ) -> GroupEvaluation:
+        """Teacher-forced pass over B prepared observations: index/mask [G, K] into them, actions [G, K].
 
         With ``critic_trains_encoder=False`` the critic reads a detached copy of the group
         encoding: its TD and decomposition gradients then do not reach the shared encoders,
         which are shaped by the actor and the auxiliary loss alone.
         """
-        codes = self.obs_encoder(grid, box_mask)  # [B, d]
+        codes = self.obs_encoder.encode(obs.patches, obs.box_mask)  # [B, d]
         encoded = self.group_encoder(codes[index], mask)  # [G, K, d]
         critic_memory = encoded if critic_trains_encoder else encoded.detach()
-        allowed = self.available_actions(grid, index)
+        allowed = None if obs.allowed is None else obs.allowed[index]
         return GroupEvaluation(
             codes=codes,
             encoded=encoded,
             logits=self.actor(encoded, mask, actions, allowed),
             q=self.critic(critic_memory, mask, actions),
             aux=self.group_encoder.reconstruct(encoded),
-            value=self.value_head(encoded)[..., 0],
+            value=float32(self.value_head, encoded)[..., 0],
             allowed=allowed,
         )
 
@@ -293,10 +313,10 @@ class Policy(nn.Module):
             return None
         return wall_moves_allowed(grid)[index]
 
-    def state_values(self, grid: torch.Tensor, box_mask: torch.Tensor, index: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """The value head alone: grid [B, C, 11, 11], box_mask [B, x], index/mask [G, K] -> V [G, K]."""
-        codes = self.obs_encoder(grid, box_mask)  # [B, d]
-        return self.value_head(self.group_encoder(codes[index], mask))[..., 0]
+    def state_values(self, obs: AgentObservations, index: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The value head alone: prepared observations of B agents, index/mask [G, K] -> V [G, K]."""
+        codes = self.obs_encoder.encode(obs.patches, obs.box_mask)  # [B, d]
+        return float32(self.value_head, self.group_encoder(codes[index], mask))[..., 0]
 
     def mix(
         self,
@@ -306,5 +326,9 @@ class Policy(nn.Module):
         group_env: torch.Tensor,
         entities: EntitySets,
     ) -> torch.Tensor:
-        """Q_tot [Bs] of Bs states from Q_g [G], encodings [G, K, d], mask [G, K], group_env [G]."""
-        return self.mixer(q_group, group_states(encoded, mask), group_env, self.state_encoder(entities))
+        """Q_tot [Bs] of Bs states from Q_g [G], encodings [G, K, d], mask [G, K], group_env [G].
+
+        Always in float32 (outside any autocast region): Q_tot is the TD loss's output head."""
+        with torch.autocast(q_group.device.type, enabled=False):
+            return self.mixer(q_group.float(), group_states(encoded.float(), mask), group_env,
+                              self.state_encoder(entities))

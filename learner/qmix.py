@@ -37,7 +37,8 @@ from learner.networks.action_mask import mask_logits
 from learner.networks.mixer import make_target, update_target
 from learner.policy import Policy
 from learner.learner_state import counters_state, load_counters
-from learner.update import UpdateStats, _Rows
+from learner.rows import StateRows as _Rows
+from learner.update import UpdateStats
 from learner.weights_io import policy_bytes
 
 _COUNTERS = ("version", "updates", "grad_steps", "env_steps")

@@ -6,6 +6,7 @@ import enum
 from dataclasses import dataclass
 
 from learner.config import require
+from learner.precision import Precision
 
 
 class StalePolicy(enum.Enum):
@@ -66,6 +67,10 @@ class LearnerConfig:
     """Agent windows kept in the label replay."""
     threads: int = 1
     """torch intra-op threads of the learner process."""
+    precision: Precision = Precision.AUTO
+    """Precision of the learner's network passes: bf16 autocast where the device has native bf16 matmuls
+    (``auto``: a CPU with AVX512-BF16 or AMX, or a CUDA GPU), else fp32; the weights, the optimiser and
+    the losses stay float32, and the output heads run in float32 (``learner.precision``)."""
     decomposition_target: DecompositionTarget = DecompositionTarget.GREEDY
     """Target of Q^m for m < k (see DecompositionTarget)."""
     critic_epochs: int = 0

@@ -17,6 +17,7 @@ from torch import nn
 from learner.config import ModelConfig
 from learner.networks.action_mask import mask_logits
 from learner.networks.decoder import CausalDecoder
+from learner.precision import float32
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ class SequentialActor(nn.Module):
     ) -> torch.Tensor:
         """Teacher-forced logits [G, K, A] from memory [G, K, d], mask [G, K], actions [G, K]; ``allowed``
         bool [G, K, A] masks unavailable actions (None: all available)."""
-        return mask_logits(self.head(self.decoder(memory, mask, actions)), allowed)
+        return mask_logits(float32(self.head, self.decoder(memory, mask, actions)), allowed)
 
     def act(
         self,
@@ -60,12 +61,13 @@ class SequentialActor(nn.Module):
         cache = self.decoder.start(memory, mask)
         # Gumbel-max sampling: argmax(logits + Gumbel noise) is a draw from softmax(logits);
         # the noise of all K steps is drawn up front, so a step adds two ops, not six.
-        noise = None if greedy else gumbel_noise((*mask.shape, self.head.out_features), generator, memory)
+        noise = None if greedy else gumbel_noise((*mask.shape, self.head.out_features), generator, memory.float())
         choices: list[torch.Tensor] = []
         step_logits: list[torch.Tensor] = []
         prev: torch.Tensor | None = None
         for m in range(memory.shape[1]):
-            logits = mask_logits(self.head(self.decoder.step(cache, m, prev)), None if allowed is None else allowed[:, m])
+            logits = mask_logits(float32(self.head, self.decoder.step(cache, m, prev)),
+                                 None if allowed is None else allowed[:, m])
             prev = logits.argmax(dim=-1) if noise is None else (logits + noise[:, m]).argmax(dim=-1)
             # A padded position's draw feeds only later padded positions; it is zeroed below.
             choices.append(prev)

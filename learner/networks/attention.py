@@ -61,7 +61,10 @@ class MultiHeadAttention(nn.Module):
 
         mask: bool broadcastable to [G, h, L, S]; causal: query m sees keys <= m (L = S).
         """
-        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal)
+        if q.dtype == torch.bfloat16:
+            out = explicit_attention(q, k, v, mask, causal)
+        else:
+            out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal)
         g, _, length, _ = out.shape
         return self.out_proj(out.transpose(1, 2).reshape(g, length, self.dim))
 
@@ -96,6 +99,23 @@ class FeedForward(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.fc2(F.gelu(self.fc1(x), approximate="tanh"))
+
+
+def explicit_attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None = None, causal: bool = False
+) -> torch.Tensor:
+    """softmax(q k^T / sqrt(d/h) + mask) v written out: q [G, h, L, d/h], k, v [G, h, S, d/h] -> [G, h, L, d/h].
+
+    The same maths as ``F.scaled_dot_product_attention``, for bfloat16: at a group's 2-8 keys the CPU's
+    flash-attention kernel runs bf16 about 2x slower than fp32, two batched matmuls about 2x faster
+    (forward + backward, G = 1024, measured in docs/PERFORMANCE.md)."""
+    scores = (q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5  # [G, h, L, S]
+    if causal:
+        length, keys = scores.shape[-2:]
+        mask = torch.ones(length, keys, dtype=torch.bool, device=q.device).tril()
+    if mask is not None:
+        scores = scores.masked_fill(~mask, float("-inf"))
+    return torch.softmax(scores, dim=-1) @ v
 
 
 def key_padding_mask(mask: torch.Tensor) -> torch.Tensor:

@@ -20,6 +20,7 @@ from torch import nn
 from learner.config import ModelConfig
 from learner.networks.action_mask import mask_logits
 from learner.networks.decoder import CausalDecoder
+from learner.precision import float32
 
 
 class GroupCritic(nn.Module):
@@ -32,7 +33,7 @@ class GroupCritic(nn.Module):
 
     def forward(self, memory: torch.Tensor, mask: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Teacher-forced Q(o_g, a_{1:m-1}, .) for every position: [G, K, A]."""
-        return self.head(self.decoder(memory, mask, actions))
+        return float32(self.head, self.decoder(memory, mask, actions))
 
     def greedy_decode(
         self, memory: torch.Tensor, mask: torch.Tensor, allowed: torch.Tensor | None = None
@@ -44,7 +45,7 @@ class GroupCritic(nn.Module):
         step_q: list[torch.Tensor] = []
         prev: torch.Tensor | None = None
         for m in range(memory.shape[1]):
-            q = self.head(self.decoder.step(cache, m, prev))  # [G, A]
+            q = float32(self.head, self.decoder.step(cache, m, prev))  # [G, A]
             prev = mask_logits(q, None if allowed is None else allowed[:, m]).argmax(dim=-1)
             choices.append(prev)
             step_q.append(q)

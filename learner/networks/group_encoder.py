@@ -18,6 +18,7 @@ from torch import nn
 
 from learner.config import ModelConfig
 from learner.networks.attention import FeedForward, MultiHeadAttention, key_padding_mask
+from learner.precision import float32
 from learner.state_features import AUX_STATE_DIM
 
 
@@ -58,4 +59,4 @@ class GroupEncoder(nn.Module):
 
     def reconstruct(self, encoded: torch.Tensor) -> torch.Tensor:
         """Auxiliary state reconstruction s'_i from f'_i: [G, K, d] -> [G, K, AUX_STATE_DIM]."""
-        return self.aux_head(encoded)
+        return float32(self.aux_head, encoded)

@@ -142,26 +142,40 @@ class ObsEncoder(nn.Module):
             parts.append(patch_index(list(range(first, first + BOX_CHANNELS)), channels))
         self.register_buffer("grid_patch_index", torch.cat(parts), persistent=False)
 
-    def map_codes(self, grid: torch.Tensor) -> torch.Tensor:
-        """One vector per map: grid [B, C, 11, 11] -> nodes [B, x+1, d] (environment map first)."""
-        b, x = grid.shape[0], self.obs_boxes
-        patches = gather_patches(grid, self.grid_patch_index).to(self.env_cnn.proj.weight.dtype)  # [B, 144 C]
+    def patches(self, grid: torch.Tensor) -> torch.Tensor:
+        """The weight-free first step of :meth:`forward`: grid [B, C, 11, 11] -> patch gather uint8 [B, 144 C].
+
+        The learner makes it once per trajectory batch and encodes every pass over that batch from it
+        (:meth:`encode`): the gather costs as much as the first convolution and depends on no weight."""
+        self._check_grid(grid)
+        return gather_patches(grid, self.grid_patch_index)
+
+    def map_codes(self, patches: torch.Tensor) -> torch.Tensor:
+        """One vector per map: patches [B, 144 C] -> nodes [B, x+1, d] (environment map first)."""
+        b, x = patches.shape[0], self.obs_boxes
+        patches = patches.to(self.env_cnn.proj.weight.dtype)
         env_size = 144 * ENV_CHANNELS
         env_code = self.env_cnn.forward_patches(patches[:, :env_size].view(b, 3, 3, 2, 2, 4 * ENV_CHANNELS))
         box_patches = patches[:, env_size:].reshape(b * x, 3, 3, 2, 2, 4 * BOX_CHANNELS)
         box_code = self.box_cnn.forward_patches(box_patches).view(b, x, -1)  # [B, x, d]
         return torch.cat([env_code[:, None], box_code], dim=1)
 
-    def forward(self, grid: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
-        b, c = grid.shape[:2]
+    def _check_grid(self, grid: torch.Tensor) -> None:
         x = self.obs_boxes
-        if c != ENV_CHANNELS + BOX_CHANNELS * x or grid.shape[2:] != (WINDOW, WINDOW):
+        if grid.ndim != 4 or grid.shape[1] != ENV_CHANNELS + BOX_CHANNELS * x or grid.shape[2:] != (WINDOW, WINDOW):
             raise ConfigError(
                 f"observation grid has shape {tuple(grid.shape)}; expected [B, {ENV_CHANNELS + BOX_CHANNELS * x}, "
                 f"{WINDOW}, {WINDOW}] for obs_boxes={x}"
             )
+
+    def encode(self, patches: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
+        """Codes f [B, d] from the patch gather [B, 144 C] of :meth:`patches` and box_mask bool [B, x]."""
+        b, x = patches.shape[0], self.obs_boxes
         if box_mask.shape != (b, x):
             raise ConfigError(f"box_mask has shape {tuple(box_mask.shape)}; expected {(b, x)}")
-        nodes = self.map_codes(grid)  # [B, x+1, d]
+        nodes = self.map_codes(patches)  # [B, x+1, d]
         node_mask = torch.cat([torch.ones_like(box_mask[:, :1]), box_mask], dim=1).bool()  # [B, x+1]
         return self.fusion(nodes, node_mask)
+
+    def forward(self, grid: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
+        return self.encode(self.patches(grid), box_mask)

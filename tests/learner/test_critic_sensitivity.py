@@ -19,7 +19,9 @@ from env_server.scenarios import scenario_from_ascii
 from learner.config import GroupingConfig, GroupingMode, LossConfig, ModelConfig
 from learner.policy import Policy
 from learner.train_config import LearnerConfig
-from learner.update import Learner, _forward, _Rows
+from learner.precision import Precision
+from learner.rows import StateRows, forward
+from learner.update import Learner
 from tests.learner.world_batches import WorldRollout
 
 TINY_CLOSE = """
@@ -40,12 +42,12 @@ UP, STAY = 1, 0
 
 def _push_gap(learner: Learner, batch) -> float:
     """Mean over both agents of Q_tot(lone push up) - Q_tot(stay, stay) at the start state (row 0, copy 0)."""
-    data = _Rows.of(batch)
+    data = StateRows.of(batch, prepare=learner.policy.prepare)
     rows = np.array([0])
     learner.policy.eval()
     with torch.no_grad():
         def q_tot(a0: int, a1: int) -> float:
-            return float(_forward(learner.policy, data, rows, torch.tensor([a0, a1]), True).q_tot[0])
+            return float(forward(learner.policy, data, rows, torch.tensor([a0, a1]), True).q_tot[0])
 
         stay = q_tot(STAY, STAY)
         gap = 0.5 * ((q_tot(UP, STAY) - stay) + (q_tot(STAY, UP) - stay))
@@ -65,7 +67,7 @@ def _train_critic(loss: LossConfig, learner_config: LearnerConfig, updates: int)
     return _push_gap(learner, fresh.next_batch())  # a fresh world's row 0 is the start state
 
 
-WARM = LearnerConfig(actor_warmup_updates=1000)  # the default learner, critic-only (the actor is not trained)
+WARM = LearnerConfig(actor_warmup_updates=1000, precision=Precision.FP32)  # the default learner, critic-only (the actor is not trained)
 UPDATES = 45
 
 

@@ -79,7 +79,7 @@ def test_obs_encoder_shape_and_box_mask() -> None:
     codes = encoder(grid, box_mask)
     assert codes.shape == (10, SMALL.embed_dim)
     # Node 0 is the environment map's CNN code, node 1 + j box slot j's (shared box CNN).
-    nodes = encoder.map_codes(grid)
+    nodes = encoder.map_codes(encoder.patches(grid))
     torch.testing.assert_close(nodes[:, 0], encoder.env_cnn(grid[:, :3].float()))
     for j in range(3):
         torch.testing.assert_close(nodes[:, 1 + j], encoder.box_cnn(grid[:, 3 + 2 * j : 5 + 2 * j].float()))

@@ -144,11 +144,14 @@ def test_new_learner_options_are_validated() -> None:
 
 def test_double_q_targets_evaluate_the_online_choice_with_the_target_networks() -> None:
     from learner.networks.critic import group_q, taken_q
-    from learner.update import _Rows, greedy_next_q_tot
+    from learner.rows import StateRows
+    from learner.targets import greedy_next_q_tot
 
     learner = _learner()
     batch = _world().next_batch()
-    data, rows = _Rows.of(batch), np.arange(batch.n_envs * 3)
+    data, rows = StateRows.of(batch, prepare=learner.policy.prepare), np.arange(batch.n_envs * 3)
+    grid = data.grid[torch.from_numpy(rows)].flatten(0, 1)
+    box_mask = data.box_mask[torch.from_numpy(rows)].flatten(0, 1)
     # Identical online and target networks pick the same joint action: double Q changes nothing.
     same = greedy_next_q_tot(learner.target, data, rows, learner.policy)
     assert torch.allclose(same, greedy_next_q_tot(learner.target, data, rows), atol=1e-6)
@@ -158,11 +161,11 @@ def test_double_q_targets_evaluate_the_online_choice_with_the_target_networks() 
             p.add_(0.5 * torch.randn_like(p))
     x = data.inputs(rows)
     with torch.no_grad():
-        online = learner.policy.group_encoder(learner.policy.obs_encoder(x.grid, x.box_mask)[x.index], x.mask)
-        allowed = learner.policy.available_actions(x.grid, x.index)
+        online = learner.policy.group_encoder(learner.policy.obs_encoder(grid, box_mask)[x.index], x.mask)
+        allowed = learner.policy.available_actions(grid, x.index)
         choice, _ = learner.policy.critic.greedy_decode(online, x.mask, allowed)
         tgt = learner.target
-        memory = tgt.group_encoder(tgt.obs_encoder(x.grid, x.box_mask)[x.index], x.mask)
+        memory = tgt.group_encoder(tgt.obs_encoder(grid, box_mask)[x.index], x.mask)
         q = taken_q(tgt.critic(memory, x.mask, choice), choice)
         expected = tgt.mix(group_q(q, x.mask), memory, x.mask, torch.from_numpy(x.gi.group_env), data.entities(x.rows))
     double = greedy_next_q_tot(learner.target, data, rows, learner.policy)
