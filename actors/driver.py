@@ -135,6 +135,7 @@ class TrainingLoop:
         i, limit = info.worker_id, self.config.rollout.max_queued_batches
         self.recorder.beat(f"rollout-{i}")
         self.metrics.record_rollout(info)
+        self.progress.add_phases("rollout", info.phases)
         self.queue.append(batch_ref)
         if self.config.rollout.flow_control and len(self.queue) >= limit:
             self.parked.append(i)  # resumes as soon as the learner takes a batch
@@ -160,6 +161,8 @@ class TrainingLoop:
     def on_update_done(self, report: UpdateReport, weights_ref: Any) -> None:
         self.update = None
         p = self.progress
+        self.metrics.record_phases("learner", report.phases)
+        p.add_phases("learner", report.phases)
         if report.dropped:
             self._dropped()
         else:

@@ -30,6 +30,9 @@ class RolloutInfo:
     """The actor's time to check for and fetch new weights before the batch."""
     rollout_seconds: float = 0.0
     """The actor's time to sample the batch."""
+    phases: dict[str, float] = field(default_factory=dict)
+    """Wall seconds of the actor since its previous batch, by phase (``idle``, ``weights``, ``env``,
+    ``inference``, ``probes``): the rollout's row of the time breakdown (docs/PERFORMANCE.md)."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,9 @@ class UpdateReport:
     """Mean of each loss (the scoring nets' too) over the update."""
     label_replay: int = 0
     """Agent samples in the scoring replay."""
+    phases: dict[str, float] = field(default_factory=dict)
+    """Wall seconds of the learner process since its previous update, by phase (``idle``, the update's own
+    phases, ``scoring``, ``weights``): the learner's row of the time breakdown (docs/PERFORMANCE.md)."""
 
 
 @dataclass(frozen=True)

@@ -76,6 +76,8 @@ class RunMetrics:
         self.broadcast_seconds = Histogram("sosmarl_weight_broadcast_seconds",
                                            "Driver time to publish one new weight version to the weight store",
                                            buckets=_SECONDS, registry=r)
+        self.time = Counter("sosmarl_time_seconds", "Wall seconds each process spent in each phase "
+                            "(docs/PERFORMANCE.md, the time breakdown)", ["process", "phase"], registry=r)
         self.entropy = Gauge("sosmarl_policy_entropy", "Mean entropy of the actor's action distributions in the latest update", registry=r)
         self.kl = Gauge("sosmarl_policy_kl", "KL divergence of the updated policy from the behaviour policy, when the learner reports it", registry=r)
         self.eval_success = Gauge("sosmarl_eval_success_rate", "Success rate of the latest greedy evaluation", registry=r)
@@ -106,6 +108,12 @@ class RunMetrics:
         self.rollout_version.labels(worker=label).set(info.version)
         self.rollout_seconds.labels(worker=label).observe(info.rollout_seconds)
         self.weight_pull_seconds.labels(worker=label).observe(info.pull_seconds)
+        self.record_phases("rollout", info.phases)
+
+    def record_phases(self, process: str, phases: dict[str, float]) -> None:
+        """Wall seconds by phase of one process's piece of work (``sosmarl_time_seconds_total{process, phase}``)."""
+        for phase, seconds in phases.items():
+            self.time.labels(process=process, phase=phase).inc(max(0.0, seconds))
 
     def record_eval(self, success_rate: float, reach_rate: float) -> None:
         self.eval_success.set(success_rate)

@@ -38,12 +38,21 @@ class Progress:
     probe_restarts: int = 0
     label_replay: int = 0
     losses: dict[str, float] = field(default_factory=dict)
+    time_breakdown: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Wall seconds per process (``learner``, ``rollout`` summed over its workers) and phase since the run
+    (this sitting) started: the time breakdown of docs/PERFORMANCE.md."""
     last_eval: EvalResult | None = None
 
     def as_dict(self) -> dict[str, Any]:
         data = {k: v for k, v in self.__dict__.items() if k != "last_eval"}
         data["eval"] = None if self.last_eval is None else self.last_eval.summary()
         return data
+
+    def add_phases(self, process: str, phases: dict[str, float]) -> None:
+        """Add one piece of work's seconds by phase to ``time_breakdown[process]``."""
+        row = self.time_breakdown.setdefault(process, {})
+        for phase, seconds in phases.items():
+            row[phase] = row.get(phase, 0.0) + seconds
 
     def set_counters(self, counters: RunCounters) -> None:
         """Take the totals of a checkpoint (on resume, and after a learner restart)."""

@@ -44,6 +44,7 @@ class RolloutActor:
         self.worker = RolloutWorker(worker_id, scenario, settings, config.model, config.grouping)
         self.worker_id = worker_id
         self.store = store
+        self._finished: float | None = None  # when the previous batch was handed back
 
     def _pull(self) -> None:
         # The store is created with max_task_retries: while it restarts, this call waits for it, and a
@@ -63,8 +64,13 @@ class RolloutActor:
         self._pull()
         pulled = time.perf_counter()
         batch, requests = self.worker.rollout_with_probes()
+        finished = time.perf_counter()
+        # idle: from handing back the previous batch to this call (Ray's transport of both, the driver's turn).
+        phases = {"idle": 0.0 if self._finished is None else started - self._finished, "weights": pulled - started,
+                  **self.worker.phases}
+        self._finished = finished
         return batch, RolloutInfo(self.worker_id, batch.policy_version, batch.env_steps, batch.episodes,
-                                  tuple(requests), pulled - started, time.perf_counter() - pulled)
+                                  tuple(requests), pulled - started, finished - pulled, phases)
 
     def version(self) -> int:
         return self.worker.version
@@ -105,6 +111,7 @@ class LearnerActor:
         self.trainer = Trainer.build(config.algorithm.value, policy, config.learner, config.loss, config.baselines,
                                      config.probe.window, seed=config.seed)
         self.counters = RunCounters()
+        self._finished: float | None = None  # when the previous update was handed back
         self.incarnation_id = uuid.uuid4().hex  # tells the driver whether the process is new (a restart)
         if ray.get_runtime_context().was_current_actor_reconstructed:
             newest, _skipped = readable_checkpoint(checkpoint_dir)
@@ -123,11 +130,19 @@ class LearnerActor:
         return self.trainer.add_labels(batches)
 
     def update(self, batch: TrajectoryBatch) -> tuple[UpdateReport, bytes | None]:
+        started = time.perf_counter()
         result = self.trainer.step(batch)
+        stepped = time.perf_counter()
         stats = result.stats
+        weights = None if stats.dropped else self.trainer.weights()
+        finished = time.perf_counter()
+        # idle: from handing back the previous update to this call (waiting for a batch, Ray's transport).
+        phases = {"idle": 0.0 if self._finished is None else started - self._finished, **stats.phases,
+                  "scoring": max(0.0, stepped - started - stats.seconds), "weights": finished - stepped}
+        self._finished = finished
         report = UpdateReport(stats.version, stats.lag, stats.dropped, stats.seconds, batch.env_steps,
-                              batch.agent_steps, result.losses, len(self.trainer.replay))
-        return report, (None if stats.dropped else self.trainer.weights())
+                              batch.agent_steps, result.losses, len(self.trainer.replay), phases)
+        return report, weights
 
     def weights(self) -> tuple[int, bytes]:
         return self.trainer.version, self.trainer.weights()

@@ -25,6 +25,7 @@ from env_server.scenarios import Scenario, build_layout
 from env_server.seeds import Stream, stream_seed
 from learner.batch import EpisodeStats, TrajectoryBatch
 from learner.config import GroupingConfig, ModelConfig
+from learner.phase_clock import PhaseClock
 from learner.policy import Policy, PolicyOutput
 from learner.weights_io import load_weights
 from protos.transport import ClientAuth
@@ -105,6 +106,9 @@ class RolloutWorker:
         self._rng = np.random.default_rng(settings.seed)
         self._pending: PolicyOutput | None = None  # decision for the current state, made at the end of the last batch
         self.env_steps = 0
+        self.phases: dict[str, float] = {}
+        """Wall seconds of the last batch's phases: ``env`` (stepping, observing, resets, shaping),
+        ``inference`` (the policy's grouping and decoding) and ``probes`` (sampling probe windows)."""
 
     def close(self) -> None:
         """Release a remote environment (an idle one is reaped by its server anyway)."""
@@ -157,12 +161,15 @@ class RolloutWorker:
         episode_t = np.empty((steps + 1, e), np.int32)  # each copy's episode step counter at each row
         hidden_in = np.empty((steps + 1, e, n, self._hidden.shape[-1]), np.float32)  # affect-GRU state fed to act
 
+        clock = PhaseClock()
         for t in range(steps + 1):
             state = core.state()
             out = self._pending
             obs = core.observe()
             if out is None:
+                clock.lap("env")
                 out = self.policy.act(obs.grid, obs.box_mask, state.agent_pos, self._hidden)
+                clock.lap("inference")
             grid[t], box_mask[t] = obs.grid, obs.box_mask
             agent_pos[t], last_action[t] = state.agent_pos, state.last_action
             box_pos[t], delivered[t], potential[t] = state.box_pos, state.delivered, state.potential
@@ -205,7 +212,11 @@ class RolloutWorker:
             policy_version=self.version, worker_id=self.worker_id, height=core.layout.height,
             width=core.layout.width, episodes=EpisodeStats.concat(finished), scenario_starts=not self.curriculum.active,
         )
-        return batch, self._probe_requests(batch, episode_t, hidden_in, first_step)
+        clock.lap("env")
+        requests = self._probe_requests(batch, episode_t, hidden_in, first_step)
+        clock.lap("probes")
+        self.phases = clock.phases
+        return batch, requests
 
     def _probe_requests(
         self, batch: TrajectoryBatch, episode_t: np.ndarray, hidden_in: np.ndarray, first_step: int

@@ -54,6 +54,7 @@ from learner.losses import (  # noqa: E402
 from learner.networks.actor import action_log_prob  # noqa: E402
 from learner.networks.critic import expected_q, group_q, taken_q  # noqa: E402
 from learner.policy import Policy  # noqa: E402
+from learner.precision import Precision, autocast, native_bf16  # noqa: E402
 from learner.state_features import aux_state_targets, entity_sets, nearest_box_features  # noqa: E402
 
 SIZES = (10, 20, 100, 1000)
@@ -201,8 +202,8 @@ def time_calls(fn: Callable[[], object], repeats: int, warmup: int = 2) -> list[
     return out
 
 
-def matmul_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
+def matmul_peak_gflops(n: int = 2048, repeats: int = 5, dtype: torch.dtype = torch.float32) -> float:
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     best = min(time_calls(lambda: a @ b, repeats))
     return 2 * n**3 / best / 1e9
 
@@ -217,33 +218,40 @@ def step_flops(policy: Policy, batch: dict) -> float:
     return float(counter.get_total_flops())
 
 
-def training(model: ModelConfig, repeats: int, compiled: bool) -> None:
+def training(model: ModelConfig, repeats: int, compiled: bool, precisions: list[Precision]) -> None:
     batch = training_batch()
     policy = Policy(model)
-    optimiser = torch.optim.Adam(policy.parameters(), lr=3e-4)
+    optimiser = torch.optim.Adam(policy.parameters(), lr=3e-4, fused=True)
 
-    def make_step(loss_fn: Callable[[Policy, dict], torch.Tensor]) -> Callable[[], None]:
+    def make_step(loss_fn: Callable[[Policy, dict], torch.Tensor], precision: Precision = Precision.FP32
+                  ) -> Callable[[], None]:
         def step() -> None:
             optimiser.zero_grad(set_to_none=True)
-            loss_fn(policy, batch).backward()
+            with autocast(precision, policy.device):
+                loss = loss_fn(policy, batch)
+            loss.backward()
             optimiser.step()
 
         return step
 
     sizes = ", ".join(f"{c}x{s}" for s, c in enumerate(batch["sizes"], start=1))
     print(f"\nTraining: minibatch {batch['samples']} agent-samples in {int(batch['sizes'].sum())} groups ({sizes})")
-    eager = time_calls(make_step(sosmarl_loss), repeats)
     peak = matmul_peak_gflops()
+    peak_bf16 = matmul_peak_gflops(dtype=torch.bfloat16)
     flops = step_flops(policy, batch)
-    med = statistics.median(eager)
-    print(
-        f"  eager   : {med * 1e3:7.1f} ms/step (min {min(eager) * 1e3:.1f}) -> "
-        f"{batch['samples'] / med:9.0f} agent-samples/s"
-    )
-    print(
-        f"  matmul FLOPs {flops / 1e9:.2f} GFLOP/step -> {flops / med / 1e9:.1f} GFLOP/s = "
-        f"{flops / med / 1e9 / peak:.1%} of the measured float32 matmul peak {peak:.0f} GFLOP/s"
-    )
+    print(f"  matmul peak (2048^3, this run): float32 {peak:.0f} GFLOP/s, bfloat16 {peak_bf16:.0f} GFLOP/s "
+          f"(native bf16: {native_bf16(policy.device)}); {flops / 1e9:.2f} matmul GFLOP/step")
+    rounds: dict[Precision, list[float]] = {p: [] for p in precisions}
+    for _ in range(repeats):  # interleaved: both precisions see the same load
+        for precision in precisions:
+            rounds[precision] += time_calls(make_step(sosmarl_loss, precision), 1, warmup=1)
+    for precision, times in rounds.items():
+        med = statistics.median(times)
+        print(
+            f"  eager {precision.value:4s}: {med * 1e3:7.1f} ms/step (min {min(times) * 1e3:.1f}) -> "
+            f"{batch['samples'] / med:9.0f} agent-samples/s, {flops / med / 1e9:.1f} GFLOP/s = "
+            f"{flops / med / 1e9 / peak:.1%} of the float32 matmul peak"
+        )
     if compiled:
         start = time.perf_counter()
         compiled_loss = torch.compile(sosmarl_loss)
@@ -287,6 +295,8 @@ def main() -> int:
     parser.add_argument("--train-repeats", type=int, default=8, help="timed training steps")
     parser.add_argument("--modes", default="single,none,auto", help="comma-separated grouping modes")
     parser.add_argument("--compile", action="store_true", help="also time torch.compile variants")
+    parser.add_argument("--skip-inference", action="store_true", help="time the training step only")
+    parser.add_argument("--precisions", default="fp32,bf16", help="training step precisions, interleaved")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -297,10 +307,11 @@ def main() -> int:
     print(f"model: d={model.embed_dim}, heads={model.num_heads}, encoder/decoder layers "
           f"{model.encoder_layers}/{model.decoder_layers}, {n_params} parameters")
     print(f"auto-group sizes at 100 agents: {group_histogram(model, 100)}; at 1000: {group_histogram(model, 1000)}")
-    start = time.perf_counter()
-    print_table(inference(model, modes, args.rounds), modes)
-    print(f"(inference part {time.perf_counter() - start:.0f} s)")
-    training(model, args.train_repeats, args.compile)
+    if not args.skip_inference:
+        start = time.perf_counter()
+        print_table(inference(model, modes, args.rounds), modes)
+        print(f"(inference part {time.perf_counter() - start:.0f} s)")
+    training(model, args.train_repeats, args.compile, [Precision(p.strip()) for p in args.precisions.split(",")])
     if args.compile:
         compiled_inference(model, args.rounds)
     print(f"\nend: {machine()}")

@@ -10,8 +10,15 @@
    pool, learner actor, weight store), agent-steps consumed by the learner
    per second between its first and last update;
 and the object store's use sampled during the service run (it must stay
-flat: every queue is bounded). Prints a table, the ratio service / slower
-part, and the machine; ``--out FILE.json`` keeps the figures.
+flat: every queue is bounded), and the service's time breakdown: the share of
+wall time each process spent in each phase (``sosmarl_time_seconds_total``).
+Prints a table, the ratio service / slower part, and the machine; ``--out
+FILE.json`` keeps the figures.
+
+``--baseline`` measures a second side first in the same run: a run config
+YAML (other settings, this code), or a git revision (that commit's code and
+defaults, run from a temporary worktree with this checkout's .venv), e.g.
+``--baseline 3d925ae`` for the learner before docs/PERFORMANCE.md's rewrite.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import json
 import os
 import platform
 import re
+import subprocess
 import sys
 import tempfile
 import threading
@@ -95,6 +103,17 @@ def object_store_mib() -> tuple[float, int]:
     return (float(match.group(1)), int(match.group(2))) if match else (float("nan"), -1)
 
 
+def breakdown_lines(breakdown: dict[str, dict[str, float]]) -> list[str]:
+    """Per process: its phases' shares of the process's accounted wall time, largest first."""
+    lines = []
+    for process, phases in sorted(breakdown.items()):
+        total = sum(phases.values())
+        parts = ", ".join(f"{phase} {seconds / total:5.1%}" for phase, seconds in
+                          sorted(phases.items(), key=lambda kv: -kv[1]))
+        lines.append(f"{process:8s} ({total:6.1f} s): {parts}")
+    return lines
+
+
 def service(config: RunConfig, seconds: float) -> tuple[float, list[tuple[float, float, int]], Progress]:
     """Agent-steps per second consumed by the learner in a full run, and object-store samples."""
     samples: list[tuple[float, float, int]] = []
@@ -134,8 +153,29 @@ def measure(label: str, config: RunConfig, seconds: float) -> dict[str, object]:
           f"mean policy lag {progress.policy_lag:.2f}")
     print(f"[{label}] object store during the service run (s, MiB, objects): "
           + ", ".join(f"({t:.0f}, {m:.0f}, {o})" for t, m, o in samples), flush=True)
+    print(f"[{label}] service / learner alone = {service_rate / learner_rate:.2f} (target >= 0.90)")
+    for line in breakdown_lines(progress.time_breakdown):
+        print(f"[{label}] time breakdown {line}", flush=True)
     return {"learner_alone": learner_rate, "rollout_alone": rollout_rate, "service": service_rate,
-            "ratio": service_rate / slower, "policy_lag": progress.policy_lag, "object_store": samples}
+            "ratio": service_rate / slower, "policy_lag": progress.policy_lag, "object_store": samples,
+            "time_breakdown": progress.time_breakdown}
+
+
+def measure_revision(rev: str, argv: list[str]) -> dict[str, object]:
+    """This benchmark at git revision ``rev`` (its code, its defaults) with the same arguments, in a subprocess."""
+    with tempfile.TemporaryDirectory(prefix="bench-rev-") as tmp:
+        tree = Path(tmp) / "tree"
+        out = Path(tmp) / "baseline.json"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(tree), rev], check=True)
+        try:
+            (tree / ".venv").symlink_to(ROOT / ".venv")
+            env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+            print(f"[baseline] revision {rev}: {tree / 'benchmarks' / 'bench_service.py'}", flush=True)
+            subprocess.run([sys.executable, "benchmarks/bench_service.py", *argv, "--out", str(out)], cwd=tree,
+                           env=env, check=True)
+            return json.loads(out.read_text())["config"]
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=False)
 
 
 def main() -> None:
@@ -143,8 +183,9 @@ def main() -> None:
     parser.add_argument("--scenario", default="close-2b4a-30")
     parser.add_argument("--seconds", type=float, default=60.0, help="measuring time of each part")
     parser.add_argument("--config", type=Path, help="run config YAML (default: the built-in defaults)")
-    parser.add_argument("--baseline", type=Path,
-                        help="a second run config YAML measured first in the same run, for a side-by-side ratio")
+    parser.add_argument("--baseline",
+                        help="measured first in the same run, for a side-by-side ratio: a run config YAML, or a git "
+                             "revision whose code and defaults are measured with the same arguments")
     parser.add_argument("--set", action="append", default=[], dest="settings", metavar="KEY=VALUE")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
@@ -154,10 +195,14 @@ def main() -> None:
     print(f"machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} CPUs, "
           f"torch {torch.__version__}, ray {ray.__version__}; scenario {args.scenario}")
     results: dict[str, object] = {"scenario": args.scenario, "machine": platform.machine(), "cpus": os.cpu_count()}
+    if args.baseline is not None and not Path(args.baseline).is_file():
+        argv = ["--scenario", args.scenario, "--seconds", str(args.seconds)]
+        argv += ["--config", str(args.config)] if args.config else []
+        results["baseline"] = measure_revision(args.baseline, argv + [a for s in args.settings for a in ("--set", s)])
     start_ray(config.cluster)
     try:
-        if args.baseline is not None:
-            results["baseline"] = measure("baseline", load_run_config(args.baseline, [*fixed, *args.settings]),
+        if args.baseline is not None and Path(args.baseline).is_file():
+            results["baseline"] = measure("baseline", load_run_config(Path(args.baseline), [*fixed, *args.settings]),
                                           args.seconds)
         results["config"] = measure("config", config, args.seconds)
     finally:
@@ -165,6 +210,7 @@ def main() -> None:
     if args.baseline is not None:
         base, new = results["baseline"], results["config"]
         print(f"config / baseline: learner alone {new['learner_alone'] / base['learner_alone']:.2f}x, "
+              f"rollout alone {new['rollout_alone'] / base['rollout_alone']:.2f}x, "
               f"service {new['service'] / base['service']:.2f}x")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

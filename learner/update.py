@@ -53,7 +53,7 @@ from learner.networks.mixer import make_target, update_target
 from learner.phase_clock import PhaseClock
 from learner.policy import Policy
 from learner.precision import resolve
-from learner.rows import StateRows, forward, scatter_flat, state_values
+from learner.rows import Forward, StateRows, forward, scatter_flat, state_values
 from learner.state_features import aux_state_targets
 from learner.targets import TargetRequest, shared_target_pass
 from learner.train_config import DecompositionTarget, LearnerConfig, StalePolicy
@@ -215,7 +215,7 @@ class Learner:
         self._optimise(self._critic_total(parts))
         return {name: value.detach() for name, value in parts.items()}
 
-    def _critic_losses(self, fwd: _Forward, target: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _critic_losses(self, fwd: Forward, target: torch.Tensor) -> dict[str, torch.Tensor]:
         """TD of Q_tot, the anchor of the group values (both towards ``target`` [len(rows)]) and the decomposition."""
         greedy = self.config.decomposition_target is DecompositionTarget.GREEDY
         return {

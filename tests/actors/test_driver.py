@@ -265,3 +265,16 @@ def test_a_probe_actor_the_pool_replaced_is_counted_as_a_restart(tmp_path: Path)
     assert loop.progress.probe_restarts == 1
     assert 'sosmarl_worker_restarts_total{role="probe"} 1.0' in prom
     assert 'sosmarl_probe_requests_total{outcome="lost"} 1.0' in prom
+
+
+def test_the_time_breakdown_adds_up_per_process_and_phase_and_is_exported(tmp_path: Path) -> None:
+    loop, _ = _loop(tmp_path)
+    loop.on_rollout_done("b1", RolloutInfo(0, 0, 32, _episodes([]), phases={"env": 0.5, "inference": 1.0}))
+    loop.on_rollout_done("b2", RolloutInfo(1, 0, 32, _episodes([]), phases={"env": 0.25, "idle": 0.125}))
+    loop.on_update_done(UpdateReport(1, 0, False, 0.5, 32, 64, {}, 0, phases={"epochs": 0.375, "idle": 2.0}), "w1")
+    loop.on_update_done(UpdateReport(2, 0, True, 0.0, 32, 64, {}, 0, phases={"idle": 1.0}), "w2")  # dropped: still time
+    assert loop.progress.time_breakdown == {"rollout": {"env": 0.75, "inference": 1.0, "idle": 0.125},
+                                            "learner": {"epochs": 0.375, "idle": 3.0}}
+    prom = loop.metrics.exposition().decode()
+    assert 'sosmarl_time_seconds_total{phase="env",process="rollout"} 0.75' in prom
+    assert 'sosmarl_time_seconds_total{phase="idle",process="learner"} 3.0' in prom

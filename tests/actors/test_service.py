@@ -78,6 +78,12 @@ def test_short_run_moves_data_weights_and_metrics(ray_cluster: object, tmp_path:
     assert (run_dir.root / "policy.safetensors").is_file()
     prom = (run_dir.root / "metrics.prom").read_text()
     assert "sosmarl_env_steps_total" in prom and "sosmarl_learner_update_seconds_bucket" in prom
+    # the time breakdown: every process's phases, exported and in the progress record
+    for process, phases in {"learner": ("epochs", "targets", "idle", "weights"),
+                            "rollout": ("env", "inference", "weights")}.items():
+        assert all(progress.time_breakdown[process][phase] > 0 for phase in phases), progress.time_breakdown
+        assert all(f'sosmarl_time_seconds_total{{phase="{phase}",process="{process}"}}' in prom for phase in phases)
+    assert records[-1]["time_breakdown"]["learner"]["epochs"] > 0
     ckpt = latest_checkpoint(run_dir.checkpoints)
     assert ckpt is not None and load_checkpoint(ckpt)["counters"]["updates"] == progress.updates
     assert len(list(run_dir.checkpoints.glob("ckpt_*.pt"))) <= config.limits.keep_checkpoints
