@@ -11,21 +11,13 @@ tested in tests/learner/test_precision.py and written in docs/PERFORMANCE.md.
 from __future__ import annotations
 
 import contextlib
-import enum
 from collections.abc import Iterator
 
 import torch
 
+from learner.train_config import Precision
 
-class Precision(enum.Enum):
-    """Which precision the learner's (or a rollout worker's) network passes run in."""
-
-    AUTO = "auto"
-    """bf16 where the device computes it natively (a CPU with AVX512-BF16 or AMX, a CUDA GPU with bf16), else fp32."""
-    FP32 = "fp32"
-    """float32 throughout."""
-    BF16 = "bf16"
-    """bfloat16 autocast of the matmuls, float32 weights, optimiser and losses (slow where emulated)."""
+__all__ = ["Precision", "autocast", "float32", "native_bf16", "resolve"]
 
 
 def native_bf16(device: torch.device) -> bool:

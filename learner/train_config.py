@@ -6,7 +6,17 @@ import enum
 from dataclasses import dataclass
 
 from learner.config import require
-from learner.precision import Precision
+
+
+class Precision(enum.Enum):
+    """Which precision the learner's (or a rollout worker's) network passes run in."""
+
+    AUTO = "auto"
+    """bf16 where the device computes it natively (a CPU with AVX512-BF16 or AMX, a CUDA GPU with bf16), else fp32."""
+    FP32 = "fp32"
+    """float32 throughout."""
+    BF16 = "bf16"
+    """bfloat16 autocast of the matmuls, float32 weights, optimiser and losses (slow where emulated)."""
 
 
 class StalePolicy(enum.Enum):
