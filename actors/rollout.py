@@ -23,7 +23,7 @@ from env_server.client import EnvClient, spec_for_scenario
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
 from env_server.seeds import Stream, stream_seed
-from learner.batch import EpisodeStats, TrajectoryBatch
+from learner.batch import EpisodeStats, FinalStates, TrajectoryBatch
 from learner.config import GroupingConfig, ModelConfig
 from learner.phase_clock import PhaseClock
 from learner.policy import Policy, PolicyOutput
@@ -158,6 +158,7 @@ class RolloutWorker:
         terminated = np.empty((steps, e), bool)
         truncated = np.empty((steps, e), bool)
         finished: list[EpisodeStats] = []
+        finals: list[FinalStates] = []
         episode_t = np.empty((steps + 1, e), np.int32)  # each copy's episode step counter at each row
         hidden_in = np.empty((steps + 1, e, n, self._hidden.shape[-1]), np.float32)  # affect-GRU state fed to act
 
@@ -190,6 +191,11 @@ class RolloutWorker:
             done = res.terminated | res.truncated
             self._phi = phi_next
             if done.any():
+                cut = np.flatnonzero(res.truncated & ~res.terminated)
+                if cut.size:  # keep the state the episode ended in: the reset below overwrites it
+                    clock.lap("env")
+                    finals.append(self._final_states(t, cut, out.hidden))
+                    clock.lap("inference")
                 idx = np.flatnonzero(done)
                 self.curriculum.record(idx, res.success[idx])
                 core.reset(env_ids=idx)
@@ -210,13 +216,31 @@ class RolloutWorker:
             delivered=delivered, potential=potential, group_id=group_id, order=order, actions=actions,
             log_prob=log_prob, reward=reward, terminated=terminated, truncated=truncated,
             policy_version=self.version, worker_id=self.worker_id, height=core.layout.height,
-            width=core.layout.width, episodes=EpisodeStats.concat(finished), scenario_starts=not self.curriculum.active,
+            width=core.layout.width, episodes=EpisodeStats.concat(finished),
+            final=FinalStates.concat(finals, {"grid": grid[0], "box_mask": box_mask[0], "agent_pos": agent_pos[0],
+                                              "last_action": last_action[0], "box_pos": box_pos[0],
+                                              "delivered": delivered[0], "potential": potential[0],
+                                              "group_id": group_id[0], "order": order[0]}),
+            scenario_starts=not self.curriculum.active,
         )
         clock.lap("env")
         requests = self._probe_requests(batch, episode_t, hidden_in, first_step)
         clock.lap("probes")
         self.phases = clock.phases
         return batch, requests
+
+    def _final_states(self, t: int, envs: np.ndarray, hidden: np.ndarray) -> FinalStates:
+        """The current (final, not yet reset) states of copies ``envs``, whose transition t was truncated, with
+        the groups the policy forms there (``hidden`` [E, N, H]: its scorer state after acting at t)."""
+        obs, state = self.core.observe(), self.core.state()
+        grid, box_mask, agent_pos = obs.grid[envs], obs.box_mask[envs], state.agent_pos[envs]
+        groups = self.policy.form_groups(grid, box_mask, agent_pos, hidden[envs])
+        return FinalStates(
+            step=np.full(envs.size, t, np.int64), env=envs.astype(np.int64), grid=grid, box_mask=box_mask,
+            agent_pos=agent_pos.astype(np.int16), last_action=state.last_action[envs].astype(np.int8),
+            box_pos=state.box_pos[envs].astype(np.int16), delivered=state.delivered[envs],
+            potential=state.potential[envs].astype(np.int32), group_id=groups.group_id, order=groups.order,
+        )
 
     def _probe_requests(
         self, batch: TrajectoryBatch, episode_t: np.ndarray, hidden_in: np.ndarray, first_step: int

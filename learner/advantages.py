@@ -99,24 +99,28 @@ def gae(
     truncated: torch.Tensor,
     gamma: float,
     lam: float,
+    final_values: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Generalised advantage estimates [T, E, ...] (Schulman et al. 2016, as MAPPO and MAT use them).
 
     rewards [T, E, ...] (a team reward broadcast to every agent works), values [T + 1, E, ...]
-    (row T bootstraps the last transition), terminated / truncated bool [T, E]:
+    (row T bootstraps the last transition), terminated / truncated bool [T, E], final_values
+    [T, E, ...] (read where truncated):
 
-        delta_t = r_t + gamma (1 - term_t) V_{t+1} - V_t,   with V_{t+1} := V_t where t is truncated
+        delta_t = r_t + gamma (1 - term_t) V_{t+1} - V_t,   with V_{t+1} := V(final state) where t is truncated
         A_t     = delta_t + gamma lam (1 - end_t) A_{t+1}
 
-    After a truncation the next row already belongs to a new episode (auto-reset), so the
-    truncated state's own value stands in for the unseen final state's.
+    After a truncation the next row already belongs to a new episode (the worker reset the copy), so
+    the value of the state the episode ended in (``TrajectoryBatch.final``) bootstraps it; without
+    ``final_values`` the truncated state's own value stands in for it.
     """
     steps = rewards.shape[0]
     extra = (1,) * (rewards.dim() - terminated.dim())
     term = terminated.bool().reshape(*terminated.shape, *extra)
     trunc = truncated.bool().reshape(*truncated.shape, *extra)
     now = values[:-1].float()
-    following = torch.where(trunc, now, values[1:].float())
+    cut_value = now if final_values is None else final_values.float()
+    following = torch.where(trunc, cut_value, values[1:].float())
     delta = rewards.float() + gamma * (~term).float() * following - now  # [T, E, ...]
     chain = gamma * lam * (~(term | trunc)).float()
     out = torch.empty_like(delta)

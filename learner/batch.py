@@ -6,6 +6,11 @@ agents (M boxes); observation-side arrays have T + 1 rows, the last being the
 state after the final transition (for bootstrapping). The groups recorded at
 each row are the ones the policy acted with, so the learner replays exactly
 the decision order the behaviour policy used.
+
+A copy whose episode hits the step limit is reset by its worker, so the row
+after a truncated transition is the next episode's start; the state the
+truncated episode ended in travels beside the rows in :class:`FinalStates`,
+and the learner bootstraps a truncated transition from it.
 """
 
 from __future__ import annotations
@@ -46,6 +51,59 @@ class EpisodeStats:
     @property
     def count(self) -> int:
         return int(self.returns.shape[0])
+
+
+STATE_FIELDS = ("grid", "box_mask", "agent_pos", "last_action", "box_pos", "delivered", "potential", "group_id", "order")
+"""The per-row fields of a state (observation, global state and the groups the policy formed there)."""
+
+
+@dataclass(frozen=True)
+class FinalStates:
+    """The F states that truncated episodes of a batch ended in (what the row after a truncation is not).
+
+    Each field has the layout of the batch's field of the same name without its [T+1, E] prefix: one
+    row per truncated transition (t, e), in (t, e) order. The groups are those the behaviour policy
+    forms in that state, which the learner's target pass decodes with.
+    """
+
+    step: np.ndarray
+    """int64 [F]: t of the truncated transition."""
+    env: np.ndarray
+    """int64 [F]: its copy e."""
+    grid: np.ndarray
+    """uint8 [F, N, C, 11, 11]."""
+    box_mask: np.ndarray
+    """bool [F, N, x]."""
+    agent_pos: np.ndarray
+    """int16 [F, N, 2]."""
+    last_action: np.ndarray
+    """int8 [F, N]."""
+    box_pos: np.ndarray
+    """int16 [F, M, 2]."""
+    delivered: np.ndarray
+    """bool [F, M]."""
+    potential: np.ndarray
+    """int32 [F, M]."""
+    group_id: np.ndarray
+    """int64 [F, N]."""
+    order: np.ndarray
+    """int64 [F, N]."""
+
+    @staticmethod
+    def concat(parts: list[FinalStates], like: dict[str, np.ndarray]) -> FinalStates:
+        """The parts in order; ``like`` (one batch row of each state field, [E, ...]) shapes an empty result."""
+        fields = {name: np.concatenate([getattr(p, name) for p in parts]) if parts else like[name][:0]
+                  for name in STATE_FIELDS}
+        step = np.concatenate([p.step for p in parts]) if parts else np.zeros(0, np.int64)
+        env = np.concatenate([p.env for p in parts]) if parts else np.zeros(0, np.int64)
+        return FinalStates(step=step.astype(np.int64), env=env.astype(np.int64), **fields)
+
+    @property
+    def count(self) -> int:
+        return int(self.step.shape[0])
+
+    def nbytes(self) -> int:
+        return sum(getattr(self, name).nbytes for name in ("step", "env", *STATE_FIELDS))
 
 
 @dataclass(frozen=True)
@@ -90,6 +148,8 @@ class TrajectoryBatch:
     """Map width W."""
     episodes: EpisodeStats
     """Episodes that finished inside this batch."""
+    final: FinalStates
+    """The states the truncated transitions (``truncated``) led to, before their copies were reset."""
     scenario_starts: bool = True
     """Every episode of the batch started from the scenario's own start distribution: False while the
     worker's start curriculum (``actors.curriculum``) still places boxes and agents itself."""
@@ -119,7 +179,15 @@ class TrajectoryBatch:
 
     def nbytes(self) -> int:
         """Size of the arrays (what crosses the object store)."""
-        return sum(getattr(self, name).nbytes for name in _ARRAY_FIELDS)
+        return sum(getattr(self, name).nbytes for name in _ARRAY_FIELDS) + self.final.nbytes()
+
+    def next_rows(self) -> np.ndarray:
+        """int64 [T * E]: the state row each transition row r = t * E + e leads to: r + E, or for a truncated
+        transition the final state's row (T + 1) * E + j (the final states follow the batch's rows)."""
+        steps, n_envs = self.steps, self.n_envs
+        nxt = np.arange(steps * n_envs, dtype=np.int64) + n_envs
+        nxt[self.final.step * n_envs + self.final.env] = (steps + 1) * n_envs + np.arange(self.final.count)
+        return nxt
 
 
 _ARRAY_FIELDS = (

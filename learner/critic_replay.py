@@ -49,10 +49,9 @@ class ReplayRows:
     """The stored batch's prepared rows."""
     rows: np.ndarray
     """int64 [R]: the sampled state rows."""
-    n_envs: int
-    """E of the stored batch (row r + E is r's next state)."""
-    truncated: np.ndarray
-    """bool [R]: the row's transition hit the step limit (its next row starts a new episode)."""
+    next_rows: np.ndarray
+    """int64 [R]: the state row each row's transition led to (``TrajectoryBatch.next_rows``: r + E, or the
+    final state of a truncated episode)."""
     reward: torch.Tensor
     """float [R]: team reward of each row's transition."""
     terminated: torch.Tensor
@@ -68,7 +67,7 @@ class ReplayRows:
         data = sample.data
         agents = data.agent_ids(rows)
         return ReplayRows(
-            data=data, rows=rows, n_envs=batch.n_envs, truncated=batch.truncated.reshape(-1)[rows],
+            data=data, rows=rows, next_rows=batch.next_rows()[rows],
             reward=data.tensor(batch.reward.reshape(-1)[rows]), terminated=data.tensor(batch.terminated.reshape(-1)[rows]),
             actions=data.tensor(batch.actions.reshape(-1)[agents].astype(np.int64)),
         )

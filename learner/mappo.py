@@ -180,13 +180,20 @@ class MappoLearner:
         data = _Rows.of(batch, self.policy.device)
         value_shape = (steps + 1, n_envs) if self.centralised else (steps + 1, n_envs, n_agents)
         with torch.no_grad():
-            predicted = self._values(data, np.arange((steps + 1) * n_envs)).reshape(value_shape)  # normalised
-            values = self.value_norm.denormalise(predicted) if cfg.value_norm else predicted
+            cut = np.flatnonzero(batch.truncated.reshape(-1))  # transitions bootstrapped from a final state
+            n_rows = (steps + 1) * n_envs
+            raw = self._values(data, np.concatenate([np.arange(n_rows), batch.next_rows()[cut]]))  # normalised
+            raw = raw.reshape(n_rows + len(cut), -1)  # [rows, 1] (MAPPO) or [rows, N] (IPPO)
+            every = self.value_norm.denormalise(raw) if cfg.value_norm else raw
+            predicted = raw[:n_rows].reshape(value_shape)
+            values = every[:n_rows].reshape(value_shape)
+            final_values = torch.zeros_like(values[:-1]).reshape(steps * n_envs, *value_shape[2:])
+            final_values[data.tensor(cut)] = every[n_rows:].reshape(len(cut), *value_shape[2:])
             reward = data.tensor(batch.reward)  # [T, E]
             if not self.centralised:
                 reward = reward[..., None].expand(steps, n_envs, n_agents)
             advantages = gae(reward, values, data.tensor(batch.terminated), data.tensor(batch.truncated),
-                             cfg.gamma, cfg.gae_lambda)  # [T, E(, N)]
+                             cfg.gamma, cfg.gae_lambda, final_values.reshape(values[:-1].shape))  # [T, E(, N)]
             returns = advantages + values[:-1]
             if cfg.value_norm:
                 self.value_norm.update(returns)

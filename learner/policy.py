@@ -213,11 +213,7 @@ class Policy(nn.Module):
         if self.q_epsilon is not None:
             return self._act_on_q(grid_t.reshape(batch, *grid_t.shape[-3:]), mask_t.reshape(batch, -1),
                                   n_envs, n_agents, hidden, greedy)
-        encoder = self._inference_forwards.get("obs_encoder", self.obs_encoder)
-        codes = encoder(grid_t.reshape(batch, *grid_t.shape[-3:]), mask_t.reshape(batch, -1))  # [B, d]
-        hidden_t = _as_tensor(hidden, device).reshape(batch, -1)
-        sigma, pairs, w, new_hidden = self._score(codes, hidden_t, agent_pos)
-        groups = group_agents(self.grouping_config, agent_pos, sigma, pairs, w)
+        codes, groups, new_hidden = self._encode_and_group(grid_t, mask_t, agent_pos, hidden)
         gi = build_group_index(groups)
         index = _as_tensor(gi.index, device)  # [G, K]
         member = _as_tensor(gi.mask, device)  # [G, K]
@@ -240,6 +236,28 @@ class Policy(nn.Module):
             q_taken=q_taken,
             hidden=new_hidden.float().cpu().numpy().reshape(n_envs, n_agents, -1),
         )
+
+    def _encode_and_group(
+        self, grid: torch.Tensor, box_mask: torch.Tensor, agent_pos: np.ndarray, hidden: np.ndarray
+    ) -> tuple[torch.Tensor, GroupAssignment, torch.Tensor]:
+        # grid [E(, N), C, 11, 11], box_mask, agent_pos [E, N, 2], hidden [E, N, H] -> codes [B, d], groups, hidden [B, H].
+        batch = agent_pos.shape[0] * agent_pos.shape[1]
+        encoder = self._inference_forwards.get("obs_encoder", self.obs_encoder)
+        codes = encoder(grid.reshape(batch, *grid.shape[-3:]), box_mask.reshape(batch, -1))  # [B, d]
+        hidden_t = _as_tensor(hidden, self.device).reshape(batch, -1)
+        sigma, pairs, w, new_hidden = self._score(codes, hidden_t, agent_pos)
+        return codes, group_agents(self.grouping_config, agent_pos, sigma, pairs, w), new_hidden
+
+    @torch.inference_mode()
+    def form_groups(
+        self, grid: np.ndarray, box_mask: np.ndarray, agent_pos: np.ndarray, hidden: np.ndarray
+    ) -> GroupAssignment:
+        """The groups :meth:`act` would form in these states (same inputs), without deciding any action:
+        what a rollout records for the final state of a truncated episode (``learner.batch.FinalStates``)."""
+        grid_t, mask_t = _as_tensor(grid, self.device), _as_tensor(box_mask, self.device)
+        agent_pos = np.asarray(agent_pos)
+        self._check_batch(grid_t, mask_t, agent_pos)
+        return self._encode_and_group(grid_t, mask_t, agent_pos, hidden)[1]
 
     def _act_on_q(
         self, grid: torch.Tensor, box_mask: torch.Tensor, n_envs: int, n_agents: int, hidden: np.ndarray, greedy: bool

@@ -11,10 +11,10 @@ gradient steps on transitions sampled from it, once it holds ``warmup_transition
 
     y = r + gamma (1 - terminated) Q̄_tot(s', a'),   a'_i = argmax_a Q_i(o'_i, a) (online, double-Q)
                                                        or argmax of the target's Q_i (plain max)
-    loss = mean over non-truncated transitions of (y - Q_tot(s, a))^2
+    loss = mean over the sampled transitions of (y - Q_tot(s, a))^2
 
-over the available actions only. A truncated transition's next row belongs to a new episode (the
-worker resets the copy), so it has no s' to bootstrap from and is left out of the loss. The target
+over the available actions only. A truncated transition's s' is the state its episode ended in
+(``TrajectoryBatch.final``: the worker resets the copy, so the next row is a new episode's). The target
 networks are a hard copy every ``target_update_interval`` gradient steps. Exploration: the weights it
 publishes carry epsilon of a linear schedule in the env steps the learner has consumed
 (``learner.q_acting``), so every rollout worker explores at the rate of the run, also after a resume.
@@ -109,8 +109,8 @@ class QmixLearner:
         mask = torch.ones(q_agents.shape[0], 1, dtype=torch.bool, device=q_agents.device)
         return net.mix(q_agents, encoded, mask, group_env, data.entities(data.tensor(rows)))
 
-    def _segment_loss_terms(self, sample: SegmentSample) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Q_tot [R], targets y [R] and the valid (non-truncated) mask [R] of one segment's sampled rows."""
+    def _segment_loss_terms(self, sample: SegmentSample) -> tuple[torch.Tensor, torch.Tensor]:
+        """Q_tot [R] and targets y [R] of one segment's sampled rows."""
         batch, rows = sample.batch, sample.rows
         data = _Rows.of(batch, self.policy.device)
         rows_t = data.tensor(rows)
@@ -121,7 +121,7 @@ class QmixLearner:
         q, encoded, _ = agent_q(self.policy, grid, box_mask)
         q_tot = self._mix(self.policy, q.gather(-1, actions[:, None])[:, 0], encoded, data, rows)
         with torch.no_grad():
-            next_rows = rows + batch.n_envs  # row t + 1 of the same copy
+            next_rows = batch.next_rows()[rows]  # row t + 1 of the same copy, or the final state of a truncation
             next_t = data.tensor(next_rows)
             n_grid, n_box = data.grid[next_t].flatten(0, 1), data.box_mask[next_t].flatten(0, 1)
             q_next_target, encoded_next, allowed_next = agent_q(self.target, n_grid, n_box)
@@ -130,15 +130,14 @@ class QmixLearner:
             next_q_tot = self._mix(self.target, next_values, encoded_next, data, next_rows)
             reward = data.tensor(batch.reward.reshape(-1)[rows])
             terminated = data.tensor(batch.terminated.reshape(-1)[rows])
-            valid = ~data.tensor(batch.truncated.reshape(-1)[rows])
             target = q_targets(reward, terminated, next_q_tot, self.config.gamma)
-        return q_tot, target, valid
+        return q_tot, target
 
     def _gradient_step(self) -> dict[str, float]:
         cfg = self.config
         terms = [self._segment_loss_terms(s) for s in self.replay.sample(cfg.batch_rows, cfg.segments_per_step)]
-        q_tot, target, valid = (torch.cat(parts) for parts in zip(*terms, strict=True))
-        loss = td_loss(q_tot, target, valid)
+        q_tot, target = (torch.cat(parts) for parts in zip(*terms, strict=True))
+        loss = td_loss(q_tot, target)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], cfg.max_grad_norm)

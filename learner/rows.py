@@ -1,7 +1,9 @@
 """A trajectory batch as state rows on the learner's device, and the teacher-forced pass over some of them.
 
 A batch's (t, e) pairs are flattened into state rows r = t * E + e (T + 1 rows: the last E hold the states
-after the final transition); the agents of a row are r * N + i (the flat agent layout). The learner's
+after the final transition), followed by the F final states of truncated episodes
+(``TrajectoryBatch.next_rows`` maps each transition to its next row); the agents of a row are r * N + i
+(the flat agent layout). The learner's
 update (``learner.update``), its targets (``learner.targets``) and the baselines all read a batch through
 :class:`StateRows`. With ``prepare`` the weight-free part of every forward pass is done once for the whole
 batch (``learner.observations``).
@@ -63,24 +65,29 @@ class StateRows:
     def of(batch: TrajectoryBatch, device: torch.device | None = None, prepare: Prepare | None = None) -> StateRows:
         device = torch.device("cpu") if device is None else device
 
-        def flat(x: np.ndarray) -> np.ndarray:
-            return x.reshape(x.shape[0] * x.shape[1], *x.shape[2:])
+        def flat(name: str) -> np.ndarray:
+            # The (T + 1) * E rows of the batch, then its F final states (batch.next_rows() points at them).
+            x = getattr(batch, name)
+            rows = x.reshape(x.shape[0] * x.shape[1], *x.shape[2:])
+            final = getattr(batch.final, name)
+            return np.concatenate([rows, final.astype(rows.dtype, copy=False)]) if len(final) else rows
 
-        def put(x: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(flat(x)).to(device)
+        def put(name: str, dtype: type | None = None) -> torch.Tensor:
+            x = flat(name)
+            return torch.from_numpy(x if dtype is None else x.astype(dtype)).to(device)
 
-        grid, box_mask = put(batch.grid), put(batch.box_mask)
+        grid, box_mask = put("grid"), put("box_mask")
         obs = None if prepare is None else prepare(grid.flatten(0, 1), box_mask.flatten(0, 1))
         return StateRows(
             grid=grid,
             box_mask=box_mask,
-            agent_pos=put(batch.agent_pos.astype(np.int64)),
-            last_action=put(batch.last_action.astype(np.int64)),
-            box_pos=put(batch.box_pos.astype(np.int64)),
-            delivered=put(batch.delivered),
-            potential=put(batch.potential.astype(np.int64)),
-            group_id=flat(batch.group_id),
-            order=flat(batch.order),
+            agent_pos=put("agent_pos", np.int64),
+            last_action=put("last_action", np.int64),
+            box_pos=put("box_pos", np.int64),
+            delivered=put("delivered"),
+            potential=put("potential", np.int64),
+            group_id=flat("group_id"),
+            order=flat("order"),
             height=batch.height,
             width=batch.width,
             device=device,

@@ -3,7 +3,8 @@
 An update does, in order (docs/SERVICE.md, "The update"):
 
 1. targets, without gradients: the target networks evaluate every next state
-   s_{t+1} with the groups recorded there, decode the greedy joint action
+   s_{t+1} (for a truncated transition the final state of its episode, ``batch.final``)
+   with the groups recorded there, decode the greedy joint action
    group by group (the max of paper eq. 3 approximated by greedy sequential
    decoding on the target critic), and mix Q_g into Q̄_tot(s_{t+1});
    TD(lambda) or n-step returns G_t follow (learner.advantages);
@@ -120,9 +121,9 @@ class Learner:
 
         with torch.no_grad():
             # One pass of the target networks for the TD(lambda) targets and every replay step's targets.
-            requests = [TargetRequest(data, now_rows + n_envs)] + [
-                TargetRequest(r.data, np.where(r.truncated, r.rows, r.rows + r.n_envs)) for r in replayed
-            ]
+            # A truncated transition leads to its episode's final state (batch.final), not to row t + 1.
+            next_rows = batch.next_rows()  # [T*E]
+            requests = [TargetRequest(data, next_rows)] + [TargetRequest(r.data, r.next_rows) for r in replayed]
             next_q, *replay_next = shared_target_pass(self.target, requests, self._chooser, self.precision)
             next_q = next_q.reshape(steps, n_envs)
             clock.lap("targets")
@@ -130,10 +131,7 @@ class Learner:
             q_tot_now = pre.q_tot.reshape(steps, n_envs)
             truncated = data.tensor(batch.truncated)
             terminated = data.tensor(batch.terminated)
-            # After a truncation the next row already belongs to a new episode (auto-reset):
-            # bootstrap from the online estimate of the truncated state itself instead.
-            next_values = torch.where(truncated, q_tot_now, next_q)
-            returns = self._returns(data.tensor(batch.reward), next_values, terminated, terminated | truncated)
+            returns = self._returns(data.tensor(batch.reward), next_q, terminated, terminated | truncated)
             adv_gk = sequential_advantages(pre.q_taken, pre.values)
             prox_gk = action_log_prob(pre.logits, pre.actions)
             flat_size = steps * n_envs * n_agents
@@ -141,10 +139,15 @@ class Learner:
             prox = scatter_flat(prox_gk, pre, flat_size)  # [T*E*N]
             # Return-based advantage: GAE of the team reward against each agent's value head.
             v_now = scatter_flat(pre.value, pre, flat_size).reshape(steps, n_envs, n_agents)
-            v_last = state_values(self.policy, data, now_rows[-n_envs:] + n_envs, self.precision)
+            # One pass for the states after the batch (row T) and the final states of truncated episodes.
+            tail = np.concatenate([now_rows[-n_envs:] + n_envs, next_rows[batch.truncated.reshape(-1)]])
+            v_tail = state_values(self.policy, data, tail, self.precision).reshape(len(tail), n_agents)
+            v_final = torch.zeros(steps * n_envs, n_agents, device=data.device)
+            v_final[data.tensor(np.flatnonzero(batch.truncated.reshape(-1)))] = v_tail[n_envs:]
             team_reward = data.tensor(batch.reward)[..., None].expand(steps, n_envs, n_agents)
-            gae_adv = gae(team_reward, torch.cat([v_now, v_last.reshape(1, n_envs, n_agents)]), terminated,
-                          truncated, self.loss.gamma, self.loss.gae_lambda)  # [T, E, N]
+            gae_adv = gae(team_reward, torch.cat([v_now, v_tail[:n_envs].reshape(1, n_envs, n_agents)]), terminated,
+                          truncated, self.loss.gamma, self.loss.gae_lambda,
+                          v_final.reshape(steps, n_envs, n_agents))  # [T, E, N]
             value_targets = (gae_adv + v_now).reshape(-1)  # [T*E*N]
             gae_adv = gae_adv.reshape(-1)
             box_feats = data.box_features(data.tensor(now_rows))  # [T*E*N, 4]

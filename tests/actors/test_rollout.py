@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from actors.rollout import RolloutSettings, RolloutWorker
-from env_server.scenarios import get_scenario
-from learner.batch import TrajectoryBatch
+from env_server.core import BoxPushCore
+from env_server.scenarios import build_layout, get_scenario
+from learner.batch import STATE_FIELDS, TrajectoryBatch
 from learner.config import GroupingConfig, GroupingMode, ModelConfig
 from learner.policy import Policy
 from learner.weights_io import policy_bytes
@@ -60,6 +61,10 @@ def _assert_same_batch(ours: TrajectoryBatch, theirs: TrajectoryBatch) -> None:
         elif field.name == "episodes":
             for part in ("returns", "success", "reach_rate", "length"):
                 assert np.array_equal(getattr(a, part), getattr(b, part)), part
+        elif field.name == "final":
+            for part in ("step", "env", *STATE_FIELDS):
+                x, y = getattr(a, part), getattr(b, part)
+                assert x.dtype == y.dtype and np.array_equal(x, y), f"final.{part}"
         else:
             assert a == b, field.name
 
@@ -82,3 +87,34 @@ def test_the_learner_tests_world_batches_are_a_default_workers(mode: GroupingMod
         _assert_same_batch(batch, worker.rollout())
         episodes += batch.episodes.count
     assert episodes >= 8  # every copy ended at least two episodes
+    assert batch.final.count > 0
+
+
+def test_a_truncated_episode_keeps_the_state_it_ended_in() -> None:
+    """Replaying the batch's actions on a twin of the worker's world: the final states are the twin's
+    states after each truncated step, before its reset (and not the next row, a new episode's start)."""
+    scenario = dataclasses.replace(get_scenario("close-1b2a-10"), max_steps=4)
+    worker = RolloutWorker(0, scenario, RolloutSettings(n_envs=3, rollout_length=9, seed=2, map_seed=0), MODEL,
+                           GROUPING)
+    twin = BoxPushCore(build_layout(scenario, 0), n_envs=3, mode=scenario.mode, max_steps=4,
+                       obs_boxes=MODEL.obs_boxes, seed=2, auto_reset=False)
+    batch = worker.rollout()
+    final, j = batch.final, 0
+    assert final.count == int((batch.truncated & ~batch.terminated).sum()) > 0
+    for t in range(batch.steps):
+        assert np.array_equal(twin.state().agent_pos, batch.agent_pos[t])
+        res = twin.step(batch.actions[t])
+        cut = np.flatnonzero(res.truncated & ~res.terminated)
+        state, obs = twin.state(), twin.observe()
+        for e in cut:
+            assert (final.step[j], final.env[j]) == (t, e)
+            assert np.array_equal(final.agent_pos[j], state.agent_pos[e])
+            assert np.array_equal(final.box_pos[j], state.box_pos[e])
+            assert np.array_equal(final.grid[j], obs.grid[e]) and np.array_equal(final.box_mask[j], obs.box_mask[e])
+            assert (final.group_id[j] == 0).all() and sorted(final.order[j]) == [0, 1]
+            j += 1
+        twin.reset(env_ids=np.flatnonzero(res.terminated | res.truncated))
+    assert j == final.count
+    rows = batch.next_rows()
+    cut_rows = np.flatnonzero(batch.truncated.reshape(-1))
+    assert (rows[cut_rows] >= (batch.steps + 1) * batch.n_envs).all()

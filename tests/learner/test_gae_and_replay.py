@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from learner.advantages import gae
-from learner.batch import EpisodeStats, TrajectoryBatch
+from learner.batch import STATE_FIELDS, EpisodeStats, FinalStates, TrajectoryBatch
 from learner.config import AdvantageForm, ConfigError, LossConfig
 from learner.critic_replay import CriticReplay
 from learner.losses import anchor_loss, value_loss
@@ -15,7 +17,7 @@ from learner.train_config import LearnerConfig
 from learner.update import _actor_advantage
 
 
-def _gae_reference(rewards, values, terminated, truncated, gamma, lam):
+def _gae_reference(rewards, values, terminated, truncated, gamma, lam, final_values=None):
     """One copy and one agent at a time, straight from the definition."""
     steps, n_envs = terminated.shape
     out = np.zeros(rewards.shape, np.float64)
@@ -26,7 +28,7 @@ def _gae_reference(rewards, values, terminated, truncated, gamma, lam):
             if terminated[t, e]:
                 nxt, running = 0.0, 0.0
             elif truncated[t, e]:
-                nxt, running = values[(t, *idx)], 0.0
+                nxt, running = (values if final_values is None else final_values)[(t, *idx)], 0.0
             else:
                 nxt = values[(t + 1, *idx)]
             delta = rewards[(t, *idx)] + gamma * nxt - values[(t, *idx)]
@@ -42,10 +44,16 @@ def test_gae_matches_the_reference(shape: tuple[int, ...]) -> None:
     rewards = rng.normal(size=shape).astype(np.float32)
     values = rng.normal(size=(steps + 1, *shape[1:])).astype(np.float32)
     terminated = rng.random((steps, n_envs)) < 0.15
-    truncated = (rng.random((steps, n_envs)) < 0.15) & ~terminated
+    truncated = (rng.random((steps, n_envs)) < 0.3) & ~terminated
     got = gae(torch.from_numpy(rewards), torch.from_numpy(values), torch.from_numpy(terminated),
               torch.from_numpy(truncated), 0.9, 0.8)
     assert np.allclose(got.numpy(), _gae_reference(rewards, values, terminated, truncated, 0.9, 0.8), atol=1e-5)
+    # a truncated transition bootstraps from the value of the state its episode ended in
+    final = rng.normal(size=(steps, *shape[1:])).astype(np.float32)
+    got = gae(torch.from_numpy(rewards), torch.from_numpy(values), torch.from_numpy(terminated),
+              torch.from_numpy(truncated), 0.9, 0.8, torch.from_numpy(final))
+    expected = _gae_reference(rewards, values, terminated, truncated, 0.9, 0.8, final)
+    assert np.allclose(got.numpy(), expected, atol=1e-5) and truncated.any()
 
 
 def test_gae_by_hand() -> None:
@@ -53,6 +61,15 @@ def test_gae_by_hand() -> None:
     got = gae(torch.tensor([[1.0], [0.0]]), torch.tensor([[0.5], [0.25], [2.0]]), torch.zeros(2, 1, dtype=torch.bool),
               torch.zeros(2, 1, dtype=torch.bool), 0.5, 1.0)
     assert torch.allclose(got[:, 0], torch.tensor([0.625 + 0.5 * 0.75, 0.75]))
+
+
+def test_next_rows_point_truncations_at_their_final_states() -> None:
+    batch = _batch(3, 2, [])
+    # transitions (t=1, e=0) and (t=2, e=1) truncated: final rows (T + 1) * E + 0 and + 1
+    two = {name: getattr(batch, name)[0] for name in STATE_FIELDS}  # any two states ([E = 2, ...] of row 0)
+    cut = dataclasses.replace(batch, final=FinalStates(step=np.array([1, 2]), env=np.array([0, 1]), **two))
+    assert batch.next_rows().tolist() == [2, 3, 4, 5, 6, 7]
+    assert cut.next_rows().tolist() == [2, 3, 8, 5, 6, 9]
 
 
 def test_sequential_advantage_takes_gae_for_the_last_decider_only() -> None:
@@ -84,15 +101,18 @@ def _batch(steps: int, n_envs: int, rewarded: list[tuple[int, int]]) -> Trajecto
     for t, e in rewarded:
         reward[t, e] = 1.0
     z = np.zeros
-    return TrajectoryBatch(
+    rows = dict(
         grid=z((steps + 1, n_envs, n, 9, 11, 11), np.uint8), box_mask=z((steps + 1, n_envs, n, 3), bool),
         agent_pos=z((steps + 1, n_envs, n, 2), np.int16), last_action=z((steps + 1, n_envs, n), np.int8),
         box_pos=z((steps + 1, n_envs, m, 2), np.int16), delivered=z((steps + 1, n_envs, m), bool),
         potential=z((steps + 1, n_envs, m), np.int32), group_id=z((steps + 1, n_envs, n), np.int64),
-        order=z((steps + 1, n_envs, n), np.int64), actions=z((steps, n_envs, n), np.int64),
+        order=z((steps + 1, n_envs, n), np.int64),
+    )
+    return TrajectoryBatch(
+        **rows, actions=z((steps, n_envs, n), np.int64),
         log_prob=z((steps, n_envs, n), np.float32), reward=reward, terminated=z((steps, n_envs), bool),
         truncated=z((steps, n_envs), bool), policy_version=0, worker_id=0, height=10, width=10,
-        episodes=EpisodeStats.empty(),
+        episodes=EpisodeStats.empty(), final=FinalStates.concat([], {name: a[0] for name, a in rows.items()}),
     )
 
 

@@ -236,3 +236,27 @@ def test_update_runs_on_the_learners_device() -> None:
         stats = learner.update(world.next_batch())
         assert not stats.dropped and all(np.isfinite(v) for v in stats.losses.values())
     assert all(p.device.type == "cuda" for p in learner.policy.parameters())
+
+
+def test_a_truncated_transition_is_bootstrapped_from_the_state_its_episode_ended_in() -> None:
+    from env_server.scenarios import get_scenario
+    from learner.rows import StateRows
+    from learner.targets import greedy_next_q_tot
+
+    scenario = dataclasses.replace(get_scenario("close-1b2a-10"), max_steps=3)
+    batch = WorldRollout(MODEL, GROUPING, scenario, n_envs=2, steps=5, seed=1).next_batch()
+    learner = _learner()
+    data = StateRows.of(batch, prepare=learner.policy.prepare)
+    cut = np.flatnonzero((batch.truncated & ~batch.terminated).reshape(-1))
+    assert cut.size == batch.final.count > 0
+    final_rows = batch.next_rows()[cut]
+    # the rows the targets read for the truncated transitions hold the final states, not the next episode's start
+    assert torch.equal(data.grid[torch.from_numpy(final_rows)], torch.from_numpy(batch.final.grid))
+    assert torch.equal(data.agent_pos[torch.from_numpy(final_rows)], torch.from_numpy(batch.final.agent_pos).long())
+    restart = batch.agent_pos.reshape(-1, *batch.agent_pos.shape[2:])[cut + batch.n_envs]
+    assert not np.array_equal(restart, batch.final.agent_pos)
+    q_final = greedy_next_q_tot(learner.target, data, final_rows)
+    q_restart = greedy_next_q_tot(learner.target, data, cut + batch.n_envs)
+    assert not torch.allclose(q_final, q_restart)
+    stats = learner.update(batch)
+    assert np.isfinite(stats.losses["td"])

@@ -18,7 +18,7 @@ import torch
 
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout, get_scenario
-from learner.batch import EpisodeStats, TrajectoryBatch
+from learner.batch import EpisodeStats, FinalStates, TrajectoryBatch
 from learner.config import GroupingConfig, ModelConfig
 from learner.policy import Policy, PolicyOutput
 from learner.weights_io import load_weights
@@ -69,6 +69,7 @@ class WorldRollout:
         rows: dict[str, list[np.ndarray]] = {name: [] for name in ROW_FIELDS}
         transitions: dict[str, list[np.ndarray]] = {name: [] for name in STEP_FIELDS}
         finished: list[EpisodeStats] = []
+        finals: list[FinalStates] = []
         for t in range(self.steps + 1):
             state, out = core.state(), self._pending
             obs = core.observe()
@@ -88,6 +89,16 @@ class WorldRollout:
             self._return += res.reward
             self._hidden = out.hidden
             ended = np.flatnonzero(res.terminated | res.truncated)
+            cut = np.flatnonzero(res.truncated & ~res.terminated)
+            if cut.size:  # the state the truncated episodes ended in, before the reset
+                final_obs, final_state = core.observe(), core.state()
+                groups = self.policy.form_groups(final_obs.grid[cut], final_obs.box_mask[cut],
+                                                 final_state.agent_pos[cut], out.hidden[cut])
+                seen = {"grid": final_obs.grid, "box_mask": final_obs.box_mask}
+                fields = {name: (seen[name] if name in seen else getattr(final_state, name))[cut].astype(dtype)
+                          for name, dtype in ROW_FIELDS.items() if name not in ("group_id", "order")}
+                finals.append(FinalStates(step=np.full(cut.size, t, np.int64), env=cut.astype(np.int64), **fields,
+                                          group_id=groups.group_id, order=groups.order))
             if ended.size:
                 core.reset(env_ids=ended)
                 finished.append(EpisodeStats(self._return[ended].copy(), res.success[ended].copy(),
@@ -97,5 +108,6 @@ class WorldRollout:
         arrays = {name: np.stack(rows[name]).astype(dtype, copy=False) for name, dtype in ROW_FIELDS.items()}
         arrays.update({name: np.stack(transitions[name]).astype(dtype, copy=False)
                        for name, dtype in STEP_FIELDS.items()})
+        final = FinalStates.concat(finals, {name: arrays[name][0] for name in ROW_FIELDS})
         return TrajectoryBatch(**arrays, policy_version=self.version, worker_id=0, height=core.layout.height,
-                               width=core.layout.width, episodes=EpisodeStats.concat(finished))
+                               width=core.layout.width, episodes=EpisodeStats.concat(finished), final=final)
