@@ -3,6 +3,7 @@
 scenario: close-1b2a-10
 grouping:
   mode: single        # two agents: one group, the sequential decision over both (auto needs trained scorers)
+  order: index        # no probe workers train sigma: a fixed leader, not one that flips with sigma's noise
 probe:
   num_workers: 0      # single grouping reads no affect/related scores: no labels to make
 rollout:

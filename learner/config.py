@@ -123,6 +123,16 @@ class GroupingMode(enum.Enum):
     """Every agent its own group: no sequence."""
 
 
+class DecisionOrder(enum.Enum):
+    """Who decides first inside a group (the order of the sequential actor)."""
+
+    AFFECT = "affect"
+    """Descending affect score sigma (the paper: the agent that affects the others most leads), ties by id."""
+    INDEX = "index"
+    """Ascending agent index: a fixed order, for runs whose affect scorer is never trained (no probe
+    workers): an untrained sigma differs between agents by ~0.002 and its order flips at random."""
+
+
 @dataclass(frozen=True)
 class GroupingConfig:
     """Self-organised grouping (DESIGN.md 3.2)."""
@@ -135,6 +145,9 @@ class GroupingConfig:
     """v: only agents at Euclidean cell distance < v are candidate pairs."""
     max_group_size: int = 4
     """Cap on the size of a group in auto and random modes (single mode ignores it)."""
+    order: DecisionOrder = DecisionOrder.AFFECT
+    """The decision order inside a group (random mode draws sigma at random, so ``affect`` is a random order
+    there); ``index`` where no probe workers train the affect scorer."""
 
     def __post_init__(self) -> None:
         require(0.0 <= self.tau <= 1.0, f"tau must lie in [0, 1], got {self.tau}")

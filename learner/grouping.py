@@ -24,7 +24,8 @@ The algorithm, step by step:
    that would overflow a group are the ones cut.
 4. **Labels**: in each environment copy groups are numbered 0, 1, ... in the
    order of their smallest agent id.
-5. **Decision order**: inside a group, by descending sigma, ties by agent id;
+5. **Decision order**: inside a group, by descending sigma, ties by agent id (``GroupingConfig.order``:
+   ``index`` orders by agent id alone, for runs whose affect scorer is never trained);
    ``order`` 0 is the leader.
 
 Modes (:class:`learner.config.GroupingMode`): ``auto`` runs 1-5 with the
@@ -42,7 +43,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from learner.config import ConfigError, GroupingConfig, GroupingMode
+from learner.config import ConfigError, DecisionOrder, GroupingConfig, GroupingMode
 
 
 @dataclass(frozen=True)
@@ -316,7 +317,9 @@ def group_agents(
     sigma = np.asarray(sigma, dtype=np.float32)
     if sigma.shape != (n_envs, n):
         raise ConfigError(f"sigma must have shape {(n_envs, n)}, got {sigma.shape}")
-    flat_sigma = np.ascontiguousarray(sigma.reshape(-1))
+    # The key the decision order sorts by (descending, ties by id): sigma, or all equal for the index order.
+    key = sigma if config.order is DecisionOrder.AFFECT else np.zeros_like(sigma)
+    flat_sigma = np.ascontiguousarray(key.reshape(-1))
     if config.mode is GroupingMode.NONE:
         group_id = np.tile(np.arange(n, dtype=np.int64), (n_envs, 1))
         return GroupAssignment(group_id, np.zeros((n_envs, n), np.int64), sigma)

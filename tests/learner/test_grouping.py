@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from learner.config import ConfigError, GroupingConfig, GroupingMode
+from learner.config import ConfigError, DecisionOrder, GroupingConfig, GroupingMode
 from learner.grouping import (
     GroupAssignment,
     build_group_index,
@@ -178,6 +178,28 @@ def test_none_and_single_modes() -> None:
     for e in range(2):
         expected = np.argsort(-sigma[e], kind="stable")
         assert np.argsort(single.order[e]).tolist() == expected.tolist()
+
+
+@pytest.mark.parametrize("mode", [GroupingMode.SINGLE, GroupingMode.AUTO, GroupingMode.RANDOM])
+def test_the_index_order_is_stable_whatever_sigma_says(mode: GroupingMode) -> None:
+    # An untrained affect scorer: sigma differs between agents by ~0.002 and changes every step.
+    rng = np.random.default_rng(4)
+    pos = np.tile(np.array([[0, 0], [0, 1], [1, 0], [5, 5]]), (3, 1, 1))  # [E=3, N=4, 2]
+    pairs = neighbour_pairs(pos, 3.0)
+    config = GroupingConfig(mode=mode, tau=0.0, order=DecisionOrder.INDEX)
+    orders = []
+    for _ in range(5):
+        sigma = (0.5 + 0.002 * rng.standard_normal((3, 4))).astype(np.float32)
+        groups = group_agents(config, pos, sigma, pairs, np.ones(len(pairs), np.float32))
+        for e in range(3):  # inside every group the agents decide in ascending index
+            for g in np.unique(groups.group_id[e]):
+                members = np.flatnonzero(groups.group_id[e] == g)
+                assert groups.order[e, members].tolist() == list(range(len(members)))
+        orders.append(groups.order)
+        assert np.array_equal(groups.sigma, sigma)  # the scores themselves are kept (the scorers' labels)
+    assert all(np.array_equal(o, orders[0]) for o in orders)
+    affect = group_agents(GroupingConfig(mode=mode, tau=0.0), pos, sigma, pairs, np.ones(len(pairs), np.float32))
+    assert not np.array_equal(affect.order, orders[0])  # the affect order follows the noise
 
 
 def test_random_mode_uses_uniform_scores_and_respects_cap() -> None:
