@@ -27,6 +27,9 @@ from learner.rows import StateRows
 REWARDED = 0.5
 """Team reward above which a transition counts as rewarded (a push that moved a box: +1, a delivery +11;
 the shaping terms and the -0.5 lone-push penalty stay below)."""
+PENALISED = -0.25
+"""Team reward below which a transition counts as penalised: a lone push (-0.5, with shaping of at most
+about +-0.21 a step); a step without a push stays above it."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +83,8 @@ class CriticReplay:
         if capacity < 1:
             raise ValueError(f"replay capacity must be >= 1, got {capacity}")
         self.capacity = capacity
-        self._batches: deque[tuple[TrajectoryBatch, np.ndarray, StateRows | None]] = deque(maxlen=capacity)
+        # (batch, rewarded rows, penalised rows, prepared rows) per stored batch
+        self._batches: deque[tuple[TrajectoryBatch, np.ndarray, np.ndarray, StateRows | None]] = deque(maxlen=capacity)
         self.rng = np.random.default_rng(seed)
 
     def __len__(self) -> int:
@@ -88,22 +92,33 @@ class CriticReplay:
 
     def add(self, batch: TrajectoryBatch, data: StateRows | None = None) -> None:
         """Store ``batch`` with its prepared rows (the oldest one goes when the replay is full)."""
-        rewarded = np.flatnonzero(batch.reward.reshape(-1) > REWARDED)  # rows t * E + e
-        self._batches.append((batch, rewarded, data))
+        reward = batch.reward.reshape(-1)
+        rewarded, penalised = np.flatnonzero(reward > REWARDED), np.flatnonzero(reward < PENALISED)  # rows t * E + e
+        self._batches.append((batch, rewarded, penalised, data))
 
     @property
     def rewarded_rows(self) -> int:
         """Rewarded rows held in all stored batches."""
-        return sum(len(r) for _, r, _ in self._batches)
+        return sum(len(r) for _, r, _, _ in self._batches)
 
-    def sample(self, n_rows: int, rewarded_fraction: float) -> ReplaySample:
+    @property
+    def penalised_rows(self) -> int:
+        """Penalised rows (lone pushes) held in all stored batches."""
+        return sum(len(p) for _, _, p, _ in self._batches)
+
+    def sample(self, n_rows: int, rewarded_fraction: float, penalised_fraction: float = 0.0) -> ReplaySample:
         """Up to ``n_rows`` distinct rows of one stored batch chosen uniformly; about ``rewarded_fraction`` of
-        them from its rewarded rows (drawn with replacement, so repeats merge), the rest uniform."""
+        them from its rewarded rows and ``penalised_fraction`` from its penalised ones (each drawn with
+        replacement, so repeats merge; a batch without such rows gives uniform rows instead), the rest uniform."""
         if not self._batches:
             raise ValueError("the replay is empty")
-        batch, rewarded, data = self._batches[int(self.rng.integers(len(self._batches)))]
+        batch, rewarded, penalised, data = self._batches[int(self.rng.integers(len(self._batches)))]
         total = batch.steps * batch.n_envs
-        n_rewarded = int(round(n_rows * rewarded_fraction)) if len(rewarded) else 0
-        picked = [self.rng.choice(rewarded, size=n_rewarded)] if n_rewarded else []
-        picked.append(self.rng.choice(total, size=min(n_rows - n_rewarded, total), replace=False))
+        picked = []
+        for special, fraction in ((rewarded, rewarded_fraction), (penalised, penalised_fraction)):
+            count = int(round(n_rows * fraction)) if len(special) else 0
+            if count:
+                picked.append(self.rng.choice(special, size=count))
+        n_uniform = n_rows - sum(len(p) for p in picked)
+        picked.append(self.rng.choice(total, size=min(max(n_uniform, 0), total), replace=False))
         return ReplaySample(batch, np.unique(np.concatenate(picked)).astype(np.int64), data)

@@ -109,6 +109,12 @@ class LearnerConfig:
     """State rows (environment copies x steps) per replayed minibatch."""
     replay_rewarded_fraction: float = 0.5
     """Fraction of each replayed minibatch drawn from rewarded transitions (pushes that moved a box)."""
+    replay_penalised_fraction: float = 0.0
+    """Fraction drawn from penalised transitions (lone pushes, -0.5): the contrast to the rewarded ones, so
+    that oversampling the rewarded pushes does not teach the critic that every push pays."""
+    replay_trains_encoder: bool = True
+    """The replay's critic-only steps move the shared encoders too (with ``critic_trains_encoder``); False:
+    they train the critic and the mixer only, so the actor's policy changes only in its own PPO steps."""
 
     def lr_at(self, updates: int) -> float:
         """The main optimiser's learning rate at update number ``updates`` (the linear decay above)."""
@@ -154,4 +160,8 @@ class LearnerConfig:
         require(
             0.0 <= self.replay_rewarded_fraction <= 1.0,
             f"replay_rewarded_fraction must lie in [0, 1], got {self.replay_rewarded_fraction}",
+        )
+        require(
+            0.0 <= self.replay_penalised_fraction <= 1.0 - self.replay_rewarded_fraction,
+            f"replay_penalised_fraction must lie in [0, 1 - replay_rewarded_fraction], got {self.replay_penalised_fraction}",
         )

@@ -205,15 +205,16 @@ class Learner:
             return []
         self.replay.add(batch, data)
         cfg = self.config
-        return [ReplayRows.of(self.replay.sample(cfg.replay_rows, cfg.replay_rewarded_fraction))
+        return [ReplayRows.of(self.replay.sample(cfg.replay_rows, cfg.replay_rewarded_fraction,
+                                                 cfg.replay_penalised_fraction))
                 for _ in range(cfg.replay_steps)]
 
     def _replay_step(self, sample: ReplayRows, following: torch.Tensor) -> dict[str, torch.Tensor]:
         """One critic-only step on replayed rows against one-step greedy targets of the target networks
         (``following`` [R]: Q̄_tot of each row's next state, from the update's shared target pass)."""
         target = sample.reward + self.loss.gamma * (~sample.terminated).float() * following
-        fwd = forward(self.policy, sample.data, sample.rows, sample.actions, self.config.critic_trains_encoder,
-                      self.precision)
+        trains_encoder = self.config.critic_trains_encoder and self.config.replay_trains_encoder
+        fwd = forward(self.policy, sample.data, sample.rows, sample.actions, trains_encoder, self.precision)
         parts = self._critic_losses(fwd, target)
         self._optimise(self._critic_total(parts))
         return {name: value.detach() for name, value in parts.items()}

@@ -134,6 +134,27 @@ def test_replay_is_bounded_and_oversamples_rewarded_rows() -> None:
         CriticReplay(0)
 
 
+def test_replay_draws_its_stated_shares_of_rewarded_and_penalised_rows() -> None:
+    replay = CriticReplay(1, seed=1)
+    batch = _batch(16, 8, [(1, 1), (5, 2)])  # 128 rows: 2 rewarded, 3 penalised (lone pushes), the rest 0
+    reward = batch.reward.copy()
+    reward[[3, 7, 9], [0, 4, 6]] = -0.5 + np.array([0.2, -0.2, 0.0], np.float32)  # with shaping
+    reward[0, 0], reward[0, 1] = 0.2, -0.2  # shaping alone: neither
+    batch = dataclasses.replace(batch, reward=reward)
+    replay.add(batch)
+    assert replay.rewarded_rows == 2 and replay.penalised_rows == 3
+    flat = reward.reshape(-1)
+    counts = np.zeros(3)
+    for _ in range(400):
+        rows = replay.sample(20, 0.25, 0.25).rows
+        counts += [(flat[rows] > 0.5).sum(), (flat[rows] < -0.25).sum(), len(rows)]
+    # 5 rewarded and 5 penalised draws a minibatch, with replacement: 2 (1 - 1/2^5) = 1.94 and 3 (1 - (2/3)^5)
+    # = 2.60 distinct rows expected (uniform sampling alone: 0.31 and 0.47 of 20 rows)
+    assert 1.85 <= counts[0] / 400 <= 2.0 and 2.5 <= counts[1] / 400 <= 3.0
+    with pytest.raises(ConfigError, match="replay_penalised_fraction"):
+        LearnerConfig(replay_rewarded_fraction=0.8, replay_penalised_fraction=0.3)
+
+
 def test_replay_settings_are_validated() -> None:
     with pytest.raises(ConfigError, match="replay_batches"):
         LearnerConfig(replay_steps=2, replay_batches=0)

@@ -260,3 +260,21 @@ def test_a_truncated_transition_is_bootstrapped_from_the_state_its_episode_ended
     assert not torch.allclose(q_final, q_restart)
     stats = learner.update(batch)
     assert np.isfinite(stats.losses["td"])
+
+
+@pytest.mark.parametrize("trains_encoder", [True, False])
+def test_replay_steps_move_the_shared_encoders_only_when_asked(trains_encoder: bool) -> None:
+    from learner.rows import StateRows
+    from learner.targets import TargetRequest, shared_target_pass
+
+    learner = _learner(replay_batches=2, replay_steps=1, replay_trains_encoder=trains_encoder)
+    batch = _world().next_batch()
+    data = StateRows.of(batch, prepare=learner.policy.prepare)
+    (sample,) = learner._sample_replay(batch, data)
+    (following,) = shared_target_pass(learner.target, [TargetRequest(sample.data, sample.next_rows)])
+    encoder = [p.detach().clone() for p in learner.policy.obs_encoder.parameters()]
+    critic = [p.detach().clone() for p in learner.policy.critic.parameters()]
+    learner._replay_step(sample, following)
+    moved = any(not torch.equal(a, b) for a, b in zip(encoder, learner.policy.obs_encoder.parameters()))
+    assert moved is trains_encoder
+    assert any(not torch.equal(a, b) for a, b in zip(critic, learner.policy.critic.parameters()))
