@@ -137,7 +137,9 @@ class TrainingLoop:
         self.metrics.record_rollout(info)
         self.progress.add_phases("rollout", info.phases)
         self.queue.append(batch_ref)
-        if self.config.rollout.flow_control and len(self.queue) >= limit:
+        if self.config.rollout.synchronous:
+            self.parked.append(i)  # resumes once the update of this batch has published its weights
+        elif self.config.rollout.flow_control and len(self.queue) >= limit:
             self.parked.append(i)  # resumes as soon as the learner takes a batch
         else:
             self.launch(i)  # never waits for new weights: it pulls whatever version is newest
@@ -186,6 +188,9 @@ class TrainingLoop:
                 self.on_eval_due()
         self.lags.append(report.lag)
         self.metrics.policy_lag.observe(report.lag)
+        if self.config.rollout.synchronous:
+            while self.parked:  # the new weights are in the store: sample the next batches with them
+                self.launch(self.parked.popleft())
         p.policy_version = report.version
         self.metrics.policy_version.set(report.version)
         if not report.dropped:  # one progress record per update: a dropped batch shows in the next one's count
@@ -328,7 +333,7 @@ class TrainingLoop:
     def start_next_update(self) -> None:
         if self.update is None and self.queue:
             batch_ref = self.queue.popleft()
-            if self.parked:
+            if self.parked and not self.config.rollout.synchronous:
                 self.launch(self.parked.popleft())
             self.update = self.links.submit_update(batch_ref)
 

@@ -62,6 +62,10 @@ class RolloutConfig:
     """Hold a finished worker back while max_queued_batches wait, instead of letting it sample batches that
     would be dropped: on a machine where workers and learner share cores, dropped batches only steal the
     learner's CPU. False: workers never pause and the oldest waiting batch is dropped."""
+    synchronous: bool = False
+    """Each worker waits for the weights of the update its batch went into before it samples again: with
+    one worker every batch has policy lag 0 and rollout and learning never overlap (about half the
+    throughput). For telling the effect of the service's asynchrony apart (docs/LEARNING.md)."""
     env_address: str = ""
     """host:port of a ``sosmarl serve-env`` server hosting the workers' environments (empty = in-process
     copies): each worker creates its E copies there and steps them with one call per step. The token, if the

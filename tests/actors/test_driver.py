@@ -278,3 +278,13 @@ def test_the_time_breakdown_adds_up_per_process_and_phase_and_is_exported(tmp_pa
     prom = loop.metrics.exposition().decode()
     assert 'sosmarl_time_seconds_total{phase="env",process="rollout"} 0.75' in prom
     assert 'sosmarl_time_seconds_total{phase="idle",process="learner"} 3.0' in prom
+
+
+def test_a_synchronous_worker_waits_for_the_weights_its_batch_made(tmp_path: Path) -> None:
+    loop, links = _loop(tmp_path, "rollout.synchronous=true", "rollout.num_workers=1")
+    loop.on_rollout_done("b1", RolloutInfo(0, 0, 32, _episodes([])))
+    assert list(loop.parked) == [0] and links.launched == []
+    loop.start_next_update()  # the learner takes the batch: the worker still waits
+    assert links.updates == ["b1"] and links.launched == []
+    loop.on_update_done(_report(1), "w1")
+    assert [v for v, _ in links.published] == [1] and links.launched == [0] and not loop.parked
