@@ -113,6 +113,9 @@ class TrainingLoop:
         self.rollouts: dict[Any, tuple[int, Any]] = {}  # info ref -> (worker id, batch ref)
         self.update: tuple[Any, Any] | None = None  # (report ref, weights ref) of the update in flight
         self.evaluation: Any = None  # ref of the evaluation in flight
+        self.evaluated: Any = None  # ref of the weights it evaluates
+        best = run_dir.best_record()
+        self.best_success = -1.0 if best is None else float(best["success_rate"])  # kept across resumes
         self.weights_ref = weights_ref  # the newest published weights
         self.published = version  # their version
         self.checkpoints = CheckpointSchedule(run_dir.checkpoints, config.limits.checkpoint_every,
@@ -199,12 +202,19 @@ class TrainingLoop:
     def on_eval_due(self) -> None:
         if self.evaluation is None:  # one evaluation at a time: a due one is skipped while one runs
             self.evaluation = self.links.start_eval(self.weights_ref, EVAL_SEED + self.progress.updates)
+            self.evaluated = self.weights_ref
 
-    def on_eval_done(self, result: EvalResult) -> None:
+    def on_eval_done(self, result: EvalResult, weights_ref: Any) -> None:
+        """Log an evaluation of the weights ``weights_ref``; the best one so far keeps its weights."""
         self.evaluation = None
         self.progress.last_eval = result
         self.metrics.record_eval(result.success_rate, result.reach_rate)
-        self.recorder.evaluation(self.run_dir.append_eval(result, self.progress.env_steps, self.wall()))
+        record = self.run_dir.append_eval(result, self.progress.env_steps, self.wall())
+        self.recorder.evaluation(record)
+        if result.success_rate > self.best_success:
+            self.best_success = result.success_rate
+            self.run_dir.write_best(with_run_config(self.links.get(weights_ref), self.config),
+                                    {**record, "policy_version": result.version})
 
     def on_labels(self, labels: list[LabelBatch]) -> None:
         self.recorder.beat("probe_pool")
@@ -312,7 +322,7 @@ class TrainingLoop:
             else:
                 self.on_update_done(report, self.update[1])
         elif ref == self.evaluation:
-            self.on_eval_done(self.links.get(ref))
+            self.on_eval_done(self.links.get(ref), self.evaluated)
 
     def poll_probes(self) -> None:
         if self.pool is None:
@@ -372,7 +382,8 @@ class TrainingLoop:
         version, weights = self.links.final_weights()
         self.run_dir.write_policy(with_run_config(weights, self.config))
         self.recorder.policy(version, self.run_dir.policy_path.read_bytes())
-        self.on_eval_done(self.links.get(self.links.start_eval(self.links.put(weights), EVAL_SEED)))
+        final = self.links.put(weights)
+        self.on_eval_done(self.links.get(self.links.start_eval(final, EVAL_SEED)), final)
         self.run_dir.write_metrics(self.metrics.exposition())
 
 

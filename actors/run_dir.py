@@ -3,6 +3,8 @@
     RUN_DIR/config.yaml          the full RunConfig of the run (resume reads it)
     RUN_DIR/checkpoints/         ckpt_<updates>.pt, atomic, weights-only loadable
     RUN_DIR/policy.safetensors   newest policy weights (render, evaluation, policy server)
+    RUN_DIR/best_policy.safetensors  the weights of the best greedy evaluation so far, and
+    RUN_DIR/best.json            that evaluation's record (the absolute metric of ``sosmarl compare``)
     RUN_DIR/metrics.jsonl        one line per learner update (progress figures, losses)
     RUN_DIR/eval.jsonl           one line per greedy evaluation
     RUN_DIR/metrics.prom         final Prometheus exposition of the run's metrics
@@ -64,6 +66,21 @@ class RunDirectory:
 
     def write_policy(self, weights: bytes) -> None:
         atomic_write_bytes(self.policy_path, weights)
+
+    @property
+    def best_policy_path(self) -> Path:
+        return self.root / "best_policy.safetensors"
+
+    def best_record(self) -> dict[str, Any] | None:
+        """The record of the best evaluation so far (None before the first one)."""
+        path = self.root / "best.json"
+        return json.loads(path.read_text()) if path.is_file() else None
+
+    def write_best(self, weights: bytes, record: dict[str, Any]) -> None:
+        """Keep ``weights`` as the best policy and ``record`` as its evaluation (the policy first: a crash
+        between the two leaves a record that undersells the file, never one that names weights not there)."""
+        atomic_write_bytes(self.best_policy_path, weights)
+        atomic_write_bytes(self.root / "best.json", json.dumps(record, default=float, sort_keys=True).encode())
 
     def write_metrics(self, exposition: bytes) -> None:
         atomic_write_bytes(self.root / "metrics.prom", exposition)

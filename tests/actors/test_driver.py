@@ -18,7 +18,13 @@ from actors.metrics import RunMetrics
 from actors.run_config import load_run_config
 from actors.run_dir import RunDirectory
 from learner.batch import EpisodeStats
+from learner.config import ModelConfig
+from learner.policy import Policy
+from learner.weights_io import load_weights, policy_bytes
 from runstore.recorder import NullRecorder
+
+MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8,
+                    state_dim=16, scoring_hidden=8)
 
 
 class FakeLinks:
@@ -169,11 +175,23 @@ def test_a_dropped_update_counts_as_dropped_and_publishes_nothing(tmp_path: Path
 
 
 def test_an_evaluation_is_logged_and_frees_the_slot(tmp_path: Path) -> None:
-    loop, _ = _loop(tmp_path)
+    loop, links = _loop(tmp_path)
+    weights = {f"w{v}": policy_bytes(Policy(MODEL, seed=v), v) for v in (3, 4, 5)}
+    links.get = weights.get  # type: ignore[method-assign]
     loop.evaluation = "eval1"
-    loop.on_eval_done(EvalResult(3, 2, 0.5, 0.5, -1.0, 20.0))
+    loop.on_eval_done(EvalResult(3, 2, 0.5, 0.5, -1.0, 20.0), "w3")
     assert loop.evaluation is None and loop.progress.last_eval is not None
     assert loop.run_dir.read_jsonl("eval.jsonl")[0]["success_rate"] == 0.5
+    # the best evaluation keeps its weights: a worse one leaves them, a better one replaces them
+    loop.on_eval_done(EvalResult(4, 2, 0.0, 0.0, -1.0, 20.0), "w4")
+    assert loop.run_dir.best_record()["policy_version"] == 3
+    loop.on_eval_done(EvalResult(5, 2, 1.0, 1.0, 1.0, 20.0), "w5")
+    best = loop.run_dir.best_record()
+    assert best["policy_version"] == 5 and best["success_rate"] == 1.0
+    assert load_weights(Policy(MODEL, seed=0), loop.run_dir.best_policy_path.read_bytes()) == 5
+    # a resumed loop starts from the stored best, not below it
+    again = TrainingLoop(loop.config, links, loop.run_dir, RunMetrics(), NullRecorder(), None, RunCounters(), 5, "w5")
+    assert again.best_success == 1.0
 
 
 def test_labels_go_to_the_learner(tmp_path: Path) -> None:
