@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from actors.eval_seed import ABSOLUTE_EVAL_SEED
 from actors.probe_types import ProbeConfig
 from learner.checkpoint import atomic_write_bytes
 
@@ -194,7 +195,26 @@ def train_cell(cell: Cell, out: Path, budget: Budget, settings: Sequence[str],
     return {"scenario": cell.scenario, "algo": cell.algo, "seed": cell.seed, "budget": asdict(budget),
             "settings": list(settings), "env_steps": progress.env_steps, "updates": progress.updates,
             "wall_seconds": progress.wall_seconds, "eval": final.summary(), "episodes": episodes, "curve": curve,
-            "evals": evals, "run_dir": str(run_dir.root), "stopped": stop.is_set()}
+            "evals": evals, "absolute": absolute_metric(run_dir, config), "run_dir": str(run_dir.root),
+            "stopped": stop.is_set()}
+
+
+ABSOLUTE_EPISODES_FACTOR = 10
+"""The absolute metric re-evaluates the best policy with this many times the run's evaluation episodes."""
+
+
+def absolute_metric(run_dir: Any, config: Any) -> dict[str, Any] | None:
+    """The absolute metric of the MARL evaluation protocol (Colas et al. 2018, Gorsane et al. 2022): the
+    run's best greedy evaluation's weights (``best_policy.safetensors``) re-evaluated with
+    ``ABSOLUTE_EPISODES_FACTOR`` x ``limits.eval_episodes`` episodes on fresh seeds (None without a best)."""
+    from actors.evaluation import evaluate_weights
+    from actors.wiring import resolve_scenario
+
+    if not run_dir.best_policy_path.is_file():
+        return None
+    result = evaluate_weights(run_dir.best_policy_path.read_bytes(), resolve_scenario(config), config.map_seed,
+                              ABSOLUTE_EPISODES_FACTOR * config.limits.eval_episodes, ABSOLUTE_EVAL_SEED)
+    return {**result.summary(), "best": run_dir.best_record()}
 
 
 def run_comparison(

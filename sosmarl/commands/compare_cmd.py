@@ -111,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {str(out)!r} is a file")
     from actors.comparison import plan, run_comparison
-    from actors.comparison_tables import write_curves, write_fixed_starts, write_tables
+    from actors.comparison_tables import load_results, write_curves, write_fixed_starts, write_tables
+    from actors.marl_eval import write_marl_eval
 
     if budget is not None:
         from actors.cluster import start_ray, stop_ray
@@ -142,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"trained {trained} cells, skipped {skipped} with results"
               + ("; interrupted: run the same command again to continue" if stop.is_set() else ""), file=sys.stderr)
     written = write_tables(out, algos) + write_fixed_starts(out) + write_curves(out, algos)
+    written += write_marl_eval(out, load_results(out), algos)
     if args.latency:
         written.append(write_latency(out))
     for path in written:

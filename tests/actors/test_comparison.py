@@ -14,6 +14,7 @@ import pytest
 
 from actors.comparison import Budget, Cell, expand_algos, plan, result_path, run_comparison, train_cell
 from actors.comparison_tables import mean_ci, seed_band, write_curves, write_tables
+from actors.run_config import load_run_config
 from tests.actors.test_service import TINY
 
 
@@ -151,6 +152,9 @@ def test_one_real_cell_then_skipped(ray_cluster: object, tmp_path: Path) -> None
     record = json.loads(result_path(tmp_path, cells[0]).read_text())
     assert record["algo"] == "mappo" and record["updates"] >= 2 and len(record["curve"]) >= 2
     assert 0.0 <= record["eval"]["success_rate"] <= 1.0 and "success_ci95" in record["eval"]
+    # the absolute metric: the run's best policy (here its final evaluation's) with 10x the episodes
+    episodes = load_run_config(None, settings).limits.eval_episodes
+    assert record["absolute"]["episodes"] == 10 * episodes and record["absolute"]["best"]["policy_version"] >= 2
     assert run_comparison(cells, tmp_path, budget, settings, train=train_cell, stop=threading.Event(),
                           stream=io.StringIO()) == (0, 1)
     assert write_tables(tmp_path)
@@ -176,6 +180,9 @@ def test_compare_cli_tables_only_and_latency(tmp_path: Path, capsys: pytest.Capt
     assert "| algorithm | run-1 | run-2 | run-3 | run-4 | AVG |" in fixed
     assert "| MAPPO | 55.0 | 90.0 (1/2) | 70.0 (1/2) | 40.0 | 58.3 |" in fixed
     assert "| QMIX |" not in fixed  # a result without per-start episodes has no row
+    rows = json.loads((tmp_path / "summary.json").read_text())  # the MARL evaluation protocol's files too
+    assert {(r["algorithm"], r["seeds"]) for r in rows} == {("mappo", 2), ("qmix", 1)}
+    assert set(json.loads((tmp_path / "marl_eval.json").read_text())["BoxPush"]["arena-4b8a-35"]) == {"mappo", "qmix"}
     assert main(["compare", "--scenarios", "close-1b2a-10", "--budget-minutes", "0"]) == 2
     assert "a budget needs --budget-steps > 0 or --budget-minutes > 0" in capsys.readouterr().err
     assert main(["compare", "--scenarios", "close-1b2a-10", "--budget-steps", "100", "--parallel", "0"]) == 2
