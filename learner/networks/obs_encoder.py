@@ -153,10 +153,15 @@ class ObsEncoder(nn.Module):
     def map_codes(self, patches: torch.Tensor) -> torch.Tensor:
         """One vector per map: patches [B, 144 C] -> nodes [B, x+1, d] (environment map first)."""
         b, x = patches.shape[0], self.obs_boxes
-        patches = patches.to(self.env_cnn.proj.weight.dtype)
+        # Straight from uint8 to the dtype the matmuls run in (bf16 under autocast), one part at a time: each
+        # conversion then writes a contiguous block, with no float32 copy for autocast to cast again and no
+        # reshape copy of a column slice (together a fifth of a bf16 update: docs/PERFORMANCE.md).
+        device = patches.device.type
+        dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else self.env_cnn.proj.weight.dtype
         env_size = 144 * ENV_CHANNELS
-        env_code = self.env_cnn.forward_patches(patches[:, :env_size].view(b, 3, 3, 2, 2, 4 * ENV_CHANNELS))
-        box_patches = patches[:, env_size:].reshape(b * x, 3, 3, 2, 2, 4 * BOX_CHANNELS)
+        env_patches = patches[:, :env_size].to(dtype).reshape(b, 3, 3, 2, 2, 4 * ENV_CHANNELS)
+        env_code = self.env_cnn.forward_patches(env_patches)
+        box_patches = patches[:, env_size:].to(dtype).reshape(b * x, 3, 3, 2, 2, 4 * BOX_CHANNELS)
         box_code = self.box_cnn.forward_patches(box_patches).view(b, x, -1)  # [B, x, d]
         return torch.cat([env_code[:, None], box_code], dim=1)
 
