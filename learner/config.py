@@ -194,12 +194,12 @@ class LossConfig:
     pushes; the decay lets the policy sharpen on what it learned."""
     entropy_decay_updates: int = 200
     """Updates over which the entropy weight moves from ``entropy_coef`` to ``entropy_coef_final``."""
-    entropy_decay_after_curriculum: bool = False
+    entropy_decay_after_curriculum: bool = True
     """Count the schedule's updates from the first batch whose episodes start from the scenario's own
     distribution (``TrajectoryBatch.scenario_starts``: the start curriculum is done), so that the weight stays
-    at ``entropy_coef`` while the curriculum runs; False (the default): from the first update, when on
-    ``close-1b2a-10`` the weight reaches its floor around curriculum level 3. Off by default until measured
-    over seeds: one seed each way is in docs/LEARNING.md. A run without a curriculum (fixed starts, or
+    at ``entropy_coef`` while the curriculum runs (the default: on ``close-1b2a-10``, 3 seeds x 512k env steps,
+    final greedy 0.52-0.62 against 0.03-0.20 without it, docs/LEARNING.md); False: from the first update, when
+    the weight reaches its floor around curriculum level 3. A run without a curriculum (fixed starts, or
     ``explore.curriculum: false``) decays from its first update either way."""
     gamma: float = 0.99
     """Discount factor of the TD targets."""
