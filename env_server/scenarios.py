@@ -228,7 +228,22 @@ def _paper_scenarios() -> tuple[Scenario, ...]:
         ascii_map=str(Path(__file__).with_name("arenas") / "arena_1b2a_10.txt"),
         paper_table="smoke",
     )
-    return (*generated, arena, smoke, smoke_fixed)
+    # Not from the paper: the next step up from close-1b2a-10 (issue 22), two pairs and two boxes in a
+    # 14x14 open room with two goals, the room's episode length doubled.
+    room = Scenario(
+        name="close-2b4a-14",
+        mode=Mode.CLOSE,
+        height=14,
+        width=14,
+        n_agents=4,
+        n_boxes=2,
+        n_goals=2,
+        max_steps=100,
+        map_kind=MapKind.OPEN,
+        obstacle_density=0.0,
+        paper_table="smoke",
+    )
+    return (*generated, arena, smoke, room, smoke_fixed)
 
 
 def list_scenarios() -> tuple[Scenario, ...]:

@@ -321,3 +321,18 @@ def test_ascii_boxes_packed_tightly_still_build() -> None:
 def test_bad_seed_is_rejected() -> None:
     with pytest.raises(BoxPushError, match=r"seed must be a non-negative integer, got -1"):
         build_layout(get_scenario("close-2b4a-30"), -1)
+
+
+def test_the_two_pair_room_builds_and_steps() -> None:
+    from env_server.core import BoxPushCore
+
+    room = get_scenario("close-2b4a-14")
+    assert (room.height, room.width, room.n_agents, room.n_boxes, room.n_goals, room.max_steps) == (14, 14, 4, 2, 2, 100)
+    assert room.mode is Mode.CLOSE and room.map_kind is MapKind.OPEN
+    layout = build_layout(room, 0)
+    core = BoxPushCore(layout, n_envs=3, mode=room.mode, max_steps=room.max_steps, seed=0)
+    state = core.state()
+    assert state.agent_pos.shape == (3, 4, 2) and state.box_pos.shape == (3, 2, 2)
+    for _ in range(room.max_steps):
+        res = core.step(np.zeros((3, 4), np.int64))
+    assert res.truncated.all()
