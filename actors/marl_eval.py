@@ -126,7 +126,8 @@ def performance_profile(path: Path, results: Sequence[dict[str, Any]], algo_orde
     from rliable import library, plot_utils
 
     cells = _by_cell(results)
-    algos = [a for a in dict.fromkeys([*algo_order, *sorted({a for _, a in cells})]) if any(a == b for _, b in cells)]
+    present = {algo for _, algo in cells}
+    algos = [a for a in dict.fromkeys([*algo_order, *sorted(present)]) if a in present]
     scores = {}
     for algo in algos:
         columns = [[float(r["eval"][METRIC]) for r in runs] for (_, a), runs in cells.items() if a == algo]
