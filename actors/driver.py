@@ -81,6 +81,16 @@ class Links(Protocol):
         """The refs of ``refs`` that are ready (at most one), after at most ``timeout`` seconds."""
 
 
+class Board(Protocol):
+    """Where the curves go besides ``metrics.jsonl`` (``actors.tensorboard_log.TensorBoardLog``)."""
+
+    def progress(self, record: dict[str, Any]) -> None: ...
+
+    def evaluation(self, record: dict[str, Any]) -> None: ...
+
+    def rewind(self, env_steps: int) -> None: ...
+
+
 class ProbeSource(Protocol):
     """The probe pool as the loop uses it (``actors.probe_pool.ProbePool``)."""
 
@@ -97,10 +107,10 @@ class TrainingLoop:
     def __init__(self, config: RunConfig, links: Links, run_dir: RunDirectory, metrics: RunMetrics,
                  recorder: RunRecorder, pool: ProbeSource | None, counters: RunCounters, version: int,
                  weights_ref: Any, on_progress: Callable[[Progress], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, board: Board | None = None) -> None:
         self.config, self.links, self.run_dir, self.metrics, self.recorder, self.pool = (
             config, links, run_dir, metrics, recorder, pool)
-        self.on_progress, self.clock = on_progress, clock
+        self.on_progress, self.clock, self.board = on_progress, clock, board
         self.progress = Progress(policy_version=version)
         self.progress.set_counters(counters)
         self.elapsed_before = counters.wall_seconds
@@ -211,6 +221,8 @@ class TrainingLoop:
         self.metrics.record_eval(result.success_rate, result.reach_rate)
         record = self.run_dir.append_eval(result, self.progress.env_steps, self.wall())
         self.recorder.evaluation(record)
+        if self.board is not None:
+            self.board.evaluation(record)
         if result.success_rate > self.best_success:
             self.best_success = result.success_rate
             self.run_dir.write_best(with_run_config(self.links.get(weights_ref), self.config),
@@ -244,6 +256,8 @@ class TrainingLoop:
         self.metrics.worker_restarts.labels(role="learner").inc()
         p.set_counters(counters)
         self.run_dir.drop_records_after(counters.updates, counters.env_steps)
+        if self.board is not None:
+            self.board.rewind(counters.env_steps)
         p.policy_version = version
         self._publish(version, weights_ref)
 
@@ -280,6 +294,8 @@ class TrainingLoop:
         self.metrics.reach_rate.set(p.reach_rate)
         self.metrics.episode_return.set(p.mean_return)
         self.run_dir.append_metrics(p.as_dict())
+        if self.board is not None:
+            self.board.progress(p.as_dict())
         if self.on_progress is not None:
             self.on_progress(p)
         self.recorder.progress(p.as_dict())

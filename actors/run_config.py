@@ -100,6 +100,9 @@ class RunLimits:
     """Learner updates between greedy evaluations (0 = only at the end)."""
     eval_episodes: int = 20
     """Episodes per greedy evaluation."""
+    tensorboard: bool = True
+    """Write TensorBoard event files into RUN_DIR/tensorboard/ (``actors.tensorboard_log``): the curves of
+    ``metrics.jsonl`` and ``eval.jsonl`` against env steps, and the run config as text."""
 
     def __post_init__(self) -> None:
         require(self.env_steps >= 1, f"limits.env_steps must be >= 1, got {self.env_steps}")

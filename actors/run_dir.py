@@ -8,6 +8,7 @@
     RUN_DIR/metrics.jsonl        one line per learner update (progress figures, losses)
     RUN_DIR/eval.jsonl           one line per greedy evaluation
     RUN_DIR/metrics.prom         final Prometheus exposition of the run's metrics
+    RUN_DIR/tensorboard/         TensorBoard event files (``actors.tensorboard_log``; ``limits.tensorboard``)
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ class RunDirectory:
     @property
     def config_path(self) -> Path:
         return self.root / "config.yaml"
+
+    @property
+    def tensorboard(self) -> Path:
+        return self.root / "tensorboard"
 
     @property
     def policy_path(self) -> Path:

@@ -35,6 +35,7 @@ from actors.progress import Progress
 from actors.ray_actors import LearnerDeviceError, learner_actor, probe_actor, rollout_actor, weight_store_actor
 from actors.run_config import RunConfig, run_config_dict
 from actors.run_dir import RunDirectory
+from actors.tensorboard_log import TensorBoardLog
 from env_server.scenarios import Scenario, apply_overrides, get_scenario
 from env_server.seeds import Stream, stream_seed
 from learner.label_batch import LabelBatch
@@ -190,6 +191,16 @@ def probe_pool(config: RunConfig, scenario: Scenario, names: ActorNames) -> Prob
     )
 
 
+def open_board(config: RunConfig, run_dir: RunDirectory, resumed_env_steps: int | None) -> TensorBoardLog | None:
+    """The run's TensorBoard log (None when ``limits.tensorboard`` is off); a fresh run's gets the config."""
+    if not config.limits.tensorboard:
+        return None
+    board = TensorBoardLog(run_dir.tensorboard, resumed_env_steps)
+    if resumed_env_steps is None:
+        board.config(run_config_dict(config))
+    return board
+
+
 def connect(config: RunConfig, run_dir: RunDirectory, resume_from: Path | None, recorder: RunRecorder,
             on_progress: Callable[[Progress], None] | None) -> tuple[TrainingLoop, RayLinks, ProbePool | None]:
     """Build the actors and the loop over them (Ray must be initialised)."""
@@ -207,7 +218,9 @@ def connect(config: RunConfig, run_dir: RunDirectory, resume_from: Path | None, 
         # A crashed driver may have logged updates past its last checkpoint: the resumed run logs them again.
         run_dir.drop_records_after(counters.updates, counters.env_steps)
     pool = probe_pool(config, scenario, names)
-    loop = TrainingLoop(config, links, run_dir, metrics, recorder, pool, counters, version, weights_ref, on_progress)
+    board = open_board(config, run_dir, None if resume_from is None else counters.env_steps)
+    loop = TrainingLoop(config, links, run_dir, metrics, recorder, pool, counters, version, weights_ref, on_progress,
+                        board=board)
     return loop, links, pool
 
 
@@ -242,6 +255,8 @@ def run_training(
         recorder.stopped(RunStatus.FAILED)
         raise
     finally:
+        if loop.board is not None:
+            loop.board.close()
         if pool is not None:
             pool.close()
         links.close()

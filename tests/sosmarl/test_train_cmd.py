@@ -212,3 +212,11 @@ def test_resume_after_a_driver_sigkill_continues_from_the_checkpoint_without_dup
     assert final is not None and load_checkpoint(final)["counters"]["updates"] == after[-1]["updates"]
     evals = [r["env_steps"] for r in _records(run_dir, "eval.jsonl")]
     assert evals == sorted(evals) and evals[-1] == after[-1]["env_steps"]  # the resumed run's final evaluation
+    # TensorBoard's curves go on the same way: the events past the checkpoint are purged, none twice.
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    board = EventAccumulator(str(run_dir / "tensorboard"))
+    board.Reload()
+    assert [e.step for e in board.Scalars("train/success_rate")] == [r["env_steps"] for r in after]
+    assert [e.step for e in board.Scalars("eval/success_rate")] == evals
+    assert "config/text_summary" in board.Tags()["tensors"]
