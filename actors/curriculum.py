@@ -21,6 +21,7 @@ import numpy as np
 from env_server.core import BoxPushCore
 from env_server.state import EnvState
 from actors.shaping import push_cells
+from actors.start_priorities import StartPriorities
 from learner.config import require
 
 
@@ -52,6 +53,13 @@ class ExplorationConfig:
     had reached level 4-5 after 5 minutes)."""
     scenario_fraction: float = 0.2
     """Fraction of training episodes that start from the scenario's own distribution while the curriculum runs."""
+    prioritise_starts: bool = False
+    """Draw each curriculum box's anchor with weight ``priority_floor`` + (1 - s), s the moving average of
+    whether boxes that started there were delivered (``actors.start_priorities``), instead of uniformly."""
+    priority_rate: float = 0.1
+    """Rate of the per-anchor moving average s (about the last 1 / rate boxes started at an anchor)."""
+    priority_floor: float = 0.1
+    """Weight an anchor keeps when every box from it is delivered (> 0: solved starts stay in the mix)."""
 
     def __post_init__(self) -> None:
         require(self.shaping_coef >= 0, f"explore.shaping_coef must be >= 0, got {self.shaping_coef}")
@@ -62,6 +70,8 @@ class ExplorationConfig:
             0 < self.promote_success <= 1,
             f"explore.promote_success must lie in (0, 1], got {self.promote_success}",
         )
+        require(0 < self.priority_rate <= 1, f"explore.priority_rate must lie in (0, 1], got {self.priority_rate}")
+        require(self.priority_floor > 0, f"explore.priority_floor must be > 0, got {self.priority_floor}")
         require(self.promote_window >= 1, f"explore.promote_window must be >= 1, got {self.promote_window}")
         require(
             0 <= self.scenario_fraction <= 1,
@@ -71,12 +81,12 @@ class ExplorationConfig:
 
 def place_boxes_near_goals(
     state: EnvState, walls: np.ndarray, potential: np.ndarray, best_dir: np.ndarray, max_pushes: int,
-    rng: np.random.Generator,
+    rng: np.random.Generator, weights: np.ndarray | None = None,
 ) -> np.ndarray:
-    """New box anchors int16 [M, 2]: each undelivered box at an anchor drawn uniformly among the free ones
-    whose potential is in 1..``max_pushes`` and that have a valid best push; a box for which no such anchor
-    is free keeps its anchor. The agents are placed afterwards (``place_near_boxes``), so they are ignored
-    here; boxes never overlap each other."""
+    """New box anchors int16 [M, 2]: each undelivered box at an anchor drawn among the free ones whose
+    potential is in 1..``max_pushes`` and that have a valid best push, uniformly or in proportion to
+    ``weights`` float [H, W] (positive); a box for which no such anchor is free keeps its anchor. The agents
+    are placed afterwards (``place_near_boxes``), so they are ignored here; boxes never overlap each other."""
     candidate = (potential >= 1) & (potential <= max_pushes) & (best_dir >= 0)  # [H, W] anchors
     taken = walls.copy()
     boxes = state.box_pos.copy()
@@ -89,7 +99,11 @@ def place_boxes_near_goals(
         blocked = taken[:-1, :-1] | taken[1:, :-1] | taken[:-1, 1:] | taken[1:, 1:]  # [H-1, W-1]
         free = np.argwhere(candidate[:-1, :-1] & ~blocked)
         if len(free):
-            r, c = free[rng.integers(len(free))]
+            if weights is None:
+                r, c = free[rng.integers(len(free))]
+            else:
+                p = weights[free[:, 0], free[:, 1]]
+                r, c = free[rng.choice(len(free), p=p / p.sum())]
             boxes[b] = (r, c)
         taken[r : r + 2, c : c + 2] = True
     return boxes.astype(np.int16)
@@ -147,6 +161,10 @@ class StartCurriculum:
         self.rng = np.random.default_rng(seed)
         self.from_curriculum = np.zeros(core.n_envs, bool)  # [E] whether each copy's episode is a curriculum start
         self._outcomes: deque[bool] = deque(maxlen=config.promote_window)
+        layout = core.layout
+        self.priorities = (StartPriorities(layout.height, layout.width, config.priority_rate, config.priority_floor)
+                           if config.prioritise_starts else None)
+        self.start_anchors = core.state().box_pos.copy()  # int16 [E, M, 2]: where each copy's boxes started
 
     @property
     def active(self) -> bool:
@@ -160,22 +178,32 @@ class StartCurriculum:
             return
         walls, best_dir = self.core.layout.walls, self.core.best_push_dir
         for e in env_ids:
-            if self.rng.random() < self.config.scenario_fraction:
-                continue
             state = self.core.snapshot(int(e))
+            if self.rng.random() < self.config.scenario_fraction:
+                self.start_anchors[e] = state.box_pos
+                continue
             if self.config.move_boxes:
-                boxes = place_boxes_near_goals(state, walls, self.core.potential, best_dir, self.radius + 1, self.rng)
+                weights = None if self.priorities is None else self.priorities.weights()
+                boxes = place_boxes_near_goals(state, walls, self.core.potential, best_dir, self.radius + 1, self.rng,
+                                               weights)
                 state = EnvState(state.agent_pos, boxes, state.delivered, state.last_action, state.t)
             # A radius drawn up to the current one: the easy starts stay in the mix while harder ones come in.
             radius = int(self.rng.integers(0, self.radius + 1))
             agents = place_near_boxes(state, walls, best_dir, radius, self.rng)
             self.core.restore(int(e), EnvState(agents, state.box_pos, state.delivered, state.last_action, state.t))
+            self.start_anchors[e] = state.box_pos
             self.from_curriculum[e] = True
 
-    def record(self, env_ids: np.ndarray, success: np.ndarray) -> None:
-        """Outcomes of episodes that just ended in ``env_ids``; widens the radius when the team succeeds."""
+    def record(self, env_ids: np.ndarray, success: np.ndarray, delivered: np.ndarray | None = None) -> None:
+        """Outcomes of episodes that just ended in ``env_ids`` (success bool [K], and each box's delivered
+        flag bool [K, M] at the end, which the start priorities need); widens the radius when the team
+        succeeds."""
         if not self.active:
             return
+        if self.priorities is not None:
+            if delivered is None:
+                raise ValueError("prioritised starts need each box's delivered flag at the episode's end")
+            self.priorities.record(self.start_anchors[env_ids].reshape(-1, 2), np.asarray(delivered).reshape(-1))
         for e, ok in zip(env_ids, success, strict=True):
             if self.from_curriculum[e]:
                 self._outcomes.append(bool(ok))

@@ -197,7 +197,7 @@ class RolloutWorker:
                     finals.append(self._final_states(t, cut, out.hidden))
                     clock.lap("inference")
                 idx = np.flatnonzero(done)
-                self.curriculum.record(idx, res.success[idx])
+                self.curriculum.record(idx, res.success[idx], core.state().delivered[idx])
                 core.reset(env_ids=idx)
                 self.curriculum.restart(idx)
                 self._phi = self._potential()

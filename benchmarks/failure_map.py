@@ -1,0 +1,125 @@
+"""Where a policy fails: greedy episodes of a scenario's own starts, broken down by each box's start anchor.
+
+A diagnostic for docs/LEARNING.md. A success rate says how often a policy fails, not where; in a small room
+the failures of a memoryless policy cluster on a few start anchors (a push direction never learned), and
+that decides the fix (more starts there, not more steps). For every box it prints a map of
+``failed/started`` per start anchor (anchor = the box's top-left cell), then how the failed episodes end:
+the box never moved, the agents frozen for the episode's last 10 steps, or still moving.
+
+    python benchmarks/failure_map.py --checkpoint policies/close-1b2a-10.safetensors [--episodes 500] [--json F]
+
+Episodes use the evaluation seeds (``actors.eval_seed.EVAL_SEED``), as ``sosmarl eval`` does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from actors.eval_seed import EVAL_SEED  # noqa: E402
+from env_server.core import BoxPushCore  # noqa: E402
+from env_server.scenarios import build_layout, get_scenario  # noqa: E402
+from learner.weights_io import load_policy  # noqa: E402
+
+FROZEN_STEPS = 10
+"""A failed episode whose agents did not move in its last FROZEN_STEPS steps counts as frozen."""
+
+
+def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, greedy: bool) -> dict[str, np.ndarray]:
+    """Play the episodes; per-episode records (box start anchors, delivered flags, lengths, box moves, frozen)."""
+    policy, _ = load_policy(checkpoint)
+    policy.eval()
+    scenario = get_scenario(scenario_name)
+    layout = build_layout(scenario, map_seed)
+    core = BoxPushCore(layout, n_envs=episodes, mode=scenario.mode, max_steps=scenario.max_steps,
+                       obs_boxes=policy.model_config.obs_boxes, seed=EVAL_SEED, auto_reset=False)
+    start = core.state()
+    box0 = start.box_pos.copy()  # [E, M, 2]
+    hidden = policy.initial_hidden(episodes, layout.n_agents)
+    done = np.zeros(episodes, bool)
+    delivered = np.zeros((episodes, layout.n_boxes), bool)
+    length = np.zeros(episodes, np.int32)
+    moves = np.zeros(episodes, np.int32)
+    positions: list[np.ndarray] = []  # [T] of [E, N, 2]
+    with torch.no_grad():
+        while not done.all():
+            obs, state = core.observe(), core.state()
+            out = policy.act(obs.grid, obs.box_mask, state.agent_pos, hidden, greedy=greedy, with_values=False)
+            positions.append(state.agent_pos.copy())
+            result = core.step(out.actions)
+            hidden = out.hidden
+            after = core.state()
+            live = ~done
+            moves[live] += (after.box_pos[live] != state.box_pos[live]).any(axis=(1, 2))
+            ended = live & (result.terminated | result.truncated)
+            delivered[ended] = after.delivered[ended]
+            length[ended] = result.steps[ended]
+            done |= ended
+    path = np.stack(positions)  # [T, E, N, 2]
+    frozen = np.array([
+        length[e] >= FROZEN_STEPS and bool((path[length[e] - FROZEN_STEPS : length[e], e] == path[length[e] - 1, e]).all())
+        for e in range(episodes)
+    ])
+    return {"box0": box0, "delivered": delivered, "length": length, "moves": moves, "frozen": frozen}
+
+
+def anchor_table(box0: np.ndarray, delivered: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(failed, started) int [H, W]: per start anchor, the boxes not delivered and the boxes started there."""
+    failed = np.zeros((height, width), np.int64)
+    started = np.zeros((height, width), np.int64)
+    rows, cols = box0[..., 0].ravel(), box0[..., 1].ravel()
+    np.add.at(started, (rows, cols), 1)
+    np.add.at(failed, (rows, cols), (~delivered).ravel().astype(np.int64))
+    return failed, started
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a policy .safetensors file")
+    parser.add_argument("--scenario", default="close-1b2a-10")
+    parser.add_argument("--map-seed", type=int, default=0)
+    parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--sample", action="store_true", help="sample actions instead of the greedy ones")
+    parser.add_argument("--json", type=Path, help="write the tables and counts here")
+    args = parser.parse_args(argv)
+    if not args.checkpoint.is_file():
+        print(f"error: no checkpoint file at {args.checkpoint}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(1)
+    records = play(args.checkpoint, args.scenario, args.map_seed, args.episodes, greedy=not args.sample)
+    scenario = get_scenario(args.scenario)
+    success = records["delivered"].all(axis=1)
+    failed = ~success
+    print(f"{args.checkpoint} on {args.scenario}: success {success.mean():.1%} over {args.episodes} episodes")
+    failed_at, started_at = anchor_table(records["box0"], records["delivered"], scenario.height, scenario.width)
+    used_rows = np.flatnonzero(started_at.any(axis=1))
+    used_cols = np.flatnonzero(started_at.any(axis=0))
+    print("boxes not delivered / started, by start anchor (rows x columns):")
+    print("      " + " ".join(f"{c:>6}" for c in used_cols))
+    for r in used_rows:
+        cells = [f"{failed_at[r, c]:>2}/{started_at[r, c]:<3}" if started_at[r, c] else "   .  " for c in used_cols]
+        print(f"{r:>5} " + " ".join(cells))
+    never_moved = int((failed & (records["moves"] == 0)).sum())
+    frozen = int((failed & records["frozen"]).sum())
+    print(f"failed episodes {int(failed.sum())}: box never moved {never_moved}, "
+          f"agents frozen over the last {FROZEN_STEPS} steps {frozen}, still moving {int(failed.sum()) - frozen}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            "checkpoint": str(args.checkpoint), "scenario": args.scenario, "episodes": args.episodes,
+            "greedy": not args.sample, "success_rate": float(success.mean()),
+            "failed_by_anchor": failed_at.tolist(), "started_by_anchor": started_at.tolist(),
+            "failed": int(failed.sum()), "never_moved": never_moved, "frozen": frozen,
+        }, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
