@@ -33,6 +33,10 @@ class ExplorationConfig:
     """Weight of the potential-based shaping towards the push cells (0 = off; ``actors.shaping``)."""
     shaping_cap: int = 10
     """Walking distance beyond which the shaping no longer sees an agent (bounds its search)."""
+    shaping_box_weight: float = 0.0
+    """kappa: walking cells one push of a box towards its goal is worth in the shaping potential (0 = the
+    potential sees only the agents' distance to the push cells, and a push that changes direction lowers it
+    by the walk to the new push cells; ``actors.shaping``)."""
     curriculum: bool = True
     """Start training episodes near the boxes, widening the radius with the measured success."""
     start_radius: int = 0
@@ -63,6 +67,8 @@ class ExplorationConfig:
 
     def __post_init__(self) -> None:
         require(self.shaping_coef >= 0, f"explore.shaping_coef must be >= 0, got {self.shaping_coef}")
+        require(self.shaping_box_weight >= 0,
+                f"explore.shaping_box_weight must be >= 0, got {self.shaping_box_weight}")
         require(self.shaping_cap >= 1, f"explore.shaping_cap must be >= 1, got {self.shaping_cap}")
         require(self.start_radius >= 0, f"explore.start_radius must be >= 0, got {self.start_radius}")
         require(self.radius_growth >= 1, f"explore.radius_growth must be >= 1, got {self.radius_growth}")

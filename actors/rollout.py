@@ -90,7 +90,8 @@ class RolloutWorker:
         layout = self.core.layout
         explore = settings.exploration
         self.shaping = (
-            PushCellShaping(layout.walls, self.core.best_push_dir, explore.shaping_coef, explore.shaping_cap)
+            PushCellShaping(layout.walls, self.core.best_push_dir, explore.shaping_coef, explore.shaping_cap,
+                            explore.shaping_box_weight, self.core.potential)
             if explore.shaping_coef > 0 else None
         )
         self.curriculum = StartCurriculum(explore, self.core, seed=stream_seed(settings.seed, Stream.CURRICULUM))
@@ -120,7 +121,7 @@ class RolloutWorker:
         if self.shaping is None:
             return np.zeros(self.core.n_envs, np.float32)
         state = self.core.state()
-        return self.shaping.potential(state.agent_pos, state.box_pos, state.delivered)
+        return self.shaping.potential(state.agent_pos, state.box_pos, state.delivered, state.potential)
 
     @property
     def curriculum_radius(self) -> int:

@@ -5,7 +5,10 @@ policies unchanged. Here
 
     Phi(s) = -coef * sum_b cost_b(s)
 
-where, for each undelivered box b in anchor order, cost_b is the smallest d(i, p1_b) + d(j, p2_b) over two
+(plus, with ``explore.shaping_box_weight`` = kappa > 0, kappa times the pushes each box still needs:
+``+ kappa * sum_b pushes_b(s)`` inside the sum, so that a push towards the goal that moves the push cells
+away, as every change of direction does, is not paid for with a drop of Phi), where, for each undelivered
+box b in anchor order, cost_b is the smallest d(i, p1_b) + d(j, p2_b) over two
 distinct agents i, j not yet taken by an earlier box, p1_b and p2_b being the two cells behind the box for
 its best push direction (the neighbour anchor of lowest potential, ``best_push_directions``), and d the
 walking distance around walls and boxes (breadth-first search), capped at ``cap``. The cap keeps the cost
@@ -21,6 +24,8 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+
+from env_server.constants import UNREACHABLE
 
 
 @numba.njit(cache=True)
@@ -147,14 +152,32 @@ def push_cell_costs(
 class PushCellShaping:
     """Phi(s) of the module docstring for one map; ``potential`` takes E copies at once."""
 
-    def __init__(self, walls: np.ndarray, best_dir: np.ndarray, coef: float, cap: int = 10) -> None:
-        """walls bool [H, W]; best_dir int8 [H, W], the map's ``BoxPushCore.best_push_dir``."""
+    def __init__(self, walls: np.ndarray, best_dir: np.ndarray, coef: float, cap: int = 10,
+                 box_weight: float = 0.0, box_potential: np.ndarray | None = None) -> None:
+        """walls bool [H, W]; best_dir int8 [H, W], the map's ``BoxPushCore.best_push_dir``; ``box_weight``:
+        the cells of walking one push of a box is worth, with ``box_potential`` int [H, W] (the map's
+        ``BoxPushCore.potential``, needed when ``box_weight`` > 0)."""
         self.walls = np.ascontiguousarray(walls, dtype=np.bool_)
         self.best_dir = best_dir
         self.coef = float(coef)
         self.cap = int(cap)
+        self.box_weight = float(box_weight)
+        if self.box_weight > 0:
+            if box_potential is None:
+                raise ValueError("box_weight > 0 needs the map's box potential")
+            finite = box_potential[box_potential < UNREACHABLE]
+            # A box pushed where it can no longer reach a goal counts one push more than the farthest
+            # anchor that can: worse than any live position, and Phi stays bounded.
+            self.dead_pushes = int(finite.max()) + 1 if finite.size else 1
 
-    def potential(self, agent_pos: np.ndarray, box_pos: np.ndarray, delivered: np.ndarray) -> np.ndarray:
-        """float32 [E]: Phi of E states (agent_pos [E, N, 2], box_pos [E, M, 2], delivered [E, M])."""
-        costs = push_cell_costs(self.walls, self.best_dir, agent_pos, box_pos, delivered, self.cap)
+    def potential(self, agent_pos: np.ndarray, box_pos: np.ndarray, delivered: np.ndarray,
+                  pushes_left: np.ndarray | None = None) -> np.ndarray:
+        """float32 [E]: Phi of E states (agent_pos [E, N, 2], box_pos [E, M, 2], delivered [E, M], and with a
+        box weight pushes_left int [E, M], ``GlobalState.potential``: 0 once delivered)."""
+        costs = push_cell_costs(self.walls, self.best_dir, agent_pos, box_pos, delivered, self.cap).astype(np.float64)
+        if self.box_weight > 0:
+            if pushes_left is None:
+                raise ValueError("box_weight > 0 needs each box's pushes left")
+            pushes = np.where(pushes_left >= UNREACHABLE, self.dead_pushes, pushes_left)
+            costs += self.box_weight * pushes.sum(axis=1)
         return (-self.coef * costs).astype(np.float32)

@@ -89,7 +89,48 @@ def test_two_boxes_do_not_share_a_pusher() -> None:
     assert _cost(shaping, agents[:2], boxes) == 2 * shaping.cap
 
 
-def test_shaped_rewards_are_the_potential_difference_of_each_step() -> None:
+def test_box_weight_pays_a_push_that_changes_direction() -> None:
+    # The goal is up and to the right: from (2, 2) the box goes up, then right. The push up moves its
+    # push cells from below it to its left, a walk of 6 for the pair.
+    text = """
+#########
+#....G..#
+#.......#
+#.......#
+#.BB....#
+#.BB....#
+#.AA....#
+#########
+"""
+    layout = build_layout(scenario_from_ascii(text, "close", 20))
+    core = BoxPushCore(layout, n_envs=1, mode="close", max_steps=20)
+    agents = np.array([[[4, 2], [4, 3]], [[3, 2], [3, 3]]], np.int16)  # before and after the push up
+    boxes = np.array([[[2, 2]], [[1, 2]]], np.int16)
+    pushes = core.potential[boxes[:, 0, 0], boxes[:, 0, 1]][:, None]  # [2, 1]
+    delivered = np.zeros((2, 1), bool)
+    plain = PushCellShaping(layout.walls, core.best_push_dir, 0.1)
+    weighted = PushCellShaping(layout.walls, core.best_push_dir, 0.1, box_weight=10, box_potential=core.potential)
+    assert pushes[0, 0] == pushes[1, 0] + 1 and core.best_push_dir[1, 2] != core.best_push_dir[2, 2]
+    before, after = plain.potential(agents, boxes, delivered)
+    walk = round(float(before - after) / 0.1)
+    assert walk > 0  # without the box term the push lowers Phi by the walk to the new push cells
+    w_before, w_after = weighted.potential(agents, boxes, delivered, pushes)
+    assert np.isclose(w_before, before - 0.1 * 10 * pushes[0, 0]) and np.isclose(w_after, after - 0.1 * 10 * pushes[1, 0])
+    assert w_after - w_before == pytest.approx(0.1 * (10 - walk), abs=1e-5) and w_after > w_before
+    # A box that can no longer reach a goal counts one push more than the farthest live anchor.
+    dead = weighted.potential(agents[:1], boxes[:1], delivered[:1], np.array([[2**30]]))
+    finite = core.potential[core.potential < 2**30].max()
+    assert np.isclose(dead[0], before - 0.1 * 10 * (finite + 1))
+    with pytest.raises(ValueError, match="pushes left"):
+        weighted.potential(agents, boxes, delivered)
+    with pytest.raises(ValueError, match="box potential"):
+        PushCellShaping(layout.walls, core.best_push_dir, 0.1, box_weight=1.0)
+    with pytest.raises(ConfigError, match="shaping_box_weight"):
+        ExplorationConfig(shaping_box_weight=-1.0)
+
+
+@pytest.mark.parametrize("box_weight", [0.0, 2.0])
+def test_shaped_rewards_are_the_potential_difference_of_each_step(box_weight: float) -> None:
     # One push from the goal: random play terminates some episodes, truncation ends the others.
     text = """
 ########
@@ -104,7 +145,8 @@ def test_shaped_rewards_are_the_potential_difference_of_each_step() -> None:
     gamma = 0.9
     torch.manual_seed(0)  # the policy's initial weights: near-uniform play, whatever tests ran before
     settings = RolloutSettings(n_envs=64, rollout_length=24, seed=3, map_seed=0, gamma=gamma,
-                               exploration=ExplorationConfig(shaping_coef=0.5, curriculum=False))
+                               exploration=ExplorationConfig(shaping_coef=0.5, curriculum=False,
+                                                             shaping_box_weight=box_weight))
     worker = RolloutWorker(0, scenario, settings, MODEL, GroupingConfig(mode=GroupingMode.SINGLE))
     plain_worker = RolloutWorker(0, scenario, RolloutSettings(n_envs=64, rollout_length=24, seed=3, map_seed=0),
                                  MODEL, GroupingConfig(mode=GroupingMode.SINGLE))
@@ -112,8 +154,8 @@ def test_shaped_rewards_are_the_potential_difference_of_each_step() -> None:
     worker.set_weights(policy_bytes(worker.policy, 0))
     batch, plain = worker.rollout(), plain_worker.rollout()
     assert np.array_equal(plain.actions, batch.actions)  # shaping changes rewards, never the play
-    phi = np.stack([worker.shaping.potential(batch.agent_pos[t], batch.box_pos[t], batch.delivered[t])
-                    for t in range(batch.steps + 1)])  # [T + 1, E]
+    phi = np.stack([worker.shaping.potential(batch.agent_pos[t], batch.box_pos[t], batch.delivered[t],
+                                             batch.potential[t]) for t in range(batch.steps + 1)])  # [T + 1, E]
     shaping = batch.reward - plain.reward
     inside = ~(batch.terminated | batch.truncated)
     expected = gamma * phi[1:] - phi[:-1]
