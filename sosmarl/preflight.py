@@ -81,3 +81,36 @@ def check_cluster_resources(available: dict[str, float], requests: dict[str, flo
                 f"{available.get(name, 0.0):g}; lower the request (e.g. --set cluster.learner_num_gpus=0) "
                 "or add nodes that have it"
             )
+
+
+RAY_ADDRESS_WAIT_SECONDS = 20.0
+"""How long ``check_ray_address`` keeps trying to connect (a head that is still starting gets this long)."""
+
+
+def check_ray_address(address: str, setting: str, wait: float = RAY_ADDRESS_WAIT_SECONDS) -> None:
+    """Something accepts TCP connections at a ``host:port`` Ray address within ``wait`` seconds.
+
+    ``ray.init`` retries an address where nothing listens for ever; this fails first, in one line naming it.
+    "auto", ``ray://`` client addresses and addresses without a port are left to Ray."""
+    import time
+
+    if address == "auto" or "://" in address or ":" not in address:
+        return
+    host, _, port_text = address.rpartition(":")
+    host = host.strip("[]")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise UserError(f"{setting} {address!r} is not HOST:PORT (the port is not a number)") from None
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=2.0):
+                return
+        except OSError as err:
+            if time.monotonic() >= deadline:
+                raise UserError(f"no Ray cluster at {setting} {address}: nothing accepted a connection there "
+                                f"within {wait:.0f} s ({err.strerror or err}); start the head with "
+                                f"`ray start --head --port {port}` or fix the address") from None
+            time.sleep(0.5)
+

@@ -205,6 +205,10 @@ def run(args: argparse.Namespace) -> int:
         check_dashboard_port(args.dashboard, "--dashboard")
     if not (config.cluster.address or os.environ.get("RAY_ADDRESS")):
         preflight.check_local_gpus(config.cluster.learner_num_gpus)
+    elif config.cluster.address:
+        preflight.check_ray_address(config.cluster.address, "--address" if args.address else "cluster.address")
+    else:
+        preflight.check_ray_address(os.environ["RAY_ADDRESS"], "RAY_ADDRESS")
     resume_from = _resume_checkpoint(run_dir) if args.resume is not None else None
 
     from actors.cluster import start_ray, stop_ray

@@ -37,6 +37,43 @@ def test_bad_train_input_is_one_line(argv: list[str], message: str, tmp_path: Pa
     assert not (tmp_path / "run").exists()  # nothing written for a rejected run
 
 
+def _unused_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def test_an_address_where_no_cluster_listens_fails_in_one_line_within_30_s(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    address = f"127.0.0.1:{_unused_port()}"
+    start = time.monotonic()
+    code = main(["train", "--run-dir", str(tmp_path / "run"), "--address", address])
+    elapsed = time.monotonic() - start
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and elapsed < 30
+    assert len(err) == 1 and err[0].startswith("error: no Ray cluster at --address") and address in err[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_address_check_passes_where_something_listens() -> None:
+    import socket
+
+    from sosmarl import preflight
+    from sosmarl.errors import UserError
+
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        preflight.check_ray_address(f"127.0.0.1:{server.getsockname()[1]}", "--address", wait=1.0)
+    with pytest.raises(UserError, match="not HOST:PORT"):
+        preflight.check_ray_address("127.0.0.1:http", "--address", wait=0.1)
+    for left_to_ray in ("auto", "ray://head:10001", "head"):
+        preflight.check_ray_address(left_to_ray, "--address", wait=0.1)  # no connection tried
+
+
 def test_resume_needs_a_run_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["train", "--resume", str(tmp_path)]) == 2
     assert "not a run directory" in capsys.readouterr().err
