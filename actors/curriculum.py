@@ -64,6 +64,10 @@ class ExplorationConfig:
     """Rate of the per-anchor moving average s (about the last 1 / rate boxes started at an anchor)."""
     priority_floor: float = 0.1
     """Weight an anchor keeps when every box from it is delivered (> 0: solved starts stay in the mix)."""
+    priority_fraction: float = 0.5
+    """Share of the curriculum starts whose boxes are drawn by priority; the others are drawn uniformly, and
+    only they count towards a promotion, so that the radius grows with the typical start's success and is
+    not held back by the starts the team fails most (which may need skills of a later level)."""
 
     def __post_init__(self) -> None:
         require(self.shaping_coef >= 0, f"explore.shaping_coef must be >= 0, got {self.shaping_coef}")
@@ -78,6 +82,8 @@ class ExplorationConfig:
         )
         require(0 < self.priority_rate <= 1, f"explore.priority_rate must lie in (0, 1], got {self.priority_rate}")
         require(self.priority_floor > 0, f"explore.priority_floor must be > 0, got {self.priority_floor}")
+        require(0 <= self.priority_fraction < 1,  # 1 would leave no start to promote on
+                f"explore.priority_fraction must lie in [0, 1), got {self.priority_fraction}")
         require(self.promote_window >= 1, f"explore.promote_window must be >= 1, got {self.promote_window}")
         require(
             0 <= self.scenario_fraction <= 1,
@@ -166,6 +172,7 @@ class StartCurriculum:
         self.max_radius = core.layout.height + core.layout.width  # beyond it every free cell is within reach
         self.rng = np.random.default_rng(seed)
         self.from_curriculum = np.zeros(core.n_envs, bool)  # [E] whether each copy's episode is a curriculum start
+        self.prioritised = np.zeros(core.n_envs, bool)  # [E] whether its boxes were drawn by priority
         self._outcomes: deque[bool] = deque(maxlen=config.promote_window)
         layout = core.layout
         self.priorities = (StartPriorities(layout.height, layout.width, config.priority_rate, config.priority_floor)
@@ -180,6 +187,7 @@ class StartCurriculum:
     def restart(self, env_ids: np.ndarray) -> None:
         """Re-place the agents of the copies ``env_ids``, just reset by the core, for curriculum starts."""
         self.from_curriculum[env_ids] = False
+        self.prioritised[env_ids] = False
         if not self.active:
             return
         walls, best_dir = self.core.layout.walls, self.core.best_push_dir
@@ -189,7 +197,10 @@ class StartCurriculum:
                 self.start_anchors[e] = state.box_pos
                 continue
             if self.config.move_boxes:
-                weights = None if self.priorities is None else self.priorities.weights()
+                weights = None
+                if self.priorities is not None and self.rng.random() < self.config.priority_fraction:
+                    weights = self.priorities.weights()
+                    self.prioritised[e] = True
                 boxes = place_boxes_near_goals(state, walls, self.core.potential, best_dir, self.radius + 1, self.rng,
                                                weights)
                 state = EnvState(state.agent_pos, boxes, state.delivered, state.last_action, state.t)
@@ -211,7 +222,7 @@ class StartCurriculum:
                 raise ValueError("prioritised starts need each box's delivered flag at the episode's end")
             self.priorities.record(self.start_anchors[env_ids].reshape(-1, 2), np.asarray(delivered).reshape(-1))
         for e, ok in zip(env_ids, success, strict=True):
-            if self.from_curriculum[e]:
+            if self.from_curriculum[e] and not self.prioritised[e]:
                 self._outcomes.append(bool(ok))
         window = self.config.promote_window
         if len(self._outcomes) == window and sum(self._outcomes) >= self.config.promote_success * window:

@@ -11,9 +11,13 @@ each box's start anchor is drawn with weight
     w(a) = floor + (1 - s(a)),
 
 where s(a) is an exponential moving average (rate ``rate``) of whether the boxes that started at anchor a
-were delivered, from every training episode (the scenario's own starts too), and 1/2 before any. A failed
-kind of start then holds most of the curriculum's starts, and, since the promotion counts the success of
-the curriculum's episodes, the radius waits until the team solves it.
+were delivered, from every training episode (the scenario's own starts too), and 1/2 before any, for a
+share ``explore.priority_fraction`` of the curriculum's starts; the others are drawn uniformly and alone
+decide the promotions. A failed kind of start then holds much of the curriculum's starts at every level,
+while the radius grows with the typical start: a start that fails because it needs a later level's skill
+(a push that changes direction needs the walk around the box that larger radii teach) does not hold the
+curriculum back. (Measured: with every start prioritised and counted, one seed of three stayed at radius 2
+for 300 of 500 updates, on exactly those starts.)
 """
 
 from __future__ import annotations

@@ -57,24 +57,45 @@ def test_curriculum_moves_its_starts_to_the_anchors_that_fail() -> None:
     scenario = get_scenario("close-1b2a-10")
     n = 64
     core = BoxPushCore(build_layout(scenario, 0), n_envs=n, mode="close", max_steps=scenario.max_steps)
-    config = ExplorationConfig(scenario_fraction=0.0, prioritise_starts=True, priority_rate=0.5, priority_floor=0.05)
+    config = ExplorationConfig(scenario_fraction=0.0, prioritise_starts=True, priority_rate=0.5, priority_floor=0.05,
+                               priority_fraction=0.5, promote_success=1.0)
     curriculum = StartCurriculum(config, core, seed=0)
     ids = np.arange(n)
-    radii = []
     for _ in range(20):  # every box delivered but those that start in column 2 (a push to the right)
-        radii.append(curriculum.radius)
         curriculum.restart(ids)
         anchors = core.state().box_pos[:, 0]
         np.testing.assert_array_equal(curriculum.start_anchors[:, 0], anchors)
         delivered = anchors[:, 1:2] != 2  # [E, M]
         curriculum.record(ids, delivered[:, 0], delivered)
-    curriculum.restart(ids)
-    in_column_2 = (core.state().box_pos[:, 0, 1] == 2).mean()
-    assert in_column_2 > 0.8  # uniform: 2 of the 6 level-0 anchors
-    # The first windows, before the averages move, may promote; then the failures hold the radius back.
-    assert radii[-1] <= 2 and len(set(radii[10:])) == 1
+    shares = []
+    for _ in range(10):
+        curriculum.restart(ids)
+        column_2 = core.state().box_pos[:, 0, 1] == 2
+        shares.append((column_2[curriculum.prioritised].mean(), column_2[~curriculum.prioritised].mean()))
+    prioritised, uniform = np.mean(shares, axis=0)
+    assert 0.3 < curriculum.prioritised.mean() < 0.7  # priority_fraction of the starts
+    assert prioritised > 0.8 and uniform < 0.5  # uniform: 2 of the 6 level-0 anchors
     with pytest.raises(ValueError, match="delivered"):
         curriculum.record(ids, np.ones(n, bool))
+
+
+def test_only_the_uniform_starts_decide_a_promotion() -> None:
+    scenario = get_scenario("close-1b2a-10")
+    n = 64
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=n, mode="close", max_steps=scenario.max_steps)
+    config = ExplorationConfig(scenario_fraction=0.0, prioritise_starts=True, priority_fraction=0.5,
+                               promote_success=0.5, promote_window=8)
+    curriculum = StartCurriculum(config, core, seed=1)
+    ids = np.arange(n)
+    for _ in range(5):  # the prioritised starts succeed, the uniform ones fail: no promotion
+        curriculum.restart(ids)
+        ok = curriculum.prioritised.copy()
+        curriculum.record(ids, ok, ok[:, None])
+    assert curriculum.radius == 0
+    curriculum.restart(ids)
+    ok = ~curriculum.prioritised
+    curriculum.record(ids, ok, ok[:, None])
+    assert curriculum.radius == 1
 
 
 def test_priority_settings_are_validated() -> None:
@@ -82,3 +103,5 @@ def test_priority_settings_are_validated() -> None:
         ExplorationConfig(priority_rate=0.0)
     with pytest.raises(ConfigError, match="priority_floor"):
         ExplorationConfig(priority_floor=0.0)
+    with pytest.raises(ConfigError, match="priority_fraction"):
+        ExplorationConfig(priority_fraction=1.0)
