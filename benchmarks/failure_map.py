@@ -7,8 +7,13 @@ that decides the fix (more starts there, not more steps). For every box it print
 the box never moved, the agents frozen for the episode's last 10 steps, or still moving.
 
     python benchmarks/failure_map.py --checkpoint policies/close-1b2a-10.safetensors [--episodes 500] [--json F]
+    python benchmarks/failure_map.py --checkpoint P --pushers-in-place [--sample]
 
 Episodes use the evaluation seeds (``actors.eval_seed.EVAL_SEED``), as ``sosmarl eval`` does.
+``--pushers-in-place`` (one-box scenarios) asks another question: from every anchor, with the two agents
+already on the cells behind the box for its best push (in both orders), how often is the box delivered
+within the episode? A start the team fails there fails on the push sequence itself (e.g. a push that
+changes direction, after which the pair must walk around the box), not on the approach.
 """
 
 from __future__ import annotations
@@ -70,6 +75,51 @@ def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, gre
     return {"box0": box0, "delivered": delivered, "length": length, "moves": moves, "frozen": frozen}
 
 
+def from_pushers_in_place(checkpoint: Path, scenario_name: str, map_seed: int, copies: int,
+                          greedy: bool) -> np.ndarray:
+    """float [H, W]: per anchor with a valid push, the delivered fraction of ``copies`` episodes started with
+    the box there and the agents on its push cells (nan elsewhere); one-box, two-agent scenarios."""
+    from actors.shaping import push_cells
+    from env_server.state import EnvState
+
+    policy, _ = load_policy(checkpoint)
+    policy.eval()
+    scenario = get_scenario(scenario_name)
+    layout = build_layout(scenario, map_seed)
+    if layout.n_boxes != 1 or layout.n_agents != 2:
+        raise SystemExit(f"error: --pushers-in-place takes one box and two agents; {scenario_name} has "
+                         f"{layout.n_boxes} and {layout.n_agents}")
+    best_dir = BoxPushCore(layout, n_envs=1, mode=scenario.mode).best_push_dir
+    starts = []  # (anchor, agent cells) of every anchor whose two push cells are floor
+    for r, c in np.argwhere(best_dir >= 0):
+        r1, c1, r2, c2 = push_cells(int(r), int(c), int(best_dir[r, c]))
+        if not (layout.walls[r1, c1] or layout.walls[r2, c2]):
+            starts.append(((int(r), int(c)), [(r1, c1), (r2, c2)]))
+    # All anchors' copies in one batch: [anchors * copies] episodes, stepped together.
+    core = BoxPushCore(layout, n_envs=len(starts) * copies, mode=scenario.mode, max_steps=scenario.max_steps,
+                       obs_boxes=policy.model_config.obs_boxes, seed=EVAL_SEED, auto_reset=False)
+    for a, (anchor, cells) in enumerate(starts):
+        for k in range(copies):
+            agents = cells if k % 2 == 0 else cells[::-1]
+            core.restore(a * copies + k, EnvState(np.array(agents, np.int16), np.array([anchor], np.int16),
+                                                  np.zeros(1, bool), np.zeros(2, np.int8), 0))
+    hidden = policy.initial_hidden(core.n_envs, 2)
+    done = np.zeros(core.n_envs, bool)
+    success = np.zeros(core.n_envs, bool)
+    with torch.no_grad():
+        while not done.all():
+            obs, state = core.observe(), core.state()
+            out = policy.act(obs.grid, obs.box_mask, state.agent_pos, hidden, greedy=greedy, with_values=False)
+            result = core.step(out.actions)
+            hidden = out.hidden
+            success |= result.success & ~done
+            done |= result.terminated | result.truncated
+    rate = np.full(layout.walls.shape, np.nan)
+    for a, (anchor, _) in enumerate(starts):
+        rate[anchor] = success[a * copies : (a + 1) * copies].mean()
+    return rate
+
+
 def anchor_table(box0: np.ndarray, delivered: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """(failed, started) int [H, W]: per start anchor, the boxes not delivered and the boxes started there."""
     failed = np.zeros((height, width), np.int64)
@@ -87,12 +137,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--map-seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--sample", action="store_true", help="sample actions instead of the greedy ones")
+    parser.add_argument("--pushers-in-place", action="store_true",
+                        help="success from every anchor with the agents on its push cells (module docstring)")
+    parser.add_argument("--copies", type=int, default=100, help="episodes per anchor with --pushers-in-place")
     parser.add_argument("--json", type=Path, help="write the tables and counts here")
     args = parser.parse_args(argv)
     if not args.checkpoint.is_file():
         print(f"error: no checkpoint file at {args.checkpoint}", file=sys.stderr)
         return 2
     torch.set_num_threads(1)
+    if args.pushers_in_place:
+        rate = from_pushers_in_place(args.checkpoint, args.scenario, args.map_seed, args.copies, not args.sample)
+        potential = BoxPushCore(build_layout(get_scenario(args.scenario), args.map_seed), n_envs=1).potential
+        rows, cols = np.flatnonzero(~np.isnan(rate).all(axis=1)), np.flatnonzero(~np.isnan(rate).all(axis=0))
+        print(f"{args.checkpoint} on {args.scenario}: {'sampled' if args.sample else 'greedy'} success from the "
+              f"pushers in place, per anchor (pushes to the goal in brackets), {args.copies} episodes each")
+        print("      " + " ".join(f"{c:>8}" for c in cols))
+        for r in rows:
+            cells = ["     .  " if np.isnan(rate[r, c]) else f"{rate[r, c]:>4.2f}({potential[r, c]})" for c in cols]
+            print(f"{r:>5} " + " ".join(f"{cell:>8}" for cell in cells))
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps({"checkpoint": str(args.checkpoint), "scenario": args.scenario,
+                                             "greedy": not args.sample, "copies": args.copies,
+                                             "success_by_anchor": np.where(np.isnan(rate), None, rate).tolist()}))
+        return 0
     records = play(args.checkpoint, args.scenario, args.map_seed, args.episodes, greedy=not args.sample)
     scenario = get_scenario(args.scenario)
     success = records["delivered"].all(axis=1)

@@ -1,0 +1,58 @@
+"""benchmarks/failure_map.py: the per-anchor tables, and the pushers-in-place probe on a policy with a known answer."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from env_server.constants import NUM_ACTIONS
+from learner.config import GroupingConfig, GroupingMode, ModelConfig
+from learner.policy import Policy
+from learner.weights_io import save_policy
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("failure_map", ROOT / "benchmarks" / "failure_map.py")
+assert _spec is not None and _spec.loader is not None
+failure_map = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(failure_map)
+
+TINY = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8,
+                   state_dim=16, scoring_hidden=8)
+
+
+def test_anchor_table_counts_each_box_at_its_start_anchor() -> None:
+    box0 = np.array([[[1, 2], [3, 4]], [[1, 2], [5, 5]]])  # [E=2, M=2, 2]
+    delivered = np.array([[True, False], [False, False]])
+    failed, started = failure_map.anchor_table(box0, delivered, 7, 7)
+    assert started[1, 2] == 2 and failed[1, 2] == 1
+    assert started[3, 4] == 1 and failed[3, 4] == 1 and started[5, 5] == 1 and failed[5, 5] == 1
+    assert started.sum() == 4 and failed.sum() == 3
+
+
+def test_pushers_in_place_finds_where_always_pushing_up_delivers(tmp_path: Path) -> None:
+    # A policy whose actor always picks "up" (its head's bias): pushing up all the way delivers the box from
+    # the anchors whose best push is up and that lie below the goal (columns 3 and 4), from no other.
+    torch.manual_seed(0)
+    policy = Policy(TINY, GroupingConfig(mode=GroupingMode.SINGLE), seed=0)
+    with torch.no_grad():
+        policy.actor.head.weight.zero_()
+        bias = torch.full((NUM_ACTIONS,), -50.0)
+        bias[1] = 50.0  # action 1: up
+        policy.actor.head.bias.copy_(bias)
+    path = tmp_path / "up.safetensors"
+    save_policy(policy, path, version=1)
+    rate = failure_map.from_pushers_in_place(path, "close-1b2a-10", 0, copies=2, greedy=True)
+    from env_server.core import BoxPushCore
+    from env_server.scenarios import build_layout, get_scenario
+
+    core = BoxPushCore(build_layout(get_scenario("close-1b2a-10"), 0), n_envs=1)
+    tried = ~np.isnan(rate)
+    assert tried.sum() > 10 and (core.best_push_dir[tried] >= 0).all()
+    up = tried & (core.best_push_dir == 0)  # up is action 1 = direction 0
+    below_goal = np.zeros_like(up)
+    below_goal[:, 3:5] = True
+    assert up.any() and (rate[up & below_goal] == 1).all() and (rate[up & ~below_goal] == 0).all()
+    assert (rate[tried & (core.best_push_dir != 0)] == 0).all()
