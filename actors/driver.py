@@ -60,6 +60,10 @@ class Links(Protocol):
 
     def add_labels(self, labels: list[LabelBatch]) -> None: ...
 
+    def eval_weights(self, newest_ref: Any) -> Any:
+        """A ref of the weights to evaluate now: the learner's moving average (``learner.ema_decay``), or
+        ``newest_ref``, the newest published weights, without one."""
+
     def start_eval(self, weights_ref: Any, seed: int) -> Any:
         """Start a greedy evaluation of the weights: its ref."""
 
@@ -71,7 +75,8 @@ class Links(Protocol):
         ref of its weights; None when it was only unreachable, not restarted (raises RayActorError when it
         does not come back)."""
 
-    def final_weights(self) -> tuple[int, bytes]: ...
+    def final_weights(self) -> tuple[int, bytes]:
+        """The learner's version and the weights of the run's final policy (its evaluation weights)."""
 
     def put(self, value: Any) -> Any: ...
 
@@ -211,8 +216,8 @@ class TrainingLoop:
 
     def on_eval_due(self) -> None:
         if self.evaluation is None:  # one evaluation at a time: a due one is skipped while one runs
-            self.evaluation = self.links.start_eval(self.weights_ref, EVAL_SEED + self.progress.updates)
-            self.evaluated = self.weights_ref
+            self.evaluated = self.links.eval_weights(self.weights_ref)
+            self.evaluation = self.links.start_eval(self.evaluated, EVAL_SEED + self.progress.updates)
 
     def on_eval_done(self, result: EvalResult, weights_ref: Any) -> None:
         """Log an evaluation of the weights ``weights_ref``; the best one so far keeps its weights."""

@@ -119,7 +119,8 @@ class LocalRunner:
     def evaluate(self) -> CurvePoint:
         """A greedy evaluation now; the training success is over the episodes since the previous one."""
         learner = self.trainer.learner
-        result = evaluate_policy(learner.policy, learner.version, self.scenario, self.config.map_seed,
+        played = self.trainer.eval_policy()  # the moving average with learner.ema_decay, else the newest weights
+        result = evaluate_policy(played, learner.version, self.scenario, self.config.map_seed,
                                  self.config.limits.eval_episodes, seed=LOCAL_EVAL_SEED)
         learner.policy.train()
         recent = np.concatenate(self._finished) if self._finished else np.zeros(0, bool)
@@ -151,7 +152,7 @@ class LocalRunner:
         return curve
 
     def save_policy(self, path: Path) -> None:
-        """The policy's weights as the service's policy file (safetensors)."""
+        """The policy's evaluation weights as the service's policy file (safetensors)."""
         path.parent.mkdir(parents=True, exist_ok=True)
         learner = self.trainer.learner
-        save_policy(learner.policy, path, learner.version)
+        save_policy(self.trainer.eval_policy(), path, learner.version)

@@ -147,6 +147,14 @@ class LearnerActor:
     def weights(self) -> tuple[int, bytes]:
         return self.trainer.version, self.trainer.weights()
 
+    def eval_weights(self) -> bytes:
+        """The weights greedy play is evaluated with (the moving average with ``learner.ema_decay``)."""
+        return self.trainer.eval_weights()
+
+    def final_weights(self) -> tuple[int, bytes]:
+        """The version and the weights of the run's final policy file (its evaluation weights)."""
+        return self.trainer.version, self.trainer.eval_weights()
+
     def continue_versions_after(self, version: int) -> int:
         """After a restart: number new weights after ``version`` (the newest the workers may hold)."""
         self.trainer.continue_versions_after(version)

@@ -120,6 +120,9 @@ class RayLinks:
     def add_labels(self, labels: list[LabelBatch]) -> None:
         self.learner.add_labels.remote(labels)
 
+    def eval_weights(self, newest_ref: Any) -> Any:
+        return newest_ref if self.config.learner.ema_decay == 0 else self.learner.eval_weights.remote()
+
     def start_eval(self, weights_ref: Any, seed: int) -> Any:
         return self._eval_task.remote(weights_ref, self.scenario, self.config.map_seed,
                                       self.config.limits.eval_episodes, seed)
@@ -144,7 +147,7 @@ class RayLinks:
         return counters, version, ray.put(weights)
 
     def final_weights(self) -> tuple[int, bytes]:
-        return ray.get(self.learner.weights.remote())
+        return ray.get(self.learner.final_weights.remote())
 
     def put(self, value: Any) -> Any:
         return ray.put(value)

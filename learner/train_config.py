@@ -52,6 +52,10 @@ class LearnerConfig:
     which a wall-clock budget does not know in advance)."""
     lr_final_fraction: float = 0.1
     """Fraction of ``lr`` reached after ``lr_decay_updates`` updates."""
+    ema_decay: float = 0.0
+    """Decay of the moving average of the policy's weights that evaluation, the best policy and the final
+    policy file use (``learner.policy_average``; rollouts act with the newest weights). 0 = off: they use the
+    newest weights too."""
     scoring_lr: float = 1e-3
     """Adam learning rate of the affect and related scoring nets."""
     epochs: int = 2
@@ -131,6 +135,7 @@ class LearnerConfig:
     def __post_init__(self) -> None:
         require(self.lr > 0 and self.scoring_lr > 0, "learning rates must be > 0")
         require(self.lr_decay_updates >= 0, f"lr_decay_updates must be >= 0, got {self.lr_decay_updates}")
+        require(0 <= self.ema_decay < 1, f"ema_decay must lie in [0, 1), got {self.ema_decay}")
         require(
             0.0 < self.lr_final_fraction <= 1.0,
             f"lr_final_fraction must lie in (0, 1], got {self.lr_final_fraction}",

@@ -22,6 +22,7 @@ from learner.baselines import AnyLearner, make_learner
 from learner.config import LossConfig
 from learner.label_batch import LabelBatch
 from learner.policy import Policy
+from learner.policy_average import PolicyAverage
 from learner.scoring_update import ScoringReplay, scoring_step
 from learner.train_config import LearnerConfig
 from learner.update import Learner, UpdateStats
@@ -40,6 +41,10 @@ class StepResult:
         return {**self.stats.losses, **self.scoring_losses}
 
 
+POLICY_AVERAGE_KEY = "policy_average"
+"""Key of the moving-average weights in a learner checkpoint's ``learner`` section."""
+
+
 class Trainer:
     """The learner, its scoring replay and the scoring steps (module docstring)."""
 
@@ -51,6 +56,7 @@ class Trainer:
         capacity = learner_config.label_replay_capacity
         self.replay = ScoringReplay(capacity, capacity, label_window)
         self.scoring_rng = np.random.default_rng(stream_seed(seed, Stream.SCORING))
+        self.average = PolicyAverage(learner.policy, learner_config.ema_decay) if learner_config.ema_decay > 0 else None
 
     @classmethod
     def build(cls, algorithm: str, policy: Policy, learner_config: LearnerConfig, loss: LossConfig,
@@ -72,7 +78,12 @@ class Trainer:
     def step(self, batch: object) -> StepResult:
         """The learner's update from ``batch``, then the scoring steps unless the batch was dropped."""
         stats = self.learner.update(batch)  # type: ignore[arg-type]
-        return StepResult(stats, {} if stats.dropped else self.scoring_steps())
+        if stats.dropped:
+            return StepResult(stats, {})
+        scoring = self.scoring_steps()
+        if self.average is not None:
+            self.average.update(self.learner.policy)
+        return StepResult(stats, scoring)
 
     def scoring_steps(self) -> dict[str, float]:
         """``scoring_steps`` MSE steps of the scoring nets on replay minibatches; their mean losses."""
@@ -95,10 +106,28 @@ class Trainer:
         self.learner.version = max(self.learner.version, int(version) + 1)
 
     def weights(self) -> bytes:
+        """The newest weights: what the rollout workers act with."""
         return self.learner.weights()
 
+    def eval_weights(self) -> bytes:
+        """The weights greedy play is evaluated and shipped with: the moving average when ``learner.ema_decay``
+        is on, else the newest ones."""
+        return self.weights() if self.average is None else self.average.weights(self.learner.version)
+
+    def eval_policy(self) -> Policy:
+        """The policy of :meth:`eval_weights`, in process."""
+        return self.learner.policy if self.average is None else self.average.averaged
+
     def state_dict(self) -> dict[str, object]:
-        return self.learner.state_dict()
+        state = self.learner.state_dict()
+        if self.average is not None:
+            state = {**state, POLICY_AVERAGE_KEY: self.average.state_dict()}
+        return state
 
     def load_state_dict(self, state: dict[str, object]) -> None:
+        state = dict(state)
+        average = state.pop(POLICY_AVERAGE_KEY, None)
         self.learner.load_state_dict(state)
+        if self.average is not None:
+            # A checkpoint written without the average (older, or the option was off) starts it at the weights.
+            self.average.load_state_dict(average if average is not None else self.learner.policy.state_dict())

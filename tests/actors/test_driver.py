@@ -69,6 +69,9 @@ class FakeLinks:
     def add_labels(self, labels: list[Any]) -> None:
         self.labels.extend(labels)
 
+    def eval_weights(self, newest_ref: Any) -> Any:
+        return newest_ref
+
     def start_eval(self, weights_ref: Any, seed: int) -> Any:
         self.evals.append((weights_ref, seed))
         return self._ref("eval")

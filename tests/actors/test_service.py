@@ -107,6 +107,26 @@ def test_killed_rollout_worker_is_replaced(ray_cluster: object, tmp_path: Path) 
     assert progress.env_steps >= 480
 
 
+def test_the_moving_average_is_evaluated_checkpointed_and_shipped(ray_cluster: object, tmp_path: Path) -> None:
+    import torch
+
+    from learner.trainer import POLICY_AVERAGE_KEY
+    from learner.weights_io import load_policy
+
+    config = _config("limits.env_steps=480", "learner.ema_decay=0.9", "probe.num_workers=0")
+    progress, run_dir, _ = _run(tmp_path, "ema", config)
+    ckpt = latest_checkpoint(run_dir.checkpoints)
+    assert ckpt is not None
+    learner = load_checkpoint(ckpt)["learner"]
+    average, newest = learner[POLICY_AVERAGE_KEY], learner["policy"]
+    shipped, version = load_policy(run_dir.policy_path)
+    assert version == learner["version"] and progress.updates >= 3
+    for name, value in shipped.state_dict().items():  # the final policy file is the average, not the newest
+        torch.testing.assert_close(value, average[name])
+    assert any(not torch.equal(average[k], newest[k]) for k in newest if newest[k].dtype.is_floating_point)
+    assert run_dir.read_jsonl("eval.jsonl") and (run_dir.root / "best_policy.safetensors").is_file()
+
+
 def _probe_actor(names: ActorNames, slot: int = 0) -> object:
     """The live probe actor of ``slot`` (the pool names each one ``<run>:probe:<slot>@<ns>``)."""
     found = [n for n in ray.util.list_named_actors() if n.startswith(names.probe(slot) + "@")]
