@@ -17,8 +17,9 @@ Usage::
     python benchmarks/bench_learning.py --map tiny.txt --max-steps 30 --minutes 3 --out /tmp/tiny \\
         --set grouping.mode=single --set learner.critic_epochs=12
 
-writes ``OUT.json`` (config, machine, curve), ``OUT.safetensors`` (the final policy) and ``OUT.png`` (success and reach
-vs env steps and vs wall time) and prints one line per evaluation.
+writes ``OUT.json`` (config, machine, curve), ``OUT.safetensors`` (the final policy: with ``learner.ema_decay`` the
+moving average, and then the newest weights beside it as ``OUT.newest.safetensors``, so that one run compares
+both) and ``OUT.png`` (success and reach vs env steps and vs wall time) and prints one line per evaluation.
 """
 
 from __future__ import annotations
@@ -64,6 +65,11 @@ def train(config: RunConfig, scenario: Scenario, minutes: float, eval_seconds: f
     curve = runner.run(Budget(minutes, eval_seconds, max_updates, eval_updates), on_eval=_print_point)
     if save is not None:
         runner.save_policy(save)
+        if config.learner.ema_decay > 0:
+            from learner.weights_io import save_policy
+
+            learner = runner.trainer.learner
+            save_policy(learner.policy, save.with_suffix(".newest.safetensors"), learner.version)
     return curve
 
 
