@@ -8,6 +8,8 @@ probe:
   num_workers: 0      # single grouping reads no affect/related scores: no labels to make
 rollout:
   num_workers: 1      # one worker outruns the learner ~6x on 2 cores (docs/LEARNING.md)
+learner:
+  ema_decay: 0.98     # evaluate and ship a moving average of the weights (late drops of the newest: docs/LEARNING.md)
 limits:
   eval_every: 20
   eval_episodes: 100

@@ -37,3 +37,14 @@ def one_torch_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark what the fixtures show: a test on the shared Ray cluster is ``ray``, one on Redis ``redis``."""
+    for item in items:
+        fixtures = getattr(item, "fixturenames", ())
+        if "ray_cluster" in fixtures:
+            item.add_marker(pytest.mark.ray)
+        if "redis_run_ids" in fixtures or "redis_store" in fixtures:
+            item.add_marker(pytest.mark.redis)
+

@@ -22,6 +22,8 @@ from store_helpers import kill_test_db_clients, redis_url, require_redis
 
 from runstore.base import RunStatus
 
+pytestmark = [pytest.mark.redis, pytest.mark.ray, pytest.mark.slow]
+
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "deploy" / "prometheus" / "prometheus.yml"
 

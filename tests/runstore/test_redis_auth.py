@@ -8,6 +8,8 @@ import pytest
 
 from tests.runstore.private_redis import free_port, private_redis, running_record
 
+pytestmark = pytest.mark.redis
+
 SECRET = "s3cret-pw"
 
 

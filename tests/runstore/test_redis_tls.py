@@ -15,6 +15,8 @@ import pytest
 from runstore.base import RunStatus
 from tests.runstore.private_redis import free_port, private_redis, running_record
 
+pytestmark = pytest.mark.redis
+
 TLS = Path(__file__).resolve().parents[1] / "wire" / "tls"
 CERT, KEY = TLS / "cert.pem", TLS / "key.pem"
 

@@ -18,7 +18,7 @@ from runstore.url import StoreSpecError, check_spec, open_store
 from sosmarl.cli import main
 
 
-@pytest.fixture(params=["local", "redis"])
+@pytest.fixture(params=["local", pytest.param("redis", marks=pytest.mark.redis)])
 def store(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[RunStore]:
     if request.param == "local":
         yield LocalRunStore(tmp_path)
