@@ -12,7 +12,6 @@ run with a final checkpoint. The actors are reached only through :class:`Links`
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from collections import deque
@@ -28,7 +27,7 @@ from actors.evaluation import EVAL_SEED, EvalResult
 from actors.messages import RolloutInfo, RunCounters, UpdateReport
 from actors.metrics import RunMetrics
 from actors.progress import Progress, RecentEpisodes, StepRate
-from actors.run_config import RunConfig, run_config_dict
+from actors.run_config import RunConfig, run_config_dict, with_run_config
 from actors.run_dir import RunDirectory
 from learner.label_batch import LabelBatch
 from runstore.recorder import RunRecorder
@@ -406,11 +405,3 @@ class TrainingLoop:
         final = self.links.put(weights)
         self.on_eval_done(self.links.get(self.links.start_eval(final, EVAL_SEED)), final)
         self.run_dir.write_metrics(self.metrics.exposition())
-
-
-def with_run_config(weights: bytes, config: RunConfig) -> bytes:
-    """The policy weights with the run's config in their metadata (what ``policies/*.safetensors`` ship)."""
-    from learner.weights_io import with_metadata
-
-    return with_metadata(weights, {"run_config": json.dumps(run_config_dict(config), default=str),
-                                   "scenario": config.scenario, "map_seed": str(config.map_seed)})

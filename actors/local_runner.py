@@ -23,12 +23,13 @@ import torch
 from actors.evaluation import evaluate_policy
 from actors.probe import ProbeWorker
 from actors.rollout import RolloutWorker
-from actors.run_config import RunConfig, rollout_settings
+from actors.run_config import RunConfig, rollout_settings, with_run_config
 from env_server.scenarios import Scenario
 from env_server.seeds import Stream, stream_seed
 from learner.config import GroupingMode
 from learner.policy import Policy
-from learner.weights_io import save_policy
+from learner.checkpoint import atomic_write_bytes
+from learner.weights_io import policy_bytes
 from learner.trainer import Trainer
 
 LOCAL_EVAL_SEED = 12345
@@ -152,7 +153,8 @@ class LocalRunner:
         return curve
 
     def save_policy(self, path: Path) -> None:
-        """The policy's evaluation weights as the service's policy file (safetensors)."""
+        """The policy's evaluation weights as the service's policy file (safetensors, the run config in its
+        metadata, as ``sosmarl train`` writes it)."""
         path.parent.mkdir(parents=True, exist_ok=True)
         learner = self.trainer.learner
-        save_policy(self.trainer.eval_policy(), path, learner.version)
+        atomic_write_bytes(path, with_run_config(policy_bytes(self.trainer.eval_policy(), learner.version), self.config))

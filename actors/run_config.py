@@ -9,6 +9,7 @@ derived values are properties.
 from __future__ import annotations
 
 import enum
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -247,3 +248,11 @@ def load_run_config(path: str | Path | None, overrides: tuple[str, ...] | list[s
 def run_config_dict(config: RunConfig) -> dict[str, object]:
     """Plain-data form (for ``config.yaml`` in the run directory)."""
     return to_dict(config)
+
+
+def with_run_config(weights: bytes, config: RunConfig) -> bytes:
+    """The policy weights with the run's config in their metadata (what ``policies/*.safetensors`` ship)."""
+    from learner.weights_io import with_metadata
+
+    return with_metadata(weights, {"run_config": json.dumps(run_config_dict(config), default=str),
+                                   "scenario": config.scenario, "map_seed": str(config.map_seed)})
