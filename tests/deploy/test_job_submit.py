@@ -48,6 +48,8 @@ TINY_RUN = ["--scenario", "arena-1b2a-10", "--steps", "100", *TINY_SETTINGS]  # 
 pytestmark = [
     pytest.mark.skipif(not (VENV_BIN / "ray").is_file(), reason="needs the set-up's .venv (bash scripts/setup.sh)"),
     pytest.mark.timeout(240),
+    pytest.mark.ray,
+    pytest.mark.slow,
 ]
 
 

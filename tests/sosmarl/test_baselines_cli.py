@@ -11,6 +11,8 @@ import pytest
 
 from tests.sosmarl.test_train_cmd import TINY_RUN
 
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

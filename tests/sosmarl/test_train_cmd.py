@@ -45,6 +45,7 @@ def _unused_port() -> int:
         return int(sock.getsockname()[1])
 
 
+@pytest.mark.slow
 def test_an_address_where_no_cluster_listens_fails_in_one_line_within_30_s(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -133,6 +134,8 @@ def wait_for_updates(proc: subprocess.Popen[str], run_dir: Path, updates: int = 
     assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
 
 
+@pytest.mark.ray
+@pytest.mark.slow
 def test_sigterm_stops_a_run_with_a_final_checkpoint(tmp_path: Path) -> None:
     """`ray job stop` sends SIGTERM: the run ends like Ctrl-C, with its final checkpoint and policy, exit 143."""
     run_dir = tmp_path / "run"
@@ -187,6 +190,8 @@ def _records(run_dir: Path, name: str = "metrics.jsonl") -> list[dict[str, Any]]
     return [json.loads(line) for line in path.read_text().splitlines()] if path.is_file() else []
 
 
+@pytest.mark.ray
+@pytest.mark.slow
 def test_resume_after_a_driver_sigkill_continues_from_the_checkpoint_without_duplicates(tmp_path: Path) -> None:
     """A driver killed with SIGKILL (no handler runs) leaves updates logged past its last checkpoint; `--resume`
     drops them and continues from the checkpoint: counters monotonic, no update logged twice.
