@@ -122,6 +122,7 @@ class TrainingLoop:
         self.rate = StepRate(self.start)
         self.recent = RecentEpisodes()
         self.lags: deque[int] = deque(maxlen=50)
+        self.radii: dict[int, int] = {}  # worker id -> its start-curriculum radius (-1: done)
         self.queue: deque[Any] = deque()  # batch refs waiting for the learner
         self.parked: deque[int] = deque()  # workers held back while the batch queue is full (flow control)
         self.rollouts: dict[Any, tuple[int, Any]] = {}  # info ref -> (worker id, batch ref)
@@ -153,6 +154,9 @@ class TrainingLoop:
         self.recorder.beat(f"rollout-{i}")
         self.metrics.record_rollout(info)
         self.progress.add_phases("rollout", info.phases)
+        self.radii[i] = info.curriculum_radius
+        active = [r for r in self.radii.values() if r >= 0]
+        self.progress.curriculum_radius = min(active) if active else -1
         self.queue.append(batch_ref)
         if self.config.rollout.synchronous:
             self.parked.append(i)  # resumes once the update of this batch has published its weights

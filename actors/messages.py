@@ -33,6 +33,8 @@ class RolloutInfo:
     phases: dict[str, float] = field(default_factory=dict)
     """Wall seconds of the actor since its previous batch, by phase (``idle``, ``weights``, ``env``,
     ``inference``, ``probes``): the rollout's row of the time breakdown (docs/PERFORMANCE.md)."""
+    curriculum_radius: int = -1
+    """The worker's start-curriculum radius after the batch (-1: its starts are the scenario's own)."""
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,9 @@ class Progress:
     probe_label_lag: float = 0.0
     probe_restarts: int = 0
     label_replay: int = 0
+    curriculum_radius: int = -1
+    """The start-curriculum radius of the rollout worker farthest behind (-1: every worker's starts are the
+    scenario's own)."""
     losses: dict[str, float] = field(default_factory=dict)
     time_breakdown: dict[str, dict[str, float]] = field(default_factory=dict)
     """Wall seconds per process (``learner``, ``rollout`` summed over its workers) and phase since the run

@@ -70,7 +70,8 @@ class RolloutActor:
                   **self.worker.phases}
         self._finished = finished
         return batch, RolloutInfo(self.worker_id, batch.policy_version, batch.env_steps, batch.episodes,
-                                  tuple(requests), pulled - started, finished - pulled, phases)
+                                  tuple(requests), pulled - started, finished - pulled, phases,
+                                  self.worker.curriculum_radius)
 
     def version(self) -> int:
         return self.worker.version

@@ -8,7 +8,7 @@ side by side). Tags:
     eval/{success_rate, reach_rate, mean_return, mean_length}   the greedy evaluations
     loss/<name>                                      every learner figure of the update (losses, entropy,
                                                      grouping statistics), as the learner reports it
-    service/{steps_per_second, policy_lag, dropped_batches, ...}
+    service/{steps_per_second, policy_lag, dropped_batches, curriculum_radius, ...}
     time/<process>/<phase>                           the time breakdown (docs/PERFORMANCE.md)
 
 plus the run config as text. A resumed run rewinds: the writer is opened with ``purge_step`` one past the
@@ -28,7 +28,7 @@ __all__ = ["TensorBoardLog"]
 TRAIN_KEYS = ("success_rate", "reach_rate", "mean_return")
 EVAL_KEYS = ("success_rate", "reach_rate", "mean_return", "mean_length")
 SERVICE_KEYS = ("steps_per_second", "policy_lag", "dropped_batches", "worker_restarts", "learner_restarts",
-                "probe_labels", "probe_label_lag", "updates", "episodes", "wall_seconds")
+                "probe_labels", "probe_label_lag", "updates", "episodes", "wall_seconds", "curriculum_radius")
 
 
 def _number(value: Any) -> float | None:

@@ -156,6 +156,7 @@ def _print_progress(progress: Progress) -> None:
         f"upd {progress.updates:>5d} ep {progress.episodes:>6d} success {progress.success_rate:4.0%} "
         f"reach {progress.reach_rate:4.0%} ret {progress.mean_return:6.2f} lag {progress.policy_lag:3.1f}"
         f"{eval_text} td {progress.losses.get('td', 0.0):.3f} ent {progress.losses.get('entropy', 0.0):.2f}"
+        + (f" curriculum r{progress.curriculum_radius}" if progress.curriculum_radius >= 0 else "")
     )
     end = "" if sys.stderr.isatty() else "\n"
     print(line, end=end, file=sys.stderr, flush=True)

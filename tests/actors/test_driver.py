@@ -133,8 +133,9 @@ def test_a_finished_rollout_queues_its_batch_and_relaunches_the_worker(tmp_path:
 
 def test_flow_control_parks_a_worker_while_the_queue_is_full(tmp_path: Path) -> None:
     loop, links = _loop(tmp_path)
-    loop.on_rollout_done("b1", RolloutInfo(0, 0, 32, _episodes([])))
-    loop.on_rollout_done("b2", RolloutInfo(1, 0, 32, _episodes([])))
+    loop.on_rollout_done("b1", RolloutInfo(0, 0, 32, _episodes([]), curriculum_radius=4))
+    loop.on_rollout_done("b2", RolloutInfo(1, 0, 32, _episodes([]), curriculum_radius=2))
+    assert loop.progress.curriculum_radius == 2  # the worker farthest behind
     assert list(loop.parked) == [1] and links.launched == [0]
     loop.start_next_update()  # the learner takes a batch: the parked worker goes on
     assert links.launched == [0, 1] and not loop.parked
@@ -309,3 +310,12 @@ def test_a_synchronous_worker_waits_for_the_weights_its_batch_made(tmp_path: Pat
     assert links.updates == ["b1"] and links.launched == []
     loop.on_update_done(_report(1), "w1")
     assert [v for v, _ in links.published] == [1] and links.launched == [0] and not loop.parked
+
+
+def test_the_curriculum_radius_is_the_farthest_behind_and_minus_one_once_every_worker_is_done(tmp_path: Path) -> None:
+    loop, _ = _loop(tmp_path, "rollout.flow_control=false")
+    loop.on_rollout_done("b1", RolloutInfo(0, 0, 32, _episodes([]), curriculum_radius=-1))
+    loop.on_rollout_done("b2", RolloutInfo(1, 0, 32, _episodes([]), curriculum_radius=3))
+    assert loop.progress.curriculum_radius == 3
+    loop.on_rollout_done("b3", RolloutInfo(1, 0, 32, _episodes([]), curriculum_radius=-1))
+    assert loop.progress.curriculum_radius == -1 and loop.progress.as_dict()["curriculum_radius"] == -1
