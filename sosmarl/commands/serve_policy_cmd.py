@@ -50,7 +50,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
 def load_versioned(path: Path) -> tuple[Policy, int]:
     """A policy and its version from a weights file, a run directory or a learner checkpoint."""
     from learner.checkpoint import CheckpointError, load_checkpoint
-    from learner.weights_io import read_metadata
+    from learner.config import ConfigError
+    from learner.weights_io import policy_from_bytes
     from sosmarl.commands.render_cmd import load_policy
 
     source = path
@@ -58,15 +59,25 @@ def load_versioned(path: Path) -> tuple[Policy, int]:
         from learner.serving import newest_weights
 
         source = newest_weights(path) or path / "policy.safetensors"
-    policy = load_policy(source)  # UserError naming the file when it does not load
-    if source.suffix == ".pt":
+    if source.suffix == ".pt":  # a checkpoint name is written once (ckpt_<updates>.pt): two reads agree
+        policy = load_policy(source)  # UserError naming the file when it does not load
         try:
             version = int(load_checkpoint(source)["learner"]["version"])
         except (CheckpointError, KeyError, TypeError, ValueError) as err:
             raise UserError(f"{str(source)!r} carries no policy version ({err})") from None
-    else:
-        version = int(read_metadata(source.read_bytes()).get("policy_version", 0))
-    return policy, version
+        return policy, version
+    # The weights and their version from ONE read: a run replaces its policy file while a watcher loads it,
+    # and two reads could pair one write's weights with the next one's version (served under the wrong
+    # version, and never replaced, since that version then looks current).
+    try:
+        data = source.read_bytes()
+    except OSError as err:
+        raise UserError(f"no policy weights at {str(source)!r} ({err.strerror}; give a policy.safetensors file "
+                        f"or a run directory)") from None
+    try:
+        return policy_from_bytes(data)
+    except ConfigError as err:
+        raise UserError(f"{str(source)!r}: {err}") from None
 
 
 def _check_sources(args: argparse.Namespace) -> None:

@@ -97,3 +97,31 @@ def test_served_decisions_equal_in_process_act_and_new_versions_are_picked_up(tm
         assert err.value.code() is grpc.StatusCode.UNAUTHENTICATED
     finally:
         server.stop(0)
+
+
+def test_weights_and_version_come_from_one_read_of_a_file_replaced_meanwhile(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The cause of this file's once-flaky test: the watcher's first poll reloaded the served file, read its
+    weights (version 3), the test wrote version 7, the loader then read the version from the new file, and the
+    server swapped in version 3's weights as version 7 (never replaced, as 7 then looked current). Here the
+    file is replaced right after the loader's first read, every time, not only under load."""
+    path = tmp_path / "policy.safetensors"
+    first, second = _policy(1), _policy(2)
+    save_policy(first, path, version=3)
+    original = Path.read_bytes
+    replaced: list[bool] = []
+
+    def read_then_replace(self: Path) -> bytes:
+        data = original(self)
+        if self == path and not replaced:
+            replaced.append(True)
+            save_policy(second, path, version=7)  # a run writes its next policy file in between
+        return data
+
+    monkeypatch.setattr(Path, "read_bytes", read_then_replace)
+    policy, version = load_versioned(path)
+    assert replaced and version == 3
+    for name, value in policy.state_dict().items():
+        torch.testing.assert_close(value, first.state_dict()[name])
+    assert load_versioned(path)[1] == 7  # the next load sees the new file whole
