@@ -101,6 +101,8 @@ def _free_port() -> int:
 
 @pytest.mark.skipif(not Path("/proc/net/tcp").is_file() or not Path(f"/proc/{os.getpid()}/fd").is_dir(),
                     reason="needs Linux /proc (/proc/net/tcp, /proc/PID/fd) to see which process listens where")
+@pytest.mark.ray
+@pytest.mark.slow
 def test_a_local_run_listens_on_loopback_only(tmp_path: Path) -> None:
     metrics_port = _free_port()
     run_dir = tmp_path / "run"

@@ -10,6 +10,8 @@ pins that down, so that the first one can fail.
 
 from __future__ import annotations
 
+import pytest
+
 import dataclasses
 
 import numpy as np
@@ -71,11 +73,13 @@ WARM = LearnerConfig(actor_warmup_updates=1000, precision=Precision.FP32)  # the
 UPDATES = 45
 
 
+@pytest.mark.slow
 def test_critic_learns_that_a_lone_push_is_worse_than_stay() -> None:
     gap = _train_critic(LossConfig(), WARM, updates=UPDATES)
     assert -0.8 < gap < -0.15, gap
 
 
+@pytest.mark.slow
 def test_without_the_anchor_encoder_gradients_and_replay_the_critic_is_blind() -> None:
     blind = dataclasses.replace(WARM, critic_trains_encoder=False, replay_batches=0, replay_steps=0)
     gap = _train_critic(LossConfig(anchor_coef=0.0), blind, updates=UPDATES)

@@ -50,6 +50,7 @@ def served() -> Iterator[tuple[subprocess.Popen[str], str]]:
             proc.wait()
 
 
+@pytest.mark.slow
 def test_sixteen_clients_ten_thousand_steps(served: tuple[subprocess.Popen[str], str]) -> None:
     proc, target = served
     errors: list[BaseException] = []
