@@ -180,6 +180,11 @@ class StartCurriculum:
         self.start_anchors = core.state().box_pos.copy()  # int16 [E, M, 2]: where each copy's boxes started
 
     @property
+    def needs_delivered(self) -> bool:
+        """Whether :meth:`record` needs each box's delivered flag (the start priorities learn from it)."""
+        return self.priorities is not None and self.active
+
+    @property
     def active(self) -> bool:
         # A map with fixed agent starts (ASCII arenas) has a one-point start distribution: nothing to widen.
         return self.config.curriculum and self.core.layout.agents is None and self.radius < self.max_radius
@@ -192,10 +197,11 @@ class StartCurriculum:
             return
         walls, best_dir = self.core.layout.walls, self.core.best_push_dir
         for e in env_ids:
-            state = self.core.snapshot(int(e))
             if self.rng.random() < self.config.scenario_fraction:
-                self.start_anchors[e] = state.box_pos
+                if self.priorities is not None:
+                    self.start_anchors[e] = self.core.snapshot(int(e)).box_pos
                 continue
+            state = self.core.snapshot(int(e))
             if self.config.move_boxes:
                 weights = None
                 if self.priorities is not None and self.rng.random() < self.config.priority_fraction:

@@ -301,12 +301,13 @@ class TrainingLoop:
         self.metrics.success_rate.set(p.success_rate)
         self.metrics.reach_rate.set(p.reach_rate)
         self.metrics.episode_return.set(p.mean_return)
-        self.run_dir.append_metrics(p.as_dict())
+        record = p.as_dict()
+        self.run_dir.append_metrics(record)
         if self.board is not None:
-            self.board.progress(p.as_dict())
+            self.board.progress(record)
         if self.on_progress is not None:
             self.on_progress(p)
-        self.recorder.progress(p.as_dict())
+        self.recorder.progress(record)
         self.rate.roll(self.clock())
 
     def done(self, stop: threading.Event) -> bool:

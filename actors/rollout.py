@@ -198,7 +198,9 @@ class RolloutWorker:
                     finals.append(self._final_states(t, cut, out.hidden))
                     clock.lap("inference")
                 idx = np.flatnonzero(done)
-                self.curriculum.record(idx, res.success[idx], core.state().delivered[idx])
+                # Each box's delivered flag only where the start priorities learn from it (a full state copy).
+                ended_delivered = core.state().delivered[idx] if self.curriculum.needs_delivered else None
+                self.curriculum.record(idx, res.success[idx], ended_delivered)
                 core.reset(env_ids=idx)
                 self.curriculum.restart(idx)
                 self._phi = self._potential()

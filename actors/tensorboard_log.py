@@ -85,8 +85,5 @@ class TensorBoardLog:
         self._writer.close()
         self._writer = self._open(env_steps + 1)
 
-    def flush(self) -> None:
-        self._writer.flush()
-
     def close(self) -> None:
         self._writer.close()

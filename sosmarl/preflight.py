@@ -9,6 +9,7 @@ from __future__ import annotations
 import errno
 import os
 import socket
+import time
 from pathlib import Path
 
 from sosmarl.errors import UserError
@@ -92,8 +93,6 @@ def check_ray_address(address: str, setting: str, wait: float = RAY_ADDRESS_WAIT
 
     ``ray.init`` retries an address where nothing listens for ever; this fails first, in one line naming it.
     "auto", ``ray://`` client addresses and addresses without a port are left to Ray."""
-    import time
-
     if address == "auto" or "://" in address or ":" not in address:
         return
     host, _, port_text = address.rpartition(":")
