@@ -95,6 +95,8 @@ class LocalRunner:
         self.probe = ProbeWorker(scenario, config.probe, layout_seed=config.map_seed,
                                  obs_boxes=config.model.obs_boxes, seed=config.seed) if uses_scores else None
         self.env_steps, self.train_seconds, self.entropy = 0, 0.0, float("nan")
+        self.last_losses: dict[str, float] = {}
+        """The losses of the last update (``learner.update.UpdateStats.losses``)."""
         self._finished: list[np.ndarray] = []
         self._turn = 0
 
@@ -114,6 +116,7 @@ class LocalRunner:
         stats = self.trainer.step(batch).stats
         self.train_seconds += time.perf_counter() - start
         self.env_steps += batch.env_steps
+        self.last_losses = stats.losses
         self.entropy = stats.losses.get("entropy", float("nan"))
         self._finished.append(batch.episodes.success)
 

@@ -91,16 +91,22 @@ class Policy(nn.Module):
         self.model_config = model or ModelConfig()
         self.grouping_config = grouping or GroupingConfig()
         cfg = self.model_config
-        self.obs_encoder = ObsEncoder(cfg)
-        self.group_encoder = GroupEncoder(cfg)
-        self.actor = SequentialActor(cfg)
-        self.critic = GroupCritic(cfg)
-        # V(o_g) per agent from its group encoding: the baseline of the return-based (GAE) advantage.
-        self.value_head = nn.Sequential(nn.Linear(cfg.embed_dim, cfg.embed_dim), nn.ReLU(), nn.Linear(cfg.embed_dim, 1))
-        self.state_encoder = GlobalStateEncoder(cfg)
-        self.mixer = GroupMixer(cfg)
-        self.affect = AffectScorer(cfg)
-        self.related = RelatedScorer(cfg)
+        # The initial weights are a function of ``seed`` alone, never of what drew from torch's global generator
+        # before: the in-process runner builds its rollout workers' policies before the learner's, the learner
+        # actor builds the learner's first, and the same seed must give both the same networks.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.obs_encoder = ObsEncoder(cfg)
+            self.group_encoder = GroupEncoder(cfg)
+            self.actor = SequentialActor(cfg)
+            self.critic = GroupCritic(cfg)
+            # V(o_g) per agent from its group encoding: the baseline of the return-based (GAE) advantage.
+            self.value_head = nn.Sequential(nn.Linear(cfg.embed_dim, cfg.embed_dim), nn.ReLU(),
+                                            nn.Linear(cfg.embed_dim, 1))
+            self.state_encoder = GlobalStateEncoder(cfg)
+            self.mixer = GroupMixer(cfg)
+            self.affect = AffectScorer(cfg)
+            self.related = RelatedScorer(cfg)
         self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._generators: dict[torch.device, torch.Generator] = {}

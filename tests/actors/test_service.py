@@ -127,6 +127,26 @@ def test_the_moving_average_is_evaluated_checkpointed_and_shipped(ray_cluster: o
     assert run_dir.read_jsonl("eval.jsonl") and (run_dir.root / "best_policy.safetensors").is_file()
 
 
+def test_a_synchronous_service_makes_the_in_process_runners_updates(ray_cluster: object, tmp_path: Path) -> None:
+    # With one synchronous rollout worker and no probe actors the service and the in-process runner are the same
+    # computation: same initial weights (a function of the seed alone), same batches, same updates.
+    from actors.local_runner import LocalRunner
+    from actors.wiring import resolve_scenario
+
+    config = _config("limits.env_steps=96", "rollout.num_workers=1", "rollout.synchronous=true",
+                     "probe.num_workers=0", "grouping.mode=single", "grouping.order=index")
+    _, _, seen = _run(tmp_path, "sync", config)
+    runner = LocalRunner(config, resolve_scenario(config))
+    local: list[dict[str, float]] = []
+    for _ in range(len(seen)):
+        runner.step()
+        local.append(runner.last_losses)
+    assert len(seen) == 3
+    for served, own in zip(seen, local, strict=True):
+        assert {k: served.losses[k] for k in ("actor", "td", "entropy", "value")} == \
+            {k: own[k] for k in ("actor", "td", "entropy", "value")}
+
+
 def _probe_actor(names: ActorNames, slot: int = 0) -> object:
     """The live probe actor of ``slot`` (the pool names each one ``<run>:probe:<slot>@<ns>``)."""
     found = [n for n in ray.util.list_named_actors() if n.startswith(names.probe(slot) + "@")]

@@ -176,3 +176,21 @@ def test_weights_errors(tmp_path: Path) -> None:
         policy_from_bytes(foreign)
     with pytest.raises(ConfigError, match="cannot read policy weights"):
         load_policy(tmp_path / "missing.safetensors")
+
+
+def test_initial_weights_depend_on_the_seed_alone() -> None:
+    # The in-process runner builds its rollout workers' policies before the learner's, the learner actor builds
+    # the learner's first: the same seed must give the same networks whatever drew from torch's generator before.
+    torch.manual_seed(0)
+    first = Policy(seed=7).state_dict()
+    torch.manual_seed(1)
+    torch.rand(1000)
+    Policy(seed=3)
+    again = Policy(seed=7).state_dict()
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    other = Policy(seed=8).state_dict()
+    assert not all(torch.equal(first[k], other[k]) for k in first)
+    after = torch.rand(1)
+    torch.manual_seed(1)
+    torch.rand(1000)
+    assert torch.equal(torch.rand(1), after)  # building policies left the global generator where it was
