@@ -162,6 +162,22 @@ def place_near_boxes(
     return agents.astype(np.int16)
 
 
+def full_radius(walls: np.ndarray, potential: np.ndarray, best_dir: np.ndarray) -> int:
+    """The smallest curriculum level R whose starts can be every start of the scenario: every pushable box
+    anchor is within R + 1 pushes of a goal, and every free cell within Manhattan distance R of every push
+    cell (walls bool [H, W], potential int [H, W], best_dir int [H, W], -1 where no push helps)."""
+    anchors = np.argwhere((potential >= 1) & (best_dir >= 0))  # [A, 2]
+    free = np.argwhere(~walls)  # [F, 2]
+    if not len(anchors) or not len(free):
+        return 0
+    cells = np.array([push_cells(int(r), int(c), int(best_dir[r, c])) for r, c in anchors]).reshape(-1, 2)
+    # max over free cells f of |p - f|_1 = max of the four corner projections (r + c, r - c, and their negatives)
+    s, d = free.sum(1), free[:, 0] - free[:, 1]
+    ps, pd = cells.sum(1), cells[:, 0] - cells[:, 1]
+    walk = np.maximum.reduce([s.max() - ps, ps - s.min(), d.max() - pd, pd - d.min()]).max()
+    return int(max(potential[anchors[:, 0], anchors[:, 1]].max() - 1, walk))
+
+
 class StartCurriculum:
     """The radius schedule and the re-placement of freshly reset copies (one per rollout worker)."""
 
@@ -169,7 +185,9 @@ class StartCurriculum:
         self.config = config
         self.core = core
         self.radius = config.start_radius
-        self.max_radius = core.layout.height + core.layout.width  # beyond it every free cell is within reach
+        # The curriculum ends at the first level whose starts can be any of the scenario's (14 on close-1b2a-10,
+        # where height + width, the bound used before, kept it going for 6 more promotions that changed nothing).
+        self.max_radius = full_radius(core.layout.walls, core.potential, core.best_push_dir)
         self.rng = np.random.default_rng(seed)
         self.from_curriculum = np.zeros(core.n_envs, bool)  # [E] whether each copy's episode is a curriculum start
         self.prioritised = np.zeros(core.n_envs, bool)  # [E] whether its boxes were drawn by priority

@@ -4,10 +4,10 @@
 # (benchmarks/bench_learning.py), JOBS runs at a time, seed-major (every variant's seed 0 first), so that
 # a stopped table still holds every variant.
 #
-#   [JOBS=2] [UPDATES=500] [EVAL_UPDATES=100] [SEEDS="0 1 2"] bash benchmarks/learning_ablation.sh SCENARIO OUT
+#   [JOBS=2] [UPDATES=500] [EVAL_UPDATES=100] [SEEDS="0 1 2"] [VARIANTS=FILE] bash benchmarks/learning_ablation.sh SCENARIO OUT
 #
-# The variants are the lines "name: key=value ..." of benchmarks/ablations.txt (an empty setting list is the
-# recipe itself). A run whose OUT/NAME-sSEED.json exists is skipped: the table can be built over sittings.
+# The variants are the lines "name: key=value ..." of VARIANTS (default benchmarks/ablations.txt; an empty
+# setting list is the recipe itself). A run whose OUT/NAME-sSEED.json exists is skipped: the table can be built over sittings.
 # Afterwards: python benchmarks/learning_table.py --label NAME OUT/NAME-s*.json ...
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,6 +17,7 @@ jobs=${JOBS:-2}
 updates=${UPDATES:-500}
 eval_updates=${EVAL_UPDATES:-100}
 seeds=${SEEDS:-0 1 2}
+variants=${VARIANTS:-benchmarks/ablations.txt}
 mkdir -p "$out"
 config=()
 [[ -f "configs/$scenario.yaml" ]] && config=(--config "configs/$scenario.yaml")
@@ -34,7 +35,7 @@ for seed in $seeds; do
       sets+=" --set $setting"
     done
     echo "$name $seed$sets" >> "$queue"
-  done < benchmarks/ablations.txt
+  done < "$variants"
 done
 
 run_one() {

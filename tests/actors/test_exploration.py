@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from actors.curriculum import ExplorationConfig, StartCurriculum, place_boxes_near_goals, place_near_boxes
+from actors.curriculum import ExplorationConfig, StartCurriculum, full_radius, place_boxes_near_goals, place_near_boxes
 from actors.rollout import RolloutSettings, RolloutWorker
 from actors.shaping import PushCellShaping, push_cells
 from env_server.core import BoxPushCore
@@ -255,6 +255,39 @@ def test_curriculum_radius_grows_with_success_until_the_scenario_distribution() 
     assert radii == sorted(radii) and radii[-1] >= curriculum.max_radius
     curriculum.restart(ids)
     assert not curriculum.from_curriculum.any()  # from now on every start is the scenario's own
+
+
+def _full_radius_by_loops(walls: np.ndarray, potential: np.ndarray, best_dir: np.ndarray) -> int:
+    """The reference: the smallest R with every pushable anchor within R + 1 pushes and every free cell
+    within Manhattan R of every push cell, by trying each R."""
+    h, w = walls.shape
+    anchors = [(r, c) for r in range(h) for c in range(w) if potential[r, c] >= 1 and best_dir[r, c] >= 0]
+    cells = [cell for r, c in anchors for cell in np.array(push_cells(r, c, int(best_dir[r, c]))).reshape(2, 2)]
+    free = [(r, c) for r in range(h) for c in range(w) if not walls[r, c]]
+    for radius in range(h + w + 1):
+        if all(potential[a] <= radius + 1 for a in anchors) and all(
+                abs(pr - fr) + abs(pc - fc) <= radius for pr, pc in cells for fr, fc in free):
+            return radius
+    raise AssertionError("no radius covers the map")
+
+
+@pytest.mark.parametrize("name", ["room", "two-box-room", "close-1b2a-10", "close-2b4a-14"])
+def test_the_curriculum_ends_at_the_first_level_that_covers_every_start(name: str) -> None:
+    if name == "room":
+        scenario = scenario_from_ascii(ROOM, "close", 20)
+    elif name == "two-box-room":
+        scenario = scenario_from_ascii(TWO_BOX_ROOM, "close", 20)
+    else:
+        scenario = get_scenario(name)
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=1, mode="close", max_steps=20)
+    walls, potential, best_dir = core.layout.walls, core.potential, core.best_push_dir
+    expected = _full_radius_by_loops(walls, potential, best_dir)
+    assert full_radius(walls, potential, best_dir) == expected
+    assert StartCurriculum(ExplorationConfig(), core, seed=0).max_radius == expected
+    if name == "close-1b2a-10":
+        assert expected == 14  # a corner-to-corner walk of the 8x8 floor; the boxes need at most 6 pushes
+    # every push cell lies on the floor inside the border wall: the walk never exceeds the floor's diameter.
+    assert expected <= (walls.shape[0] - 3) + (walls.shape[1] - 3)
 
 
 def test_exploration_config_is_validated() -> None:
