@@ -34,6 +34,28 @@ def normalise_advantages(advantages: torch.Tensor, mask: torch.Tensor, eps: floa
     return (advantages - mean) / (var.sqrt() + eps) * weight
 
 
+def match_leader_scale(critic: torch.Tensor, gae_adv: torch.Tensor, leaders: torch.Tensor, last: torch.Tensor,
+                       max_factor: float = 100.0) -> torch.Tensor:
+    """The leaders' critic advantages ``critic`` [G, K] rescaled so that their standard deviation over the
+    ``leaders`` bool [G, K] equals that of the last deciders' GAE advantages ``gae_adv`` [G, K] over ``last``
+    bool [G, K]; the factor is detached and at most ``max_factor``, and ``critic`` comes back unchanged when
+    either set has fewer than two members or the leaders' spread is zero.
+
+    Why: with the sequential advantage the leaders of a group learn from Q^m - V^m of a critic whose action
+    values differ little (measured on ``close-1b2a-10``: std 0.06-0.25, falling as training goes on) while the
+    last decider learns from GAE of the real returns (std 0.5-0.8); with one learning rate and no
+    normalisation (which collapses the policy, ``LossConfig.normalise_advantages``) the leader then moves
+    5-14 times less per update than its follower. Matching the scale keeps each position's own credit
+    (the critic's for the leaders) and gives both positions the same step size."""
+    if int(leaders.sum()) < 2 or int(last.sum()) < 2:
+        return critic
+    spread = critic[leaders].std()
+    if not bool(spread > 1e-6):  # a flat critic (float rounding leaves about 1e-8): no direction to scale
+        return critic
+    factor = (gae_adv[last].std() / spread).clamp(max=max_factor).detach()
+    return torch.where(leaders, critic * factor, critic)
+
+
 def lambda_returns(
     rewards: torch.Tensor,
     next_values: torch.Tensor,

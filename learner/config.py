@@ -229,6 +229,10 @@ class LossConfig:
     """The actor's advantage (see AdvantageForm)."""
     advantage_mix: float = 0.5
     """alpha of ``advantage: mix``: A = alpha A_GAE + (1 - alpha) (Q^m - V^m)."""
+    match_leader_scale: bool = False
+    """With ``advantage: sequential``: rescale the leaders' critic advantages in each minibatch to the spread of
+    the last deciders' GAE advantages (``learner.advantages.match_leader_scale``), so that a group's leader
+    does not learn several times slower than its last decider."""
     gae_lambda: float = 0.95
     """lambda of the GAE advantage (MAPPO's and MAT's default)."""
     value_coef: float = 0.5

@@ -35,7 +35,8 @@ import numpy as np
 import torch
 
 from env_server.seeds import Stream, stream_seed
-from learner.advantages import gae, lambda_returns, n_step_returns, normalise_advantages, sequential_advantages
+from learner.advantages import (gae, lambda_returns, match_leader_scale, n_step_returns, normalise_advantages,
+                                 sequential_advantages)
 from learner.batch import TrajectoryBatch
 from learner.config import AdvantageForm, LossConfig, ReturnTarget
 from learner.critic_replay import CriticReplay, ReplayRows
@@ -334,7 +335,10 @@ def _actor_advantage(cfg: LossConfig, critic: torch.Tensor, returns: torch.Tenso
         return cfg.advantage_mix * returns + (1.0 - cfg.advantage_mix) * critic
     last = torch.zeros_like(mask)  # SEQUENTIAL: the last valid position of each group decides last
     last.scatter_(1, (mask.long().sum(1, keepdim=True) - 1).clamp(min=0), True)
-    return torch.where(last & mask, returns, critic)
+    last &= mask
+    if cfg.match_leader_scale:
+        critic = match_leader_scale(critic, returns, mask & ~last, last)
+    return torch.where(last, returns, critic)
 
 
 def _rng_state(rng: np.random.Generator) -> dict[str, object]:

@@ -3,9 +3,13 @@
 On a tiny close map the two agents start right below a box. A lone push leaves every entity in place,
 exactly like ``stay``, and costs -0.5: so Q_tot(push, stay) - Q_tot(stay, stay) = -0.5 exactly. Critic-only
 updates on random play move the gap there with the default learner (the VDN anchor of the group values,
-TD reaching the encoders, the critic replay): -0.09 after 30 updates and -0.28 after 45 (measured). Without
-them (the old settings) the mixer's state-only terms fit the return and the gap stays at 0: the second test
-pins that down, so that the first one can fail.
+TD reaching the encoders, the critic replay). The gap of one learner jumps between evaluations (measured for
+the policy seeds 0, 1, 2 every 15 updates: seed 0 -0.01, -0.02, +0.02, -0.49, -0.07, -0.41), so the tests read
+its mean over updates 60, 75 and 90: -0.32, -0.32 and -0.33 for those seeds. Without them (the old settings)
+the mixer's state-only terms fit most of the return and the gap moves less than half as far (-0.12, -0.16,
+-0.09): the second test pins the difference down, so that the first one can fail. (Before the initial weights
+were a function of the policy's seed alone, a single evaluation at update 45 read -0.28 against -0.02; on the
+new weights it read +0.02 against -0.05: one evaluation was luck of the draw.)
 """
 
 from __future__ import annotations
@@ -57,30 +61,39 @@ def _push_gap(learner: Learner, batch) -> float:
     return gap
 
 
-def _train_critic(loss: LossConfig, learner_config: LearnerConfig, updates: int) -> float:
+def _train_critic(loss: LossConfig, learner_config: LearnerConfig) -> float:
+    """The mean push gap over updates 60, 75 and 90 of critic-only training on random-ish play."""
     torch.manual_seed(0)
     scenario = scenario_from_ascii(TINY_CLOSE, "close", 12)
     world = WorldRollout(MODEL, GROUPING, scenario, n_envs=32, steps=16, seed=5)
     learner = Learner(Policy(MODEL, GROUPING, seed=0), learner_config, loss, seed=0)
-    for _ in range(updates):  # critic-only updates: the actor's logits are not trained (warm-up)
+    fresh = WorldRollout(MODEL, GROUPING, scenario, n_envs=1, steps=1, seed=9).next_batch()  # row 0: the start
+    gaps = []
+    for update in range(1, UPDATES + 1):  # critic-only updates: the actor's logits are not trained (warm-up)
         world.set_weights(learner.weights())
         learner.update(world.next_batch())
-    fresh = WorldRollout(MODEL, GROUPING, scenario, n_envs=1, steps=1, seed=9)
-    return _push_gap(learner, fresh.next_batch())  # a fresh world's row 0 is the start state
+        if update in READ_AT:
+            gaps.append(_push_gap(learner, fresh))
+    return float(np.mean(gaps))
 
 
 WARM = LearnerConfig(actor_warmup_updates=1000, precision=Precision.FP32)  # the default learner, critic-only (the actor is not trained)
-UPDATES = 45
+UPDATES = 90
+READ_AT = (60, 75, 90)
+
+
+@pytest.fixture(scope="module")
+def default_gap() -> float:
+    return _train_critic(LossConfig(), WARM)
 
 
 @pytest.mark.slow
-def test_critic_learns_that_a_lone_push_is_worse_than_stay() -> None:
-    gap = _train_critic(LossConfig(), WARM, updates=UPDATES)
-    assert -0.8 < gap < -0.15, gap
+def test_critic_learns_that_a_lone_push_is_worse_than_stay(default_gap: float) -> None:
+    assert -0.8 < default_gap < -0.2, default_gap
 
 
 @pytest.mark.slow
-def test_without_the_anchor_encoder_gradients_and_replay_the_critic_is_blind() -> None:
+def test_without_the_anchor_encoder_gradients_and_replay_the_critic_sees_far_less(default_gap: float) -> None:
     blind = dataclasses.replace(WARM, critic_trains_encoder=False, replay_batches=0, replay_steps=0)
-    gap = _train_critic(LossConfig(anchor_coef=0.0), blind, updates=UPDATES)
-    assert gap > -0.06, gap
+    gap = _train_critic(LossConfig(anchor_coef=0.0), blind)
+    assert gap > default_gap + 0.1, (gap, default_gap)

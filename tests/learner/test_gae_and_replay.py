@@ -15,6 +15,7 @@ from learner.critic_replay import CriticReplay
 from learner.losses import anchor_loss, value_loss
 from learner.train_config import LearnerConfig
 from learner.update import _actor_advantage
+from learner.advantages import match_leader_scale
 
 
 def _gae_reference(rewards, values, terminated, truncated, gamma, lam, final_values=None):
@@ -160,3 +161,39 @@ def test_replay_settings_are_validated() -> None:
         LearnerConfig(replay_steps=2, replay_batches=0)
     with pytest.raises(ConfigError, match="replay_rewarded_fraction"):
         LearnerConfig(replay_rewarded_fraction=1.5)
+
+
+def _match_by_loops(critic: torch.Tensor, gae_adv: torch.Tensor, leaders: torch.Tensor, last: torch.Tensor) -> list:
+    """The reference: the factor from plain lists (sample standard deviations), applied cell by cell."""
+    def std(xs: list[float]) -> float:
+        mean = sum(xs) / len(xs)
+        return (sum((x - mean) ** 2 for x in xs) / (len(xs) - 1)) ** 0.5
+    lead_values = [float(critic[g, k]) for g in range(critic.shape[0]) for k in range(critic.shape[1]) if leaders[g, k]]
+    last_values = [float(gae_adv[g, k]) for g in range(critic.shape[0]) for k in range(critic.shape[1]) if last[g, k]]
+    factor = min(std(last_values) / std(lead_values), 100.0)
+    return [[float(critic[g, k]) * factor if leaders[g, k] else float(critic[g, k]) for k in range(critic.shape[1])]
+            for g in range(critic.shape[0])]
+
+
+def test_the_leaders_critic_advantages_take_the_spread_of_the_last_deciders_gae() -> None:
+    gen = torch.Generator().manual_seed(0)
+    critic = 0.05 * torch.randn(6, 3, generator=gen)
+    gae_adv = 1.5 * torch.randn(6, 3, generator=gen)
+    mask = torch.tensor([[1, 1, 1], [1, 1, 0], [1, 0, 0], [1, 1, 0], [1, 1, 1], [1, 1, 0]], dtype=torch.bool)
+    last = torch.zeros_like(mask)
+    last.scatter_(1, mask.long().sum(1, keepdim=True) - 1, True)
+    leaders = mask & ~last
+    out = match_leader_scale(critic, gae_adv, leaders, last)
+    assert torch.allclose(out, torch.tensor(_match_by_loops(critic, gae_adv, leaders, last)))
+    assert torch.allclose(out[leaders].std(), gae_adv[last].std())
+    assert torch.equal(out[~leaders], critic[~leaders])  # the last deciders (and padding) untouched
+    # Through the actor's advantage: the last deciders take GAE, the leaders the rescaled critic.
+    cfg = LossConfig(advantage=AdvantageForm.SEQUENTIAL, match_leader_scale=True)
+    chosen = _actor_advantage(cfg, critic, gae_adv, mask)
+    assert torch.allclose(chosen[leaders], out[leaders]) and torch.equal(chosen[last], gae_adv[last])
+    # Too few leaders, or none that differ: nothing to match.
+    one = torch.zeros_like(mask)
+    one[0, 0] = True
+    assert torch.equal(match_leader_scale(critic, gae_adv, one, last), critic)
+    flat = torch.full_like(critic, 0.3)
+    assert torch.equal(match_leader_scale(flat, gae_adv, leaders, last), flat)
