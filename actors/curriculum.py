@@ -13,6 +13,7 @@ evaluation never uses it.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -48,6 +49,11 @@ class ExplorationConfig:
     agents are placed near them."""
     radius_growth: int = 1
     """Radius added each time the curriculum episodes reach ``promote_success``."""
+    radius_growth_factor: float = 1.0
+    """Geometric growth on top: a promotion takes R to max(R + ``radius_growth``, ceil(R x factor)), capped at
+    the full radius (1.0: additive only). On a 30x30 maze the full radius is in the fifties, and one cell per
+    promotion needs that many promotions; 1.25 reaches 56 from 4 in 11 promotions, and the early, short
+    levels still grow one cell at a time."""
     promote_success: float = 0.6
     """Success rate over the last ``promote_window`` curriculum episodes that widens the radius."""
     promote_window: int = 32
@@ -76,6 +82,8 @@ class ExplorationConfig:
         require(self.shaping_cap >= 1, f"explore.shaping_cap must be >= 1, got {self.shaping_cap}")
         require(self.start_radius >= 0, f"explore.start_radius must be >= 0, got {self.start_radius}")
         require(self.radius_growth >= 1, f"explore.radius_growth must be >= 1, got {self.radius_growth}")
+        require(self.radius_growth_factor >= 1.0,
+                f"explore.radius_growth_factor must be >= 1, got {self.radius_growth_factor}")
         require(
             0 < self.promote_success <= 1,
             f"explore.promote_success must lie in (0, 1], got {self.promote_success}",
@@ -178,6 +186,12 @@ def full_radius(walls: np.ndarray, potential: np.ndarray, best_dir: np.ndarray) 
     return int(max(potential[anchors[:, 0], anchors[:, 1]].max() - 1, walk))
 
 
+def next_radius(radius: int, growth: int, factor: float, full: int) -> int:
+    """The level after a promotion from ``radius``: max(radius + growth, ceil(radius x factor)), at most
+    ``full`` (the level whose starts are the scenario's own, where the curriculum ends)."""
+    return min(max(radius + growth, math.ceil(radius * factor)), full)
+
+
 class StartCurriculum:
     """The radius schedule and the re-placement of freshly reset copies (one per rollout worker)."""
 
@@ -250,5 +264,6 @@ class StartCurriculum:
                 self._outcomes.append(bool(ok))
         window = self.config.promote_window
         if len(self._outcomes) == window and sum(self._outcomes) >= self.config.promote_success * window:
-            self.radius += self.config.radius_growth
+            self.radius = next_radius(self.radius, self.config.radius_growth, self.config.radius_growth_factor,
+                                      self.max_radius)
             self._outcomes.clear()

@@ -295,3 +295,30 @@ def test_exploration_config_is_validated() -> None:
         ExplorationConfig(shaping_coef=-1.0)
     with pytest.raises(ConfigError, match="promote_success"):
         ExplorationConfig(promote_success=0.0)
+
+
+def test_a_promotion_grows_the_radius_by_the_step_or_the_factor_whichever_is_more() -> None:
+    from actors.curriculum import next_radius
+
+    assert [next_radius(r, 1, 1.0, 14) for r in (0, 5, 13, 14)] == [1, 6, 14, 14]  # additive, capped at the full radius
+    levels = [4]
+    while levels[-1] < 56:
+        levels.append(next_radius(levels[-1], 1, 1.25, 56))
+    # 4 + 1 = 5, then ceil(5 x 1.25) = 7, 9, 12, 15, 19, 24, 30, 38, 48 and 60 capped at 56: 11 promotions, not 52.
+    assert levels == [4, 5, 7, 9, 12, 15, 19, 24, 30, 38, 48, 56]
+    assert next_radius(0, 1, 1.25, 56) == 1 and next_radius(2, 1, 1.25, 56) == 3  # short levels grow one cell
+    with pytest.raises(ConfigError, match="radius_growth_factor"):
+        ExplorationConfig(radius_growth_factor=0.9)
+    # Through the curriculum: one promotion from radius 8 with factor 1.5 on close-1b2a-10 (full radius 14).
+    scenario = get_scenario("close-1b2a-10")
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=4, mode="close", max_steps=scenario.max_steps)
+    config = ExplorationConfig(start_radius=8, radius_growth_factor=1.5, promote_success=0.5, promote_window=4,
+                               scenario_fraction=0.0)
+    curriculum = StartCurriculum(config, core, seed=0)
+    ids = np.arange(4)
+    curriculum.restart(ids)
+    curriculum.record(ids, np.ones(4, bool))
+    assert curriculum.radius == 12
+    curriculum.restart(ids)
+    curriculum.record(ids, np.ones(4, bool))
+    assert curriculum.radius == 14 and not curriculum.active
