@@ -51,8 +51,8 @@ class ExplorationConfig:
     """Radius added each time the curriculum episodes reach ``promote_success``."""
     radius_growth_factor: float = 1.0
     """Geometric growth on top: a promotion takes R to max(R + ``radius_growth``, ceil(R x factor)), capped at
-    the full radius (1.0: additive only). On a 30x30 maze the full radius is in the fifties, and one cell per
-    promotion needs that many promotions; 1.25 reaches 56 from 4 in 11 promotions, and the early, short
+    the full radius (1.0: additive only). On the 30x30 scenarios the full radius is 46, and one cell per promotion
+    needs that many promotions; 1.25 reaches 46 from 4 in 10 promotions, and the early, short
     levels still grow one cell at a time."""
     promote_success: float = 0.6
     """Success rate over the last ``promote_window`` curriculum episodes that widens the radius."""

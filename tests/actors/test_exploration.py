@@ -302,11 +302,11 @@ def test_a_promotion_grows_the_radius_by_the_step_or_the_factor_whichever_is_mor
 
     assert [next_radius(r, 1, 1.0, 14) for r in (0, 5, 13, 14)] == [1, 6, 14, 14]  # additive, capped at the full radius
     levels = [4]
-    while levels[-1] < 56:
-        levels.append(next_radius(levels[-1], 1, 1.25, 56))
-    # 4 + 1 = 5, then ceil(5 x 1.25) = 7, 9, 12, 15, 19, 24, 30, 38, 48 and 60 capped at 56: 11 promotions, not 52.
-    assert levels == [4, 5, 7, 9, 12, 15, 19, 24, 30, 38, 48, 56]
-    assert next_radius(0, 1, 1.25, 56) == 1 and next_radius(2, 1, 1.25, 56) == 3  # short levels grow one cell
+    while levels[-1] < 46:  # the full radius of the 30x30 scenarios
+        levels.append(next_radius(levels[-1], 1, 1.25, 46))
+    # 4 + 1 = 5, then ceil(5 x 1.25) = 7, 9, 12, 15, 19, 24, 30, 38 and 48 capped at 46: 10 promotions, not 42.
+    assert levels == [4, 5, 7, 9, 12, 15, 19, 24, 30, 38, 46]
+    assert next_radius(0, 1, 1.25, 46) == 1 and next_radius(2, 1, 1.25, 46) == 3  # short levels grow one cell
     with pytest.raises(ConfigError, match="radius_growth_factor"):
         ExplorationConfig(radius_growth_factor=0.9)
     # Through the curriculum: one promotion from radius 8 with factor 1.5 on close-1b2a-10 (full radius 14).
