@@ -2,7 +2,7 @@
 
 EVAL_SEED = 2_000_003
 """Default seed of evaluation episodes. Training workers seed their copies from 63-bit named streams of the
-run's seed (``env_server.seeds``, ``Stream.ROLLOUT``), so no evaluation episode repeats a training one."""
+run's seed (``common.seeds``, ``Stream.ROLLOUT``), so no evaluation episode repeats a training one."""
 
 ABSOLUTE_EVAL_SEED = EVAL_SEED - 1
 """Seed of the absolute metric's re-evaluation of a run's best policy (``actors.comparison.absolute_metric``):

@@ -25,7 +25,7 @@ from actors.probe import ProbeWorker
 from actors.rollout import RolloutWorker
 from actors.run_config import RunConfig, rollout_settings, with_run_config
 from env_server.scenarios import Scenario
-from env_server.seeds import Stream, stream_seed
+from common.seeds import Stream, stream_seed
 from learner.config import GroupingMode
 from learner.policy import Policy
 from learner.checkpoint import atomic_write_bytes

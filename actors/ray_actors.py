@@ -25,9 +25,9 @@ from actors.probe import probe_actor_class
 from actors.rollout import RolloutWorker
 from actors.run_config import ClusterConfig, RunConfig, rollout_settings
 from actors.weights import WeightStore
-from env_server.input_error import InputError
+from common.input_error import InputError
 from env_server.scenarios import Scenario
-from env_server.seeds import Stream, stream_seed
+from common.seeds import Stream, stream_seed
 from learner.batch import TrajectoryBatch
 from learner.checkpoint import load_checkpoint, readable_checkpoint, save_checkpoint
 from learner.device import REMEDY, cuda_problem

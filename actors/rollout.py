@@ -22,7 +22,7 @@ from actors.shaping import PushCellShaping
 from env_server.client import EnvClient, spec_for_scenario
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
-from env_server.seeds import Stream, stream_seed
+from common.seeds import Stream, stream_seed
 from learner.batch import EpisodeStats, FinalStates, TrajectoryBatch
 from learner.config import GroupingConfig, ModelConfig
 from learner.phase_clock import PhaseClock

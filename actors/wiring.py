@@ -37,7 +37,7 @@ from actors.run_config import RunConfig, run_config_dict
 from actors.run_dir import RunDirectory
 from actors.tensorboard_log import TensorBoardLog
 from env_server.scenarios import Scenario, apply_overrides, get_scenario
-from env_server.seeds import Stream, stream_seed
+from common.seeds import Stream, stream_seed
 from learner.label_batch import LabelBatch
 from runstore.base import RunStatus
 from runstore.recorder import NullRecorder, RunRecorder

@@ -125,8 +125,8 @@ def bench_policy(calls: int) -> list[tuple[str, int, tuple[float, float], tuple[
 
     from learner.policy import Policy
     from learner.weights_io import save_policy
-    from learner.serving import PolicyClient
-    from learner.serving_types import ActInput
+    from serving.client import PolicyClient
+    from serving.types import ActInput
 
     torch.set_num_threads(1)  # as serve-policy does
     torch.manual_seed(0)

@@ -17,11 +17,13 @@ RUN apt-get update -q && apt-get install -y -q --no-install-recommends wget && r
 WORKDIR /opt/sosmarl
 RUN pip install --upgrade pip && pip install --index-url "$TORCH_INDEX" torch==2.13.0
 COPY pyproject.toml README.md ./
+COPY common ./common
 COPY env_server ./env_server
 COPY learner ./learner
 COPY actors ./actors
 COPY protos ./protos
 COPY runstore ./runstore
+COPY serving ./serving
 COPY sosmarl ./sosmarl
 COPY configs ./configs
 COPY deploy ./deploy

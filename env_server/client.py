@@ -20,6 +20,7 @@ from typing import Any, TypeVar
 import grpc
 import numpy as np
 
+from env_server import wire
 from env_server.constants import NUM_ACTIONS, Mode, parse_mode
 from env_server.errors import BoxPushError
 from env_server.layout import Layout
@@ -27,7 +28,6 @@ from env_server.pz_env import BoxPushParallelEnv
 from env_server.remote_types import BranchCall, CopyCall, EnvInfo, EnvSpec, EnvView, ResetCall, StepCall
 from env_server.scenarios import MapKind, Scenario, get_scenario
 from env_server.state import BranchResult, EnvState, GlobalState, Observation, StepResult
-from protos import convert
 from protos.sosmarl.v1 import env_pb2_grpc
 from protos.transport import ClientAuth, call_metadata, open_channel
 
@@ -63,7 +63,7 @@ class EnvClient:
         self._timeout = timeout
         self._closed = False
         try:
-            info, view = self._call(self._stub.Create, convert.spec_to_pb(spec), convert.info_from_pb)
+            info, view = self._call(self._stub.Create, wire.spec_to_pb(spec), wire.info_from_pb)
         except BaseException:
             if self._owns_channel:  # nothing was created: release the connection too
                 self._channel.close()
@@ -92,7 +92,7 @@ class EnvClient:
     def _current(self) -> EnvView:
         """The current view, fetched when the last call did not bring it (after a restore)."""
         if self._view is None:
-            self._keep(self._call(self._stub.Observe, convert.env_ref_to_pb(self.env_id), convert.view_from_pb))
+            self._keep(self._call(self._stub.Observe, wire.env_ref_to_pb(self.env_id), wire.view_from_pb))
         assert self._view is not None
         return self._view
 
@@ -163,15 +163,15 @@ class EnvClient:
     def reset(self, seed: int | None = None, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
         ids = None if env_ids is None else np.asarray(env_ids, dtype=np.int64).reshape(-1)
         self._keep(None)
-        self._keep(self._call(self._stub.Reset, convert.reset_to_pb(ResetCall(self.env_id, seed, ids)),
-                              convert.view_from_pb))
+        self._keep(self._call(self._stub.Reset, wire.reset_to_pb(ResetCall(self.env_id, seed, ids)),
+                              wire.view_from_pb))
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Step every copy under actions int [E, N] in 0..4; one call, which also brings the next observation."""
         self._keep(None)
         call = StepCall(self.env_id, _compact(actions), observe=True)
-        result, after, server_calls = self._call(self._stub.Step, convert.step_call_to_pb(call),
-                                                 convert.step_result_from_pb)
+        result, after, server_calls = self._call(self._stub.Step, wire.step_call_to_pb(call),
+                                                 wire.step_result_from_pb)
         self.step_calls += 1
         if server_calls != self.step_calls:
             raise RemoteEnvError("DATA_LOSS", f"the server counts {server_calls} steps of {self.env_id}, "
@@ -196,16 +196,16 @@ class EnvClient:
     # ------------------------------------------------------------------ snapshots and branches
 
     def snapshot(self, e: int) -> EnvState:
-        return self._call(self._stub.Snapshot, convert.copy_call_to_pb(CopyCall(self.env_id, int(e))),
-                          convert.env_state_from_pb)
+        return self._call(self._stub.Snapshot, wire.copy_call_to_pb(CopyCall(self.env_id, int(e))),
+                          wire.env_state_from_pb)
 
     def restore(self, e: int, state: EnvState) -> None:
         self._keep(None)
-        self._call(self._stub.Restore, convert.copy_call_to_pb(CopyCall(self.env_id, int(e), state)), _ignore)
+        self._call(self._stub.Restore, wire.copy_call_to_pb(CopyCall(self.env_id, int(e), state)), _ignore)
 
     def branch(self, state: EnvState, joint_actions: np.ndarray) -> BranchResult:
         call = BranchCall(self.env_id, state, _compact(joint_actions))
-        return self._call(self._stub.Branch, convert.branch_call_to_pb(call), convert.branch_result_from_pb)
+        return self._call(self._stub.Branch, wire.branch_call_to_pb(call), wire.branch_result_from_pb)
 
     # ------------------------------------------------------------------ lifetime
 
@@ -215,7 +215,7 @@ class EnvClient:
             return
         self._closed = True
         try:
-            self._call(self._stub.Close, convert.env_ref_to_pb(self.env_id), _ignore)
+            self._call(self._stub.Close, wire.env_ref_to_pb(self.env_id), _ignore)
         except RemoteEnvError as err:
             if err.code != "NOT_FOUND":  # already reaped: nothing left to close
                 raise
@@ -279,7 +279,7 @@ def check_env_server(target: str, tls_ca: str = "", timeout: float = 5.0) -> Non
 
     with open_channel(target, ClientAuth(tls_ca=tls_ca)) as channel:
         try:
-            status = check_health(channel, convert.ENV_SERVICE_NAME, timeout)
+            status = check_health(channel, wire.ENV_SERVICE_NAME, timeout)
         except grpc.RpcError as err:
             failed: Any = err  # also a grpc.Call
             code = failed.code().name if failed.code() else "UNKNOWN"

@@ -1,6 +1,6 @@
 """Errors the world raises for bad input: a clear one-line message naming the problem."""
 
-from env_server.input_error import InputError
+from common.input_error import InputError
 
 
 class BoxPushError(InputError):

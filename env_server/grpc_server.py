@@ -17,12 +17,13 @@ from typing import Any
 
 import grpc
 
+from env_server import wire
 from env_server.constants import NUM_ACTIONS
 from env_server.core import BoxPushCore
 from env_server.errors import BoxPushError
 from env_server.hosting import CapacityError, EnvRegistry, HostingConfig, UnknownEnvironment
 from env_server.state import EnvState
-from protos import convert
+from protos.arrays import WireError
 from protos.sosmarl.v1 import env_pb2_grpc
 from protos.transport import RunningServer, TransportConfig, start_server
 
@@ -32,7 +33,7 @@ def _status(context: grpc.ServicerContext, precondition: bool = False) -> Iterat
     """Turn the domain's errors into status codes; ``precondition``: BoxPushError means the state does not fit."""
     try:
         yield
-    except convert.WireError as err:
+    except WireError as err:
         context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(err))
     except UnknownEnvironment as err:
         context.abort(grpc.StatusCode.NOT_FOUND, str(err))
@@ -51,61 +52,61 @@ class EnvServicer(env_pb2_grpc.EnvServiceServicer):
 
     def Create(self, request: Any, context: grpc.ServicerContext) -> Any:
         with _status(context):
-            info, view = self.registry.create(convert.spec_from_pb(request))
-            return convert.info_to_pb(info, view)
+            info, view = self.registry.create(wire.spec_from_pb(request))
+            return wire.info_to_pb(info, view)
 
     def Reset(self, request: Any, context: grpc.ServicerContext) -> Any:
         with _status(context):
-            call = convert.reset_from_pb(request)
+            call = wire.reset_from_pb(request)
             with self.registry.use(call.env_id) as env:
                 env.core.reset(seed=call.seed, env_ids=call.env_ids)
-                return convert.view_to_pb(env.view())
+                return wire.view_to_pb(env.view())
 
     def Step(self, request: Any, context: grpc.ServicerContext) -> Any:
         with _status(context):
-            call = convert.step_call_from_pb(request)
+            call = wire.step_call_from_pb(request)
             with self.registry.use(call.env_id) as env:
                 result = env.core.step(call.actions)
                 calls = self.registry.record_step(env)
                 after = env.view() if call.observe else None
-                return convert.step_result_to_pb(result, after, calls)
+                return wire.step_result_to_pb(result, after, calls)
 
     def Observe(self, request: Any, context: grpc.ServicerContext) -> Any:
         with _status(context):
-            with self.registry.use(convert.env_ref_from_pb(request)) as env:
-                return convert.view_to_pb(env.view())
+            with self.registry.use(wire.env_ref_from_pb(request)) as env:
+                return wire.view_to_pb(env.view())
 
     def Snapshot(self, request: Any, context: grpc.ServicerContext) -> Any:
         with _status(context):
-            call = convert.copy_call_from_pb(request)
+            call = wire.copy_call_from_pb(request)
             with self.registry.use(call.env_id) as env:
-                return convert.env_state_to_pb(env.core.snapshot(call.copy))
+                return wire.env_state_to_pb(env.core.snapshot(call.copy))
 
     def Restore(self, request: Any, context: grpc.ServicerContext) -> Any:
         with _status(context):
-            call = convert.copy_call_from_pb(request)
+            call = wire.copy_call_from_pb(request)
             with self.registry.use(call.env_id) as env:
                 assert call.state is not None  # a RestoreRequest always decodes with its state
                 _check_fits(env.core, call.state, call.copy)
                 with _status(context, precondition=True):
                     env.core.restore(call.copy, call.state)
-                return convert.empty_pb()
+                return wire.empty_pb()
 
     def Branch(self, request: Any, context: grpc.ServicerContext) -> Any:
         with _status(context):
-            call = convert.branch_call_from_pb(request)
+            call = wire.branch_call_from_pb(request)
             with self.registry.use(call.env_id) as env:
                 _check_fits(env.core, call.state)
                 acts = call.joint_actions  # int [B, N]: out-of-range actions are a bad argument, not a misfit
                 if acts.size and (acts.min() < 0 or acts.max() >= NUM_ACTIONS):
-                    raise convert.WireError(f"joint_actions must be in 0..{NUM_ACTIONS - 1}")
+                    raise WireError(f"joint_actions must be in 0..{NUM_ACTIONS - 1}")
                 with _status(context, precondition=True):
-                    return convert.branch_result_to_pb(env.core.branch(call.state, acts))
+                    return wire.branch_result_to_pb(env.core.branch(call.state, acts))
 
     def Close(self, request: Any, context: grpc.ServicerContext) -> Any:
         with _status(context):
-            self.registry.close(convert.env_ref_from_pb(request))
-            return convert.empty_pb()
+            self.registry.close(wire.env_ref_from_pb(request))
+            return wire.empty_pb()
 
 
 
@@ -116,14 +117,14 @@ def _check_fits(core: BoxPushCore, state: EnvState, copy: int = 0) -> None:
     for name, shape in (("agent_pos", (n, 2)), ("box_pos", (m, 2)), ("delivered", (m,)), ("last_action", (n,))):
         got = getattr(state, name).shape
         if got != shape:
-            raise convert.WireError(f"state.{name} must have shape {list(shape)} for this environment, got {list(got)}")
+            raise WireError(f"state.{name} must have shape {list(shape)} for this environment, got {list(got)}")
     if not 0 <= copy < core.n_envs:
-        raise convert.WireError(f"copy {copy} is out of range 0..{core.n_envs - 1}")
+        raise WireError(f"copy {copy} is out of range 0..{core.n_envs - 1}")
     if state.t < 0:
-        raise convert.WireError(f"state.t must be >= 0, got {state.t}")
+        raise WireError(f"state.t must be >= 0, got {state.t}")
 
 
-SERVICE_NAME = convert.ENV_SERVICE_NAME
+SERVICE_NAME = wire.ENV_SERVICE_NAME
 
 
 class EnvServer:

@@ -1,6 +1,6 @@
 """Records of the environment service that the in-process core has no use for: what to build, what was built.
 
-Plain numpy dataclasses (no gRPC): ``protos.convert`` turns them into
+Plain numpy dataclasses (no gRPC): ``env_server.wire`` turns them into
 messages and back, the server (``env_server.grpc_server``) and the client
 (``env_server.client``) hand them around.
 """

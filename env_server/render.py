@@ -23,7 +23,7 @@ from typing import IO
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from env_server.atomic import atomic_write
+from common.atomic import atomic_write
 from env_server.constants import BOX_SIZE
 from env_server.errors import BoxPushError
 from env_server.layout import Layout
@@ -297,7 +297,7 @@ def _with_caption(image: Image.Image, caption: str) -> Image.Image:
 
 
 def _atomic_save(path: Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Write via ``write(file_object)`` with ``env_server.atomic``; a missing directory is an error here
+    """Write via ``write(file_object)`` with ``common.atomic``; a missing directory is an error here
     (an image goes where its caller pointed, not into a directory made up on the way)."""
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():

@@ -3,7 +3,7 @@
 A checkpoint is one ``torch.save`` file whose content is restricted to what
 ``torch.load(weights_only=True)`` accepts (tensors, dicts, lists, tuples,
 numbers, strings, booleans, None), so loading a file from an untrusted source
-can never run code. It is written with ``env_server.atomic.atomic_write_bytes``
+can never run code. It is written with ``common.atomic.atomic_write_bytes``
 (temporary file, fsync, ``os.replace``; re-exported here for the run
 directory's writers): a reader sees either the old checkpoint or the new one,
 never half of one.
@@ -16,8 +16,8 @@ import re
 from pathlib import Path
 from typing import Any
 
-from env_server.atomic import atomic_write_bytes
-from env_server.input_error import InputError
+from common.atomic import atomic_write_bytes
+from common.input_error import InputError
 
 __all__ = [
     "CHECKPOINT_PATTERN", "CheckpointError", "atomic_write_bytes", "checkpoint_path", "latest_checkpoint",

@@ -27,7 +27,7 @@ from typing import Any, TypeVar
 
 import yaml
 
-from env_server.input_error import InputError
+from common.input_error import InputError
 
 T = TypeVar("T")
 

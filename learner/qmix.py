@@ -27,7 +27,7 @@ import time
 import numpy as np
 import torch
 
-from env_server.seeds import Stream, stream_seed
+from common.seeds import Stream, stream_seed
 from learner.agent_nets import agent_q
 from learner.baseline_config import QmixConfig
 from learner.batch import TrajectoryBatch

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from env_server.seeds import Stream, stream_seed
+from common.seeds import Stream, stream_seed
 from learner.baseline_config import BaselineConfig
 from learner.baselines import AnyLearner, make_learner
 from learner.config import LossConfig

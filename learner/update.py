@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from env_server.seeds import Stream, stream_seed
+from common.seeds import Stream, stream_seed
 from learner.advantages import (gae, lambda_returns, match_leader_scale, n_step_returns, normalise_advantages,
                                  sequential_advantages)
 from learner.batch import TrajectoryBatch

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import safetensors.torch
 
-from env_server.atomic import atomic_write_bytes
+from common.atomic import atomic_write_bytes
 from learner.config import ConfigError, GroupingConfig, ModelConfig, from_dict, to_dict
 from learner.policy import Policy
 from learner.q_acting import acting_metadata, epsilon_of
@@ -121,7 +121,7 @@ def policy_from_bytes(data: bytes, grouping: GroupingConfig | None = None, seed:
 
 
 def save_policy(policy: Policy, path: str | Path, version: int) -> None:
-    """Write the weights atomically (``env_server.atomic``: temporary file, fsync, rename) to ``path``."""
+    """Write the weights atomically (``common.atomic``: temporary file, fsync, rename) to ``path``."""
     atomic_write_bytes(path, policy_bytes(policy, version))
 
 

@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 from urllib.parse import urlsplit
 
-from env_server.input_error import InputError
+from common.input_error import InputError
 from runstore.base import RunStore
 
 STORE_ENV = "SOSMARL_RUN_STORE"

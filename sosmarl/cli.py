@@ -2,7 +2,7 @@
 
 A user mistake (unknown scenario, bad flag value, missing or unreadable file) ends with a
 one-line ``error: ...`` on stderr and exit status 2, never a traceback: every package's
-bad-input error derives from ``env_server.input_error.InputError``, the one type caught here.
+bad-input error derives from ``common.input_error.InputError``, the one type caught here.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import tempfile
 from collections.abc import Callable, MutableMapping, Sequence
 from pathlib import Path
 
-from env_server.input_error import InputError
+from common.input_error import InputError
 
 
 def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, Callable[[argparse.Namespace], int]]]:

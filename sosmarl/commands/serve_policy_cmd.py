@@ -56,7 +56,7 @@ def load_versioned(path: Path) -> tuple[Policy, int]:
 
     source = path
     if path.is_dir():
-        from learner.serving import newest_weights
+        from serving.updaters import newest_weights
 
         source = newest_weights(path) or path / "policy.safetensors"
     if source.suffix == ".pt":  # a checkpoint name is written once (ckpt_<updates>.pt): two reads agree
@@ -125,8 +125,9 @@ def run(args: argparse.Namespace) -> int:
     _check_limits(args)
     import torch
 
-    from learner.serving import PolicyServer, ServedPolicy
-    from protos.convert import POLICY_SERVICE_NAME
+    from serving.holder import ServedPolicy
+    from serving.server import PolicyServer
+    from serving.wire import POLICY_SERVICE_NAME
 
     torch.set_num_threads(1)
     policy, version = load_versioned(args.checkpoint)
@@ -150,8 +151,10 @@ def _serve_followed(args: argparse.Namespace, transport: TransportConfig) -> int
         _check_limits(args)
         import torch
 
-        from learner.serving import PolicyServer, ServedPolicy, StoreFollower
-        from protos.convert import POLICY_SERVICE_NAME
+        from serving.holder import ServedPolicy
+        from serving.server import PolicyServer
+        from serving.updaters import StoreFollower
+        from serving.wire import POLICY_SERVICE_NAME
 
         torch.set_num_threads(1)
         try:

@@ -72,7 +72,7 @@ def test_the_learner_reports_a_gpu_that_torch_cannot_use() -> None:
     """On a cluster node with a GPU (Ray gave it) but a CPU build of torch, the learner names both; the driver
     raises that line as a user error instead of training on the CPU (tests/deploy/test_job_submit.py runs it)."""
     from actors.ray_actors import LearnerDeviceError, learner_device_problem
-    from env_server.input_error import InputError
+    from common.input_error import InputError
     from learner.device import cuda_problem
 
     assert learner_device_problem(0) is None and cuda_problem(0) is None
@@ -155,7 +155,7 @@ def test_the_cli_catches_a_library_input_error_as_one_line(capsys: pytest.Captur
     _one_line_error(capsys, "x.pt", "cannot be read safely")
 
 
-PACKAGES = ("env_server", "learner", "actors", "protos", "runstore", "sosmarl")
+PACKAGES = ("common", "env_server", "learner", "actors", "protos", "runstore", "serving", "sosmarl")
 
 
 def _value_error_classes() -> list[tuple[str, str]]:
@@ -174,16 +174,16 @@ def _value_error_classes() -> list[tuple[str, str]]:
 def test_every_bad_input_error_derives_from_the_one_base() -> None:
     from env_server.client import RemoteEnvError
     from env_server.errors import BoxPushError
-    from env_server.input_error import InputError
+    from common.input_error import InputError
     from learner.checkpoint import CheckpointError
     from learner.config_io import ConfigError
-    from protos.convert import WireError
+    from protos.arrays import WireError
     from runstore.url import StoreSpecError
 
     for cls in (UserError, BoxPushError, RemoteEnvError, ConfigError, CheckpointError, StoreSpecError, WireError):
         assert issubclass(cls, InputError) and issubclass(cls, ValueError), cls
     # A new bad-input error must derive from InputError (which the CLI catches), not from ValueError itself.
-    assert _value_error_classes() == [("env_server/input_error.py", "InputError")]
+    assert _value_error_classes() == [("common/input_error.py", "InputError")]
 
 
 def test_render_rejects_a_binary_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

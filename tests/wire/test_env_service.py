@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from wire_helpers import SMALL_MAP, TLS_CERT, TLS_KEY
 
+from env_server import wire
 from env_server.client import EnvClient, RemoteEnvError, spec_for_scenario
 from env_server.core import BoxPushCore
 from env_server.grpc_server import EnvServer
@@ -16,7 +17,6 @@ from env_server.hosting import EnvRegistry, HostingConfig, UnknownEnvironment
 from env_server.remote_types import EnvSpec, StepCall
 from env_server.scenarios import apply_overrides, build_layout, get_scenario
 from env_server.state import EnvState
-from protos import convert
 from protos.sosmarl.v1 import env_pb2_grpc
 from protos.transport import ClientAuth, TransportConfig, check_health, open_channel
 
@@ -141,7 +141,7 @@ def test_unknown_ids_bounds_and_oversized_requests(target: str, env_server: EnvS
     # a request over the server's 1 MiB limit is refused by gRPC itself; the channel stays usable
     with open_channel(target, max_message_bytes=8 << 20) as channel:
         stub = env_pb2_grpc.EnvServiceStub(channel)
-        huge = convert.step_call_to_pb(StepCall(kept[0].env_id, np.zeros((1, 2 << 20), np.int8)))
+        huge = wire.step_call_to_pb(StepCall(kept[0].env_id, np.zeros((1, 2 << 20), np.int8)))
         with pytest.raises(grpc.RpcError) as rpc_err:
             stub.Step(huge, timeout=10)
         assert rpc_err.value.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
@@ -161,7 +161,7 @@ def test_health_and_reflection(target: str) -> None:
 
     with open_channel(target) as channel:
         assert check_health(channel) == "SERVING"
-        assert check_health(channel, convert.ENV_SERVICE_NAME) == "SERVING"
+        assert check_health(channel, wire.ENV_SERVICE_NAME) == "SERVING"
         services = set(ProtoReflectionDescriptorDatabase(channel).get_services())
         assert {"sosmarl.v1.EnvService", "grpc.health.v1.Health"} <= services
         described = ProtoReflectionDescriptorDatabase(channel).FindFileContainingSymbol("sosmarl.v1.EnvService")

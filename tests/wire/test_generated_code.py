@@ -10,6 +10,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 GENERATED = Path("protos") / "sosmarl" / "v1"
+WIRE_MODULES = ("protos/arrays.py", "env_server/wire.py", "serving/wire.py")
+"""The modules that convert to and from the generated message types: the codec and one adaptor per service."""
 
 
 def _generated(root: Path) -> dict[str, bytes]:
@@ -26,10 +28,12 @@ def test_generated_code_matches_the_protos(tmp_path: Path) -> None:
     assert len(fresh) == 9  # array, env, policy x (_pb2.py, _pb2.pyi, _pb2_grpc.py)
 
 
-def test_only_the_conversion_module_touches_message_types() -> None:
-    # *_pb2 message modules are for protos/convert.py alone; servers and clients use *_pb2_grpc stubs only.
+def test_only_the_conversion_modules_touch_message_types() -> None:
+    # *_pb2 message modules are for the conversion modules alone: the array codec of the wire and one adaptor per
+    # service above it; servers and clients use *_pb2_grpc stubs only.
     users = []
-    code = [p for top in ("protos", "env_server", "learner", "actors", "sosmarl", "benchmarks", "scripts", "runstore")
+    code = [p for top in ("common", "protos", "env_server", "learner", "actors", "serving", "sosmarl", "benchmarks", "scripts",
+                                  "runstore")
             for p in (ROOT / top).rglob("*.py")]
     for path in code:
         rel = path.relative_to(ROOT)
@@ -39,7 +43,7 @@ def test_only_the_conversion_module_touches_message_types() -> None:
         if any(f"{name}_pb2 " in text or f"{name}_pb2," in text or f"{name}_pb2\n" in text
                for name in ("array", "env", "policy")):
             users.append(str(rel))
-    assert users == [str(Path("protos") / "convert.py")]
+    assert sorted(users) == sorted(str(Path(*name.split("/"))) for name in WIRE_MODULES)
 
 
 def test_the_wheel_carries_the_proto_files(tmp_path: Path) -> None:

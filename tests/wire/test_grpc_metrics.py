@@ -22,9 +22,11 @@ from env_server.hosting import HostingConfig
 from env_server.remote_types import EnvSpec
 from learner.config import ModelConfig
 from learner.policy import Policy
-from learner.serving import PolicyClient, PolicyServer, ServedPolicy
-from learner.serving_types import ActInput
 from protos.transport import ClientAuth, GrpcMetrics, TransportConfig, check_health, open_channel
+from serving.client import PolicyClient
+from serving.holder import ServedPolicy
+from serving.server import PolicyServer
+from serving.types import ActInput
 from sosmarl.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]

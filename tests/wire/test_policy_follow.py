@@ -21,12 +21,15 @@ from env_server.core import BoxPushCore
 from env_server.scenarios import build_layout, get_scenario
 from learner.config import ModelConfig
 from learner.policy import Policy
-from learner.serving import PolicyClient, PolicyHolder, PolicyServer, ServedPolicy, StoreFollower
-from learner.serving_types import ActInput
 from learner.weights_io import policy_bytes, policy_from_bytes
+from protos.transport import TransportConfig
 from runstore.base import PublishedPolicy, RunRecord, RunStatus, RunStore, StoreUnavailable
 from runstore.local import LocalRunStore
-from protos.transport import TransportConfig
+from serving.client import PolicyClient
+from serving.holder import PolicyHolder, ServedPolicy
+from serving.server import PolicyServer
+from serving.types import ActInput
+from serving.updaters import StoreFollower
 from sosmarl.cli import main
 from sosmarl.commands.serve_policy_cmd import first_published
 

@@ -15,10 +15,12 @@ from env_server.core import BoxPushCore
 from env_server.scenarios import build_layout, get_scenario
 from learner.config import GroupingConfig, GroupingMode, ModelConfig, to_dict
 from learner.policy import Policy
-from learner.serving import PolicyClient, PolicyServer, ServedPolicy
-from learner.serving_types import ActInput
 from learner.weights_io import save_policy
 from protos.transport import ClientAuth, TransportConfig
+from serving.client import PolicyClient
+from serving.holder import ServedPolicy
+from serving.server import PolicyServer
+from serving.types import ActInput
 from sosmarl.commands.serve_policy_cmd import load_versioned
 
 TINY = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), state_dim=16,

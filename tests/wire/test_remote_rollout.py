@@ -17,7 +17,8 @@ from env_server.grpc_server import EnvServer
 from env_server.scenarios import apply_overrides, get_scenario
 from learner.checkpoint import latest_checkpoint
 from learner.config import GroupingConfig, ModelConfig
-from learner.serving import PolicyHolder, RunWatcher, ServedPolicy
+from serving.holder import PolicyHolder, ServedPolicy
+from serving.updaters import RunWatcher
 from sosmarl.commands.serve_policy_cmd import load_versioned
 
 TINY_MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8),

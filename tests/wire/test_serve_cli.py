@@ -14,7 +14,7 @@ from wire_helpers import sosmarl_process
 from learner.config import ModelConfig
 from learner.policy import Policy
 from learner.weights_io import save_policy
-from learner.serving import PolicyClient
+from serving.client import PolicyClient
 from sosmarl.cli import main
 
 

@@ -6,7 +6,7 @@ run store's ``StoreSpecError``, the wire's ``WireError`` and the command
 line's own ``UserError``. The command line catches this one type and prints
 ``error: <message>`` on one line with exit status 2, never a traceback.
 
-It sits in the bottom layer (beside ``env_server.atomic``) so that every
+It sits in the base level (``common``, beside ``common.atomic``) so that every
 package can import it without an upward import, and it uses nothing but the
 standard library.
 """

@@ -7,9 +7,8 @@ fsync'ed, then renamed over the destination, and the directory is fsync'ed so
 that the rename itself survives a crash. If anything fails before the rename
 the temporary file is removed and the old file is left as it was.
 
-It lives in ``env_server``, the bottom layer that every package may import,
-and uses the standard library only; the learner imports it from here (see
-docs/INTERFACES.md, "Layers").
+It lives in ``common``, the base level that every package may import, and
+uses the standard library only (docs/INTERFACES.md, "Levels").
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
-"""Named seed streams (env_server/seeds.py)."""
+"""Named seed streams (common/seeds.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from env_server.seeds import Stream, stream_seed
+from common.seeds import Stream, stream_seed
 
 
 def test_streams_are_deterministic_and_in_range() -> None:

@@ -1,6 +1,6 @@
 """Records of the policy service (no torch, no gRPC): one request, one decision, the loaded policy's description.
 
-``protos.convert`` maps them to messages; ``learner.serving`` computes them with ``Policy.act``.
+``serving.wire`` maps them to messages; ``serving.holder`` computes them with ``Policy.act``.
 """
 
 from __future__ import annotations

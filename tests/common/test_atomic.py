@@ -1,4 +1,4 @@
-"""env_server.atomic: the one atomic-write helper (checkpoints, policy weights, run files, renders)."""
+"""common.atomic: the one atomic-write helper (checkpoints, policy weights, run files, renders)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import IO
 
 import pytest
 
-from env_server.atomic import atomic_write, atomic_write_bytes
+from common.atomic import atomic_write, atomic_write_bytes
 
 
 def test_write_creates_parents_and_replaces(tmp_path: Path) -> None:
@@ -54,13 +54,13 @@ def test_content_and_directory_reach_the_disk(tmp_path: Path, monkeypatch: pytes
 
 def test_policy_weights_go_through_the_helper(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     pytest.importorskip("torch")
-    import env_server.atomic
+    import common.atomic
     from learner.policy import Policy
     from learner.weights_io import load_policy, save_policy
 
     calls: list[Path] = []
-    real = env_server.atomic.atomic_write
-    monkeypatch.setattr(env_server.atomic, "atomic_write", lambda path, write, **kw: (calls.append(Path(path)),
+    real = common.atomic.atomic_write
+    monkeypatch.setattr(common.atomic, "atomic_write", lambda path, write, **kw: (calls.append(Path(path)),
                                                                                     real(path, write, **kw))[1])
     target = tmp_path / "w" / "policy.safetensors"
     save_policy(Policy(), target, version=3)
