@@ -173,10 +173,9 @@ Train = Callable[[Cell, Path, Budget, Sequence[str], Callable[[Any], None], thre
 def train_cell(cell: Cell, out: Path, budget: Budget, settings: Sequence[str],
                on_progress: Callable[[Any], None], stop: threading.Event) -> dict[str, Any]:
     """Train one cell in ``OUT/runs/<cell>`` (Ray already initialised) and return its result record."""
-    from actors.run_config import load_run_config
+    from actors.run_config import load_run_config, scenario_config
     from actors.run_dir import RunDirectory
     from actors.wiring import run_training
-    from sosmarl.commands.train_cmd import scenario_config
 
     config = load_run_config(scenario_config(cell.scenario), cell_overrides(cell, budget, settings))
     run_dir = RunDirectory(out / "runs" / cell.key)

@@ -240,6 +240,17 @@ def rollout_settings(config: RunConfig, seed: int, probe_fraction: float | None 
     )
 
 
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+"""Per-scenario recipes: ``configs/<scenario>.yaml`` is the run config of ``--scenario <scenario>`` without
+``--config`` (``sosmarl train``) and of every cell of ``sosmarl compare`` on that scenario."""
+
+
+def scenario_config(scenario: str) -> Path | None:
+    """The recipe file of ``scenario`` under configs/, if the project ships one (None: the defaults)."""
+    path = CONFIG_DIR / f"{scenario}.yaml"
+    return path if path.is_file() else None
+
+
 def load_run_config(path: str | Path | None, overrides: tuple[str, ...] | list[str] = ()) -> RunConfig:
     """Defaults, then the YAML file (if any), then ``--set`` overrides; validated."""
     return load_yaml(RunConfig, path, list(overrides))

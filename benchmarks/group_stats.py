@@ -59,8 +59,8 @@ def pairs_at_boxes(side: np.ndarray, same_side: bool) -> tuple[np.ndarray, np.nd
 def main(argv: list[str] | None = None) -> int:
     from actors.eval_seed import EVAL_SEED
     from env_server.scenarios import apply_overrides, get_scenario
-    from sosmarl.commands.eval_cmd import trained_map_seed
-    from sosmarl.commands.render_cmd import _env, load_policy
+    from sosmarl.playback import episode_env
+    from sosmarl.policy_files import load_policy, trained_map_seed
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, required=True, help="a run directory or a policy file")
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
 
     scenario = apply_overrides(get_scenario(args.scenario), args.set)
     policy = load_policy(args.checkpoint)
-    env = _env(scenario, trained_map_seed(args.checkpoint), EVAL_SEED)
+    env = episode_env(scenario, trained_map_seed(args.checkpoint), EVAL_SEED)
     n = len(env.possible_agents)
     agent_steps = grouped = steps = successes = 0
     counts = {key: [0, 0, 0] for key in ("together", "touching")}  # steps with a pair, pairs, pairs grouped

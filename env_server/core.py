@@ -119,6 +119,10 @@ class BoxPushCore:
         """int32 [E] steps taken in each copy's current episode."""
         return self._t.copy()
 
+    def close(self) -> None:
+        """Nothing to release (numpy arrays only): here so that the core and ``EnvClient`` share one
+        interface, ``env_server.backend.EnvBackend``."""
+
     # ------------------------------------------------------------------ episodes
 
     def _spawn_rngs(self, seed: int | None) -> list[np.random.Generator]:

@@ -16,21 +16,19 @@ positions of agents and boxes.
 from __future__ import annotations
 
 import operator
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from env_server.backend import EnvBackend
 from env_server.constants import NUM_ACTIONS, UNREACHABLE, WINDOW, Mode
 from env_server.core import BoxPushCore
 from env_server.errors import BoxPushError
 from env_server.layout import Layout
 from env_server.render import GroupTriple, render_state
 from env_server.state import GlobalState
-
-if TYPE_CHECKING:  # the client pulls in gRPC: only a remote env needs it
-    from env_server.client import EnvClient
 
 AgentObs = dict[str, np.ndarray]
 StepInfo = dict[str, Any]
@@ -51,7 +49,7 @@ class BoxPushParallelEnv(ParallelEnv[str, AgentObs, int]):
         seed: int | None = None,
         render_mode: str | None = None,
         name: str = "boxpush",
-        core: EnvClient | None = None,
+        core: EnvBackend | None = None,
     ) -> None:
         if isinstance(obs_boxes, int) and obs_boxes < 1:  # other bad values are the core's to reject
             raise BoxPushError(f"obs_boxes must be >= 1 for the PettingZoo env (box_mask is MultiBinary(x)), got {obs_boxes}")
@@ -61,8 +59,8 @@ class BoxPushParallelEnv(ParallelEnv[str, AgentObs, int]):
         self.name = name  # the scenario's name, for captions and logs
         self.max_steps = max_steps  # step limit T: the episode is truncated after T steps
         self.render_mode = render_mode
-        # ``core``: a remote world (``env_server.client.remote_parallel_env``) of one copy, used as the core
-        self.core: BoxPushCore | EnvClient = core if core is not None else BoxPushCore(
+        # ``core``: another world of one copy, e.g. a remote one (``env_server.client.remote_parallel_env``)
+        self.core: EnvBackend = core if core is not None else BoxPushCore(
             layout, n_envs=1, mode=mode, max_steps=max_steps, obs_boxes=obs_boxes, seed=seed
         )
         n, m = layout.n_agents, layout.n_boxes
@@ -140,9 +138,8 @@ class BoxPushParallelEnv(ParallelEnv[str, AgentObs, int]):
         ).astype(np.int32)
 
     def close(self) -> None:
-        """Release a remote world; an in-process core holds only numpy arrays."""
-        if not isinstance(self.core, BoxPushCore):
-            self.core.close()
+        """Release the world (a remote one's environment and channel; nothing for an in-process core)."""
+        self.core.close()
 
     # ------------------------------------------------------------------ array-level API
 

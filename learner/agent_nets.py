@@ -9,35 +9,53 @@ is a per-agent Q(o_i, .) (QMIX's agent network). Flat agent layout throughout: B
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import torch
 
-if TYPE_CHECKING:  # the Policy's own Q acting imports this module
-    from learner.policy import Policy
+from learner.networks.actor import SequentialActor
+from learner.networks.critic import GroupCritic
+from learner.networks.group_encoder import GroupEncoder
+from learner.networks.obs_encoder import ObsEncoder
 
 
-def agent_encodings(policy: Policy, grid: torch.Tensor, box_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+class AgentNetworks(Protocol):
+    """The parts of the SOS-MARL networks a per-agent view reads; ``learner.policy.Policy`` has them.
+
+    A protocol rather than the Policy class itself: the Policy's own Q acting calls :func:`agent_q`, so an
+    import of ``learner.policy`` here would close a circle of files.
+    """
+
+    obs_encoder: ObsEncoder
+    group_encoder: GroupEncoder
+    actor: SequentialActor
+    critic: GroupCritic
+
+    def available_actions(self, grid: torch.Tensor, index: torch.Tensor) -> torch.Tensor | None:
+        """bool [G, K, A] available actions of the agents ``index`` [G, K] of grid [B, C, 11, 11] (None: all)."""
+
+
+def agent_encodings(policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """grid uint8 [B, C, 11, 11], box_mask bool [B, x] -> encodings [B, 1, d] and the all-true mask [B, 1]."""
     codes = policy.obs_encoder(grid, box_mask)  # [B, d]
     mask = torch.ones(codes.shape[0], 1, dtype=torch.bool, device=codes.device)
     return policy.group_encoder(codes[:, None], mask), mask
 
 
-def allowed_actions(policy: Policy, grid: torch.Tensor) -> torch.Tensor | None:
+def allowed_actions(policy: AgentNetworks, grid: torch.Tensor) -> torch.Tensor | None:
     """bool [B, 1, A] available actions of every agent (None when ``mask_wall_moves`` is off)."""
     index = torch.arange(grid.shape[0], device=grid.device)[:, None]
     return policy.available_actions(grid, index)
 
 
-def actor_logits(policy: Policy, grid: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
+def actor_logits(policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
     """Per-agent actor logits [B, A] (unavailable actions masked)."""
     encoded, mask = agent_encodings(policy, grid, box_mask)
     start_only = torch.zeros(mask.shape, dtype=torch.long, device=grid.device)  # a group of one: no previous action
     return policy.actor(encoded, mask, start_only, allowed_actions(policy, grid))[:, 0]
 
 
-def agent_q(policy: Policy, grid: torch.Tensor, box_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+def agent_q(policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Per-agent Q(o_i, .) [B, A], the encodings [B, 1, d] (the mixer's group states) and the available
     actions [B, A] (None: all)."""
     encoded, mask = agent_encodings(policy, grid, box_mask)

@@ -20,7 +20,7 @@ def check_dashboard_port(port: int, flag: str) -> None:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> str:
-    from runstore.dashboard import DEFAULT_PORT
+    from sosmarl.dashboard import DEFAULT_PORT
     from sosmarl.commands.runs_cmd import add_store_argument
 
     parser = subparsers.add_parser(
@@ -35,7 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from runstore.dashboard import Dashboard
+    from sosmarl.dashboard import Dashboard
     from sosmarl.commands.runs_cmd import open_cli_store
 
     check_dashboard_port(args.port, "--port")

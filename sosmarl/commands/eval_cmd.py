@@ -49,23 +49,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
     return NAME
 
 
-def trained_map_seed(checkpoint: Path) -> int:
-    """The map seed recorded in a policy's metadata by ``sosmarl train`` (0 when it carries none)."""
-    from learner.weights_io import read_metadata
-
-    weights = checkpoint / "policy.safetensors" if checkpoint.is_dir() else checkpoint
-    try:
-        return int(read_metadata(weights.read_bytes()).get("map_seed", 0))
-    except (OSError, ValueError):
-        return 0
-
-
 def run(args: argparse.Namespace) -> int:
     import torch
 
     from actors.evaluation import evaluate_policy
     from env_server.scenarios import apply_overrides, get_scenario
-    from sosmarl.commands.render_cmd import load_policy
+    from sosmarl.policy_files import load_policy, trained_map_seed
 
     if (args.checkpoint is None) == (args.follow is None):
         raise UserError("give one of --checkpoint PATH or --follow RUN_ID")

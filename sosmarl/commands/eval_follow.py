@@ -25,7 +25,7 @@ def follow(args: argparse.Namespace, scenario: Scenario) -> int:
 
     from actors.evaluation import evaluate_policy
     from runstore.base import RunStatus, StoreUnavailable
-    from sosmarl.commands.render_cmd import load_policy
+    from sosmarl.policy_files import load_policy
     from sosmarl.commands.runs_cmd import open_cli_store
 
     store = open_cli_store(args.run_store)

@@ -4,46 +4,22 @@ A PNG holds the last frame (the first when ``--steps 0``); a GIF holds one
 frame per state, the start state included, until ``--steps`` steps are taken
 or the episode ends. With ``--checkpoint`` a trained policy (a policy file, a
 run directory or a learner checkpoint) plays greedily and its groups are drawn
-as the overlay of each frame. ``load_policy`` and ``render_checkpoint`` are
-shared with ``eval``, ``serve-policy``, ``train --gif`` and the dashboard.
+as the overlay of each frame. The playing and drawing is ``sosmarl.playback``'s,
+the loading of a trained policy ``sosmarl.policy_files``'s.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-import numpy as np
-
-from env_server.constants import NUM_ACTIONS
 from sosmarl.errors import UserError
+from sosmarl.playback import DEFAULT_FPS, episode_env, random_policy, rollout_frames, trained_policy
+from sosmarl.policy_files import load_policy
 from sosmarl.preflight import check_output_file
 
-if TYPE_CHECKING:
-    from env_server.pz_env import BoxPushParallelEnv
-    from env_server.scenarios import Scenario
-    from learner.policy import Policy as SosPolicy
-
 DEFAULT_STEPS = 50
-DEFAULT_FPS = 5.0
 SUFFIXES = (".png", ".gif")
-
-
-@dataclass(frozen=True)
-class Decision:
-    """What a policy decides in one state."""
-
-    actions: np.ndarray
-    """int [N] joint action, 0..4 per agent."""
-    groups: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-    """(group_id [N], order [N], sigma [N]) drawn as the overlay of this state's frame; None draws none."""
-
-
-Policy = Callable[["BoxPushParallelEnv"], Decision]
-"""Looks at the env's current state (positions, ``observe_joint()``) and decides; a checkpoint's policy fits here."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> str:
@@ -93,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_file(out, "--out")  # before the rollout, not after it
     scenario = resolve_scenario(args.scenario, ascii_map=args.map, mode=args.mode)
     scenario = apply_overrides(scenario, args.settings)
-    env = _env(scenario, args.seed if args.map_seed is None else args.map_seed, args.seed)
+    env = episode_env(scenario, args.seed if args.map_seed is None else args.map_seed, args.seed)
     if args.checkpoint is not None:
         policy = trained_policy(load_policy(args.checkpoint), len(env.possible_agents))
     else:
@@ -109,152 +85,3 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _env(scenario: Scenario, map_seed: int, seed: int) -> BoxPushParallelEnv:
-    from env_server.pz_env import BoxPushParallelEnv
-    from env_server.scenarios import build_layout
-
-    return BoxPushParallelEnv(
-        build_layout(scenario, map_seed), mode=scenario.mode, max_steps=scenario.max_steps,
-        seed=seed, render_mode="rgb_array", name=scenario.name,
-    )
-
-
-def load_policy(path: Path) -> SosPolicy:
-    """A trained policy from a weights file, a run directory (its ``policy.safetensors``, else its newest
-    checkpoint: a run still in progress) or a learner checkpoint ``RUN_DIR/checkpoints/ckpt_*.pt``."""
-    from learner.checkpoint import latest_checkpoint
-    from learner.config import ConfigError
-    from learner.weights_io import load_policy as load_weights_file
-
-    if path.is_dir():
-        weights = path / "policy.safetensors"
-        if not weights.is_file():
-            newest = latest_checkpoint(path / "checkpoints")
-            if newest is None:
-                raise UserError(f"{str(path)!r} holds neither policy.safetensors nor checkpoints/ckpt_*.pt")
-            return _checkpoint_policy(newest)
-    else:
-        weights = path
-    if not weights.is_file():
-        raise UserError(f"no policy weights at {str(weights)!r} (give a policy.safetensors file or a run directory)")
-    if weights.suffix == ".pt":  # a learner checkpoint (ckpt_*.pt), not a policy file
-        return _checkpoint_policy(weights)
-    try:
-        policy, _version = load_weights_file(weights)
-    except ConfigError as err:
-        raise UserError(str(err)) from None
-    return policy
-
-
-def _checkpoint_policy(path: Path) -> SosPolicy:
-    """The policy inside a learner checkpoint; its networks' sizes come from the run's ``config.yaml``."""
-    from actors.run_config import load_run_config
-    from learner.checkpoint import CheckpointError, load_checkpoint
-    from learner.config import ConfigError
-    from learner.policy import Policy as SosPolicy
-
-    config_path = path.resolve().parent.parent / "config.yaml"
-    if not config_path.is_file():
-        raise UserError(f"{str(path)!r} is a learner checkpoint outside its run directory (no "
-                        f"{str(config_path)!r} beside its folder): give the run directory or its policy.safetensors")
-    try:
-        config = load_run_config(config_path)
-        state = load_checkpoint(path)["learner"]["policy"]
-        policy = SosPolicy(config.model, config.grouping, seed=config.seed)
-        policy.load_state_dict(state)
-        if config.algorithm.value in ("qmix", "vdn"):  # acts on its Q-values (greedy play ignores epsilon)
-            policy.q_epsilon = 0.0
-    except (CheckpointError, ConfigError) as err:
-        raise UserError(str(err)) from None
-    except (KeyError, TypeError, RuntimeError) as err:
-        raise UserError(f"{str(path)!r} is not a learner checkpoint of this service ({type(err).__name__})") from None
-    return policy
-
-
-def trained_policy(policy: SosPolicy, n_agents: int) -> Policy:
-    """Greedy decisions of a trained SOS-MARL policy, with its groups drawn as the overlay."""
-    hidden = policy.initial_hidden(1, n_agents)
-
-    def decide(env: BoxPushParallelEnv) -> Decision:
-        nonlocal hidden
-        grid, box_mask = env.observe_joint()
-        out = policy.act(grid[None], box_mask[None].astype(bool), env.agent_positions()[None], hidden,
-                         greedy=True, with_values=False)
-        hidden = out.hidden
-        groups = (out.groups.group_id[0], out.groups.order[0], out.groups.sigma[0])
-        return Decision(actions=out.actions[0], groups=groups)
-
-    return decide
-
-
-def render_checkpoint(path: Path, scenario: Scenario, map_seed: int, out: Path, steps: int | None = None) -> None:
-    """Render a trained policy on its run's map to ``out`` (GIF or PNG), one episode from seed 0."""
-    from env_server.render import save_gif, save_png
-
-    env = _env(scenario, map_seed, 0)
-    policy = trained_policy(load_policy(path), len(env.possible_agents))
-    frames = rollout_frames(env, policy, scenario.max_steps if steps is None else steps, seed=0)
-    out.parent.mkdir(parents=True, exist_ok=True)  # a folder inside the run directory may not exist yet
-    if out.suffix.lower() == ".gif":
-        save_gif(frames, out, fps=DEFAULT_FPS)
-    else:
-        save_png(frames[-1], out)
-
-
-def random_policy(n_agents: int, seed: int) -> Policy:
-    """Uniform random actions from a generator seeded once: the same seed gives the same run."""
-    rng = np.random.default_rng(seed)
-
-    def decide(env: BoxPushParallelEnv) -> Decision:
-        return Decision(actions=rng.integers(0, NUM_ACTIONS, size=n_agents))
-
-    return decide
-
-
-def rollout_frames(
-    env: BoxPushParallelEnv,
-    policy: Policy,
-    steps: int,
-    *,
-    seed: int | None = None,
-    cell_size: int | None = None,
-) -> list[np.ndarray]:
-    """Reset ``env`` (with ``seed``), act ``policy`` for up to ``steps`` steps, and draw every state.
-
-    Returns steps_taken + 1 RGB frames (fewer steps when the episode ends
-    first). A state's frame shows the groups of the decision taken in it, and
-    a caption line (step, delivered boxes, return) that also keeps
-    consecutive GIF frames distinct.
-    """
-    from env_server.pz_env import check_joint_actions
-
-    env.begin_episode(seed)
-    n = len(env.possible_agents)
-    frames: list[np.ndarray] = []
-    total = 0.0
-    done = False
-    for t in range(steps + 1):
-        decision = None if done or t == steps else policy(env)
-        frames.append(_frame(env, t, total, decision, cell_size))
-        if decision is None:
-            break
-        reward, terminated, truncated, _ = env.step_joint(check_joint_actions(decision.actions, n))
-        total += reward
-        done = terminated or truncated
-    return frames
-
-
-def _frame(env: BoxPushParallelEnv, t: int, total: float, decision: Decision | None, cell_size: int | None) -> np.ndarray:
-    from env_server.render import render_state
-
-    delivered = env.boxes_delivered()
-    caption = f"{env.name}  step {t}/{env.max_steps}  delivered {int(delivered.sum())}/{len(delivered)}  return {total:+.1f}"
-    return render_state(
-        env.layout,
-        env.agent_positions(),
-        env.box_positions(),
-        delivered,
-        None if decision is None else decision.groups,
-        cell_size=cell_size,
-        caption=caption,
-    )

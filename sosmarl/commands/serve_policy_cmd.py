@@ -52,7 +52,7 @@ def load_versioned(path: Path) -> tuple[Policy, int]:
     from learner.checkpoint import CheckpointError, load_checkpoint
     from learner.config import ConfigError
     from learner.weights_io import policy_from_bytes
-    from sosmarl.commands.render_cmd import load_policy
+    from sosmarl.policy_files import load_policy
 
     source = path
     if path.is_dir():

@@ -18,20 +18,10 @@ if TYPE_CHECKING:
     from actors.run_dir import RunDirectory
     from actors.wiring import Progress
     from runstore.buffered import BufferedRunStore
-    from runstore.dashboard import Dashboard
+    from sosmarl.dashboard import Dashboard
 
 NAME = "train"
 ALGOS = ("sos", "mappo", "ippo", "qmix", "vdn")
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
-"""Per-scenario recipes: ``configs/<scenario>.yaml`` is the config of ``--scenario <scenario>`` without ``--config``."""
-
-
-def scenario_config(scenario: str) -> Path | None:
-    """The recipe file of ``scenario`` under configs/, if the project ships one."""
-    path = CONFIG_DIR / f"{scenario}.yaml"
-    return path if path.is_file() else None
-
-
 def add_parser(subparsers: argparse._SubParsersAction) -> str:
     parser = subparsers.add_parser(
         NAME,
@@ -53,7 +43,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     parser.add_argument("--address", metavar="ADDR", help="join this Ray cluster ('auto' or host:port; also RAY_ADDRESS)")
     parser.add_argument("--gif", type=Path, metavar="FILE.gif", help="also render the trained policy to this GIF at the end")
-    from runstore.dashboard import DEFAULT_PORT
+    from sosmarl.dashboard import DEFAULT_PORT
     from sosmarl.commands.runs_cmd import add_store_argument
 
     add_store_argument(parser)
@@ -141,7 +131,7 @@ def _start_dashboard(store: BufferedRunStore, port: int | None) -> Dashboard | N
     """``--dashboard``: the dashboard of the run's store, served beside the run (reads only)."""
     if port is None:
         return None
-    from runstore.dashboard import Dashboard
+    from sosmarl.dashboard import Dashboard
 
     dashboard = Dashboard(store.backend, port).start()
     print(f"dashboard: {dashboard.url}", file=sys.stderr)
@@ -180,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         config_path = args.config
         if config_path is None:
-            from actors.run_config import RunConfig
+            from actors.run_config import RunConfig, scenario_config
 
             config_path = scenario_config(args.scenario or RunConfig.scenario)
             if config_path is not None:
@@ -260,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
               f"reach {ev.reach_rate:.0%}, return {ev.mean_return:.2f}", file=sys.stderr)
     print(f"checkpoints in {run_dir.checkpoints}, policy in {run_dir.policy_path}", file=sys.stderr)
     if args.gif is not None:
-        from sosmarl.commands.render_cmd import render_checkpoint
+        from sosmarl.playback import render_checkpoint
 
         render_checkpoint(run_dir.policy_path, resolve_scenario(config), config.map_seed, args.gif)
         print(f"rendered the trained policy to {args.gif}", file=sys.stderr)

@@ -37,8 +37,7 @@ def test_each_cell_gets_its_algorithm_whatever_the_scenario_recipe_chose() -> No
     # configs/close-1b2a-10.yaml trains SOS with single grouping and no probe pool; its `sos` cell must still be
     # the paper's learned grouping with the probe pool, not a copy of `sos-single`.
     from actors.comparison import cell_overrides
-    from actors.run_config import load_run_config
-    from sosmarl.commands.train_cmd import scenario_config
+    from actors.run_config import load_run_config, scenario_config
 
     recipe = scenario_config("close-1b2a-10")
     assert recipe is not None

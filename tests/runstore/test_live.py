@@ -119,7 +119,7 @@ def test_dashboard_in_a_headless_browser(run: LiveRun, tmp_path: Path) -> None:
     browser = shutil.which("chromium")
     if browser is None:
         pytest.skip("no `chromium` binary: `bash scripts/setup.sh` installs Debian's package chromium")
-    from runstore.dashboard import Dashboard
+    from sosmarl.dashboard import Dashboard
     from runstore.redis_store import RedisRunStore
 
     # The dashboard reads Redis directly (not through the relay the run's writes take).

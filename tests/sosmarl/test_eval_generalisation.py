@@ -36,7 +36,7 @@ def test_a_qmix_learner_checkpoint_acts_on_q(tmp_path: Path) -> None:
     from actors.run_dir import RunDirectory
     from learner.checkpoint import save_checkpoint
     from learner.config import to_dict
-    from sosmarl.commands.render_cmd import load_policy
+    from sosmarl.policy_files import load_policy
 
     sets = [f"model.{k}={v}" for k, v in to_dict(MODEL).items()]
     for algo in ("qmix", "mappo"):

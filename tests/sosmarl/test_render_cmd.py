@@ -10,7 +10,7 @@ from PIL import Image
 
 from env_server.factory import make_env
 from sosmarl.cli import main
-from sosmarl.commands.render_cmd import Decision, random_policy, rollout_frames
+from sosmarl.playback import Decision, random_policy, rollout_frames
 
 MAP = """
 ##########

@@ -88,9 +88,8 @@ def test_config_file_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 
 
 def test_a_scenario_recipe_is_picked_up_from_configs() -> None:
-    from actors.run_config import load_run_config
+    from actors.run_config import CONFIG_DIR, load_run_config, scenario_config
     from learner.config import GroupingMode
-    from sosmarl.commands.train_cmd import CONFIG_DIR, scenario_config
 
     path = scenario_config("arena-1b2a-10")
     assert path == CONFIG_DIR / "arena-1b2a-10.yaml"

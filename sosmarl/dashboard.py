@@ -24,8 +24,8 @@ from typing import Any
 from urllib.parse import unquote, urlsplit
 
 from runstore.base import RunStore, StoreUnavailable
-from runstore.episode import EpisodeRenderer
 from runstore.views import downsample, run_row
+from sosmarl.dashboard_episode import EpisodeRenderer
 
 DEFAULT_PORT = 8270
 """Next to Ray's own dashboard (8265)."""
@@ -40,7 +40,7 @@ class Dashboard:
                  render_interval: float = 20.0) -> None:
         self.store = store
         self.renderer = EpisodeRenderer(store, render_interval)
-        self.page = resources.files("runstore").joinpath("dashboard.html").read_bytes()
+        self.page = resources.files("sosmarl").joinpath("dashboard.html").read_bytes()
         self.server = ThreadingHTTPServer((host, port), _handler(self))
         self.server.daemon_threads = True
 

@@ -3,7 +3,8 @@
 The dashboard renders a published policy itself (one greedy episode from seed 0, as ``sosmarl render``
 draws it: groups, decision order and affect scores), in a background thread, at most once per version and
 per ``min_interval`` seconds, so a run needs no renderer of its own and nobody pays for pictures that nobody
-watches. torch and the world are imported only when a first picture is asked for.
+watches. torch and the world are imported only when a first picture is asked for. It lives in the
+application, above the run store it reads and the service whose run config it plays (docs/INTERFACES.md).
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ def render_policy_bytes(weights: bytes, run_config: dict[str, object]) -> bytes:
     from actors.run_config import RunConfig
     from env_server.scenarios import apply_overrides, get_scenario
     from learner.config_io import from_dict
-    from sosmarl.commands.render_cmd import render_checkpoint
+    from sosmarl.playback import render_checkpoint
 
     torch.set_num_threads(1)  # a picture must not take the training run's cores
     config = from_dict(RunConfig, run_config)
