@@ -1,18 +1,16 @@
-"""Shared pytest set-up: the repository root on sys.path so the packages import from a checkout."""
+"""Shared pytest set-up: the session's Ray cluster, one torch thread, and the markers the fixtures imply.
+
+The packages import from the editable install (``scripts/setup.sh``) and the test helpers by package path
+(``tests.wire.wire_helpers``): ``scripts/test.sh`` runs ``python -m pytest`` from the repository root, which
+puts the root on ``sys.path``, and the suite runs in pytest's ``importlib`` mode (pyproject.toml), so nothing
+here edits ``sys.path``.
+"""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
+from collections.abc import Iterator
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-
-from collections.abc import Iterator  # noqa: E402
-
-import pytest  # noqa: E402
+import pytest
 
 
 @pytest.fixture(scope="session")

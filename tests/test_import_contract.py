@@ -32,11 +32,12 @@ def test_the_import_contract_is_kept(capsys: pytest.CaptureFixture[str], monkeyp
 
 
 def test_every_package_of_the_project_is_in_the_contract() -> None:
-    """A new top-level package must get its level: the contract names exactly what pyproject.toml installs."""
+    """A new top-level package must get its level: the contract names exactly what pyproject.toml installs (and
+    the tests, which no level constrains but the cycle and learner-test contracts check)."""
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
     installed = {name.rstrip("*") for name in project["tool"]["setuptools"]["packages"]["find"]["include"]}
     linted = set(project["tool"]["importlinter"]["root_packages"])
-    assert installed == linted
+    assert linted == installed | {"tests"}
     levels = next(c for c in project["tool"]["importlinter"]["contracts"] if c["id"] == "levels")
     assert {name.strip() for layer in levels["layers"] for name in layer.split("|")} == installed
 

@@ -12,7 +12,7 @@ from actors.run_dir import RunDirectory
 from actors.wiring import run_training
 from learner.checkpoint import latest_checkpoint, load_checkpoint, readable_checkpoint
 from learner.weights_io import load_policy
-from tests.actors.test_service import TINY
+from tests.actors.tiny_run import TINY
 
 BASELINE = ["grouping.mode=none", "probe.num_workers=0", "baselines.mappo.ppo_epochs=2",
             "baselines.qmix.replay_transitions=200", "baselines.qmix.warmup_transitions=64",

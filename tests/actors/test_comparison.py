@@ -15,7 +15,7 @@ import pytest
 from actors.comparison import Budget, Cell, expand_algos, plan, result_path, run_comparison, train_cell
 from actors.comparison_tables import mean_ci, seed_band, write_curves, write_tables
 from actors.run_config import load_run_config
-from tests.actors.test_service import TINY
+from tests.actors.tiny_run import TINY
 
 
 def _record(cell: Cell, success: float, reach: float, steps: float | None) -> dict[str, Any]:

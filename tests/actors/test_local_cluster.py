@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.sosmarl.test_train_cmd import start_tiny_run, wait_for_updates
+from tests.sosmarl.train_runs import start_tiny_run, wait_for_updates
 
 TCP_LISTEN = "0A"
 

@@ -7,7 +7,7 @@ from pathlib import Path
 from actors.local_runner import Budget, CurvePoint, LocalRunner
 from actors.run_config import load_run_config
 from actors.wiring import resolve_scenario
-from test_service import TINY as SERVICE_TINY  # tests/actors is on sys.path (pytest's rootless test modules)
+from tests.actors.tiny_run import TINY as SERVICE_TINY
 
 # The service tests' tiny model, with more probe requests so that few batches fill the scoring replay.
 TINY = [*(k for k in SERVICE_TINY if not k.startswith("probe.request_fraction")),

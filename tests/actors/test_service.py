@@ -12,16 +12,7 @@ from actors.run_config import RunConfig, load_run_config
 from actors.run_dir import RunDirectory
 from actors.wiring import ActorNames, LearnerDiedError, Progress, WeightStoreLostError, run_training
 from learner.checkpoint import latest_checkpoint, load_checkpoint, readable_checkpoint
-
-TINY = [
-    "scenario=close-1b2a-10",
-    "model.embed_dim=16", "model.num_heads=2", "model.env_cnn_channels=[4, 8]", "model.box_cnn_channels=[4, 8]",
-    "model.state_dim=16", "model.mixer_hidden=8", "model.scoring_hidden=8",
-    "rollout.num_workers=2", "rollout.envs_per_worker=4", "rollout.length=8",
-    "learner.epochs=1", "learner.minibatches=1", "learner.scoring_batch=8",
-    "probe.request_fraction=0.2", "probe.window=4",
-    "limits.checkpoint_every=2", "limits.eval_every=3", "limits.eval_episodes=2",
-]
+from tests.actors.tiny_run import TINY
 
 
 def _config(*extra: str) -> RunConfig:

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.sosmarl.test_train_cmd import TINY_RUN as TINY_SETTINGS
+from tests.sosmarl.train_runs import TINY_RUN as TINY_SETTINGS
 
 ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = ROOT / ".venv" / "bin"

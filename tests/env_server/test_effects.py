@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_core import neighbour_pairs, push_biased_actions, random_world
 
 from env_server.ascii_map import parse_ascii
 from env_server.constants import NUM_ACTIONS, Mode
 from env_server.core import BoxPushCore, EnvState
 from env_server.effects import MAX_EFFECT_BOXES, EffectSweep
 from env_server.errors import BoxPushError
+from tests.env_server.random_worlds import neighbour_pairs, push_biased_actions, random_world
 
 
 def as_mask(padded: np.ndarray, n_boxes: int) -> np.ndarray:

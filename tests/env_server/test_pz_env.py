@@ -18,18 +18,9 @@ from env_server.constants import Mode
 from env_server.errors import BoxPushError
 from env_server.gym_env import ENV_ID, BoxPushGymEnv, register_envs
 from env_server.pz_env import BoxPushParallelEnv
+from tests.env_server.tiny_maps import TINY
 
 ROOT = Path(__file__).resolve().parents[2]
-
-# 6x8: smaller than the 11x11 window. One push up by agents 0 and 1 delivers the box onto the goals.
-TINY = """
-########
-#.GG..A#
-#.BB...#
-#.BB...#
-#.AA...#
-########
-"""
 
 # Agents far from the only box: a random policy cannot finish in a few steps.
 SMALL = """

@@ -15,7 +15,7 @@ pytest.importorskip("supersuit")
 pytest.importorskip("stable_baselines3")
 
 from env_server import make_env  # noqa: E402
-from tests.env_server.test_pz_env import TINY  # noqa: E402
+from tests.env_server.tiny_maps import TINY  # noqa: E402
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "sb3_ppo.py"
 

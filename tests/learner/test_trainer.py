@@ -11,8 +11,7 @@ from learner.policy import Policy
 from learner.train_config import LearnerConfig
 from learner.trainer import Trainer
 from learner.update import UpdateStats
-
-from test_scoring_update import HS, make_batch  # tests/learner is on sys.path (pytest's rootless test modules)
+from tests.learner.label_batches import HS, make_batch
 
 
 class _StubLearner:

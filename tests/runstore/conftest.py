@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from store_helpers import redis_url, require_redis
+
+from tests.runstore.store_helpers import redis_url, require_redis
 
 
 @pytest.fixture

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from store_helpers import TcpProxy, redis_url, tiny_run_settings, unique_run_id
+from tests.runstore.store_helpers import TcpProxy, redis_url, tiny_run_settings, unique_run_id
+
 
 LIVE_SETTINGS = [
     "limits.env_steps=1000000", "limits.minutes=6", "limits.eval_every=3", "limits.checkpoint_every=4",

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import pytest
 import yaml
-from live_run import LiveRun, free_port, live_run
-from store_helpers import kill_test_db_clients, redis_url, require_redis
 
 from runstore.base import RunStatus
+from tests.runstore.live_run import LiveRun, free_port, live_run
+from tests.runstore.store_helpers import kill_test_db_clients, redis_url, require_redis
 
 pytestmark = [pytest.mark.redis, pytest.mark.ray, pytest.mark.slow]
 

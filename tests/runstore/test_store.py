@@ -8,7 +8,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from store_helpers import TcpProxy, redis_url, unique_run_id
 
 from runstore.base import RunRecord, RunStatus, RunStore
 from runstore.buffered import BufferedRunStore
@@ -16,6 +15,8 @@ from runstore.config import RunStoreConfig
 from runstore.local import LocalRunStore
 from runstore.url import StoreSpecError, check_spec, open_store
 from sosmarl.cli import main
+from tests.runstore.store_helpers import TcpProxy, redis_url, unique_run_id
+from tests.waiting import wait_until
 
 
 @pytest.fixture(params=["local", pytest.param("redis", marks=pytest.mark.redis)])
@@ -64,7 +65,7 @@ def test_registry_heartbeats_and_lost_runs(store: RunStore) -> None:
     assert store.run("test-no-such-run") is None
 
 
-def test_policy_versions_and_notification(store: RunStore) -> None:
+def test_policy_versions_and_notification(store: RunStore, monkeypatch: pytest.MonkeyPatch) -> None:
     run_id = _new_run(store, "policy")
     assert store.policy_version(run_id) == -1 and store.latest_policy(run_id) is None
     store.publish_policy(run_id, 3, b"weights-3", 1.0)
@@ -73,11 +74,20 @@ def test_policy_versions_and_notification(store: RunStore) -> None:
     assert policy is not None and (policy.version, policy.data) == (3, b"weights-3")
     assert store.wait_for_policy(run_id, 3, timeout=0.2) is None
 
-    def publish_later() -> None:
-        time.sleep(0.3)
+    following = threading.Event()  # set as follow_policy starts its first wait: the publication comes during it
+    wait_for_policy = store.wait_for_policy
+
+    def wait_and_tell(*args: object, **kwargs: object) -> object:
+        following.set()
+        return wait_for_policy(*args, **kwargs)
+
+    monkeypatch.setattr(store, "wait_for_policy", wait_and_tell)
+
+    def publish_while_followed() -> None:
+        wait_until(following.is_set, 10.0, what="follow_policy's first wait")
         store.publish_policy(run_id, 7, b"\x00weights-7\xff", 3.0)
 
-    threading.Thread(target=publish_later).start()
+    threading.Thread(target=publish_while_followed).start()
     started = time.monotonic()
     seen = list(store.follow_policy(run_id, after_version=3, poll_seconds=1.0, until=time.time() + 3.0))
     assert [(p.version, p.data) for p in seen] == [(7, b"\x00weights-7\xff")]
@@ -181,12 +191,12 @@ def test_eval_follows_published_versions(tmp_path: Path, capsys: pytest.CaptureF
     monkeypatch.setattr(eval_follow, "WAIT_SECONDS", 0.5)
     import actors.evaluation
 
-    evaluated = threading.Event()
+    evaluations: list[object] = []  # one entry per finished evaluation (one per version followed)
     real_evaluate = actors.evaluation.evaluate_policy
 
     def evaluate_and_tell(*args: object, **kwargs: object) -> object:
         result = real_evaluate(*args, **kwargs)
-        evaluated.set()
+        evaluations.append(result)
         return result
 
     monkeypatch.setattr(actors.evaluation, "evaluate_policy", evaluate_and_tell)
@@ -199,9 +209,11 @@ def test_eval_follows_published_versions(tmp_path: Path, capsys: pytest.CaptureF
     store.publish_policy("followed", 4, weights, time.time())
 
     def train_on() -> None:
-        evaluated.wait(120)  # version 4 is evaluated first (a newer one would be taken instead: newest wins)
+        # version 4 is evaluated first (a newer one would be taken instead: newest wins), then version 9, and only
+        # then does the run end: eval --follow must not see the end before the last version's evaluation
+        wait_until(lambda: len(evaluations) >= 1, 120, what="the evaluation of version 4")
         store.publish_policy("followed", 9, weights, time.time())
-        time.sleep(0.5)
+        wait_until(lambda: len(evaluations) >= 2, 120, what="the evaluation of version 9")
         store.update_run("followed", status=RunStatus.FINISHED, stopped_at=time.time())
 
     threading.Thread(target=train_on).start()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.sosmarl.test_train_cmd import TINY_RUN
+from tests.sosmarl.train_runs import TINY_RUN
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 

@@ -16,6 +16,7 @@ import torch
 from sosmarl import preflight
 from sosmarl.cli import configure_numba_cache, main
 from sosmarl.errors import UserError
+from tests.project import PACKAGES
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -155,13 +156,12 @@ def test_the_cli_catches_a_library_input_error_as_one_line(capsys: pytest.Captur
     _one_line_error(capsys, "x.pt", "cannot be read safely")
 
 
-PACKAGES = ("common", "env_server", "learner", "actors", "protos", "runstore", "serving", "sosmarl")
 
 
 def _value_error_classes() -> list[tuple[str, str]]:
     """(module file, class name) of every class in the project's packages that names ValueError as a base."""
     found = []
-    for package in PACKAGES:
+    for package in PACKAGES:  # every package pyproject.toml installs
         for source in sorted((ROOT / package).rglob("*.py")):
             for node in ast.walk(ast.parse(source.read_text(), str(source))):
                 if isinstance(node, ast.ClassDef) and any(

@@ -8,19 +8,17 @@ from pathlib import Path
 import pytest
 
 from actors.evaluation import mean_interval, wilson_interval
-from learner.config import GroupingConfig, GroupingMode, ModelConfig
+from learner.config import GroupingConfig, GroupingMode
 from learner.policy import Policy
 from learner.weights_io import save_policy
 from sosmarl.cli import main
-
-MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8,
-                    state_dim=16, scoring_hidden=8)
+from tests.tiny import TINY_MODEL
 
 
 @pytest.fixture()
 def weights(tmp_path: Path) -> Path:
     path = tmp_path / "p.safetensors"
-    save_policy(Policy(MODEL, GroupingConfig(mode=GroupingMode.SINGLE), seed=0), path, 7)
+    save_policy(Policy(TINY_MODEL, GroupingConfig(mode=GroupingMode.SINGLE), seed=0), path, 7)
     return path
 
 

@@ -12,13 +12,13 @@ from learner.config import GroupingConfig, GroupingMode
 from learner.policy import Policy
 from learner.weights_io import load_policy, save_policy
 from sosmarl.cli import main
-from tests.sosmarl.test_eval_cmd import MODEL
+from tests.tiny import TINY_MODEL
 
 
 @pytest.mark.parametrize("q_acting", [False, True])
 def test_a_small_map_policy_plays_100_agents_on_100x100(tmp_path: Path, q_acting: bool,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
-    policy = Policy(MODEL, GroupingConfig(mode=GroupingMode.NONE if q_acting else GroupingMode.AUTO), seed=0)
+    policy = Policy(TINY_MODEL, GroupingConfig(mode=GroupingMode.NONE if q_acting else GroupingMode.AUTO), seed=0)
     if q_acting:
         policy.q_epsilon = 0.05
     path = tmp_path / "p.safetensors"
@@ -38,7 +38,7 @@ def test_a_qmix_learner_checkpoint_acts_on_q(tmp_path: Path) -> None:
     from learner.config import to_dict
     from sosmarl.policy_files import load_policy
 
-    sets = [f"model.{k}={v}" for k, v in to_dict(MODEL).items()]
+    sets = [f"model.{k}={v}" for k, v in to_dict(TINY_MODEL).items()]
     for algo in ("qmix", "mappo"):
         config = load_run_config(None, [*sets, f"algorithm={algo}", "grouping.mode=none", "probe.num_workers=0"])
         run_dir = RunDirectory(tmp_path / algo)

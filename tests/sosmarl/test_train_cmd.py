@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 
 from sosmarl.cli import main
+from tests.sosmarl.train_runs import start_tiny_run, wait_for_updates
 
 
 @pytest.mark.parametrize(
@@ -98,39 +99,6 @@ def test_a_scenario_recipe_is_picked_up_from_configs() -> None:
     assert scenario_config("close-300b600a-300") is None  # no recipe: the defaults
     for recipe in CONFIG_DIR.glob("*.yaml"):  # every shipped recipe loads and names its own scenario
         assert load_run_config(recipe, []).scenario == recipe.stem
-
-
-TINY_RUN = [
-    "--set", "model.embed_dim=16", "--set", "model.env_cnn_channels=[4, 8]", "--set", "model.box_cnn_channels=[4, 8]",
-    "--set", "model.state_dim=16", "--set", "model.mixer_hidden=8", "--set", "model.scoring_hidden=8",
-    "--set", "rollout.envs_per_worker=4", "--set", "rollout.length=8", "--set", "limits.eval_episodes=2",
-    "--set", "limits.checkpoint_every=1000", "--set", "cluster.num_cpus=2",
-]
-
-
-def start_tiny_run(run_dir: Path, *extra: str, new_session: bool = False) -> subprocess.Popen[str]:
-    """``python -m sosmarl train`` on the smoke arena with TINY_RUN for up to 10 minutes (stderr piped).
-
-    ``new_session``: in a session of its own, so that the run and every Ray process it starts form one
-    process group the test can kill (``kill_session``).
-    """
-    return subprocess.Popen(
-        [sys.executable, "-m", "sosmarl", "train", "--scenario", "arena-1b2a-10", "--minutes", "10",
-         "--run-dir", str(run_dir), *TINY_RUN, *extra],
-        cwd=Path(__file__).resolve().parents[2], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        start_new_session=new_session,
-    )
-
-
-def wait_for_updates(proc: subprocess.Popen[str], run_dir: Path, updates: int = 3, timeout: float = 180) -> None:
-    """Until ``run_dir/metrics.jsonl`` has ``updates`` records (the run's actors are all up); the run must live."""
-    deadline = time.monotonic() + timeout
-    metrics = run_dir / "metrics.jsonl"
-    while time.monotonic() < deadline and proc.poll() is None:
-        if metrics.is_file() and len(metrics.read_text().splitlines()) >= updates:
-            break
-        time.sleep(0.5)
-    assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
 
 
 @pytest.mark.ray

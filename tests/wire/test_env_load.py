@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from wire_helpers import SMALL_MAP
 
 from env_server.client import EnvClient
 from env_server.remote_types import EnvSpec
 from protos.transport import check_health, open_channel
+from tests.wire.wire_helpers import SMALL_MAP
 
 ROOT = Path(__file__).resolve().parents[2]
 CLIENTS = 16

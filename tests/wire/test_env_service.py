@@ -7,7 +7,6 @@ import time
 import grpc
 import numpy as np
 import pytest
-from wire_helpers import SMALL_MAP, TLS_CERT, TLS_KEY
 
 from env_server import wire
 from env_server.client import EnvClient, RemoteEnvError, spec_for_scenario
@@ -19,6 +18,7 @@ from env_server.scenarios import apply_overrides, build_layout, get_scenario
 from env_server.state import EnvState
 from protos.sosmarl.v1 import env_pb2_grpc
 from protos.transport import ClientAuth, TransportConfig, check_health, open_channel
+from tests.wire.wire_helpers import SMALL_MAP, TLS_CERT, TLS_KEY
 
 SCENARIO = "close-2b4a-30"
 

@@ -8,6 +8,8 @@ import sys
 import zipfile
 from pathlib import Path
 
+from tests.project import PACKAGES
+
 ROOT = Path(__file__).resolve().parents[2]
 GENERATED = Path("protos") / "sosmarl" / "v1"
 WIRE_MODULES = ("protos/arrays.py", "env_server/wire.py", "serving/wire.py")
@@ -32,9 +34,7 @@ def test_only_the_conversion_modules_touch_message_types() -> None:
     # *_pb2 message modules are for the conversion modules alone: the array codec of the wire and one adaptor per
     # service above it; servers and clients use *_pb2_grpc stubs only.
     users = []
-    code = [p for top in ("common", "protos", "env_server", "learner", "actors", "serving", "sosmarl", "benchmarks", "scripts",
-                                  "runstore")
-            for p in (ROOT / top).rglob("*.py")]
+    code = [p for top in (*PACKAGES, "benchmarks", "scripts") for p in (ROOT / top).rglob("*.py")]
     for path in code:
         rel = path.relative_to(ROOT)
         if rel.parts[:3] == GENERATED.parts:

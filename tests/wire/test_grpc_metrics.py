@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 import torch
 from prometheus_client.parser import text_string_to_metric_families
-from wire_helpers import SMALL_MAP, sosmarl_process
 
 from env_server.client import EnvClient, RemoteEnvError
 from env_server.grpc_server import EnvServer
@@ -28,6 +27,7 @@ from serving.holder import ServedPolicy
 from serving.server import PolicyServer
 from serving.types import ActInput
 from sosmarl.cli import main
+from tests.wire.wire_helpers import SMALL_MAP, sosmarl_process
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV = "sosmarl.v1.EnvService"

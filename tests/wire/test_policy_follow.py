@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from wire_helpers import sosmarl_process
 
 from env_server.core import BoxPushCore
 from env_server.scenarios import build_layout, get_scenario
@@ -28,10 +27,12 @@ from runstore.local import LocalRunStore
 from serving.client import PolicyClient
 from serving.holder import PolicyHolder, ServedPolicy
 from serving.server import PolicyServer
-from serving.types import ActInput
+from serving.types import ActInput, ActOutput
 from serving.updaters import StoreFollower
 from sosmarl.cli import main
 from sosmarl.commands.serve_policy_cmd import first_published
+from tests.waiting import wait_until
+from tests.wire.wire_helpers import sosmarl_process
 
 REDIS_URL = "redis://127.0.0.1:6379/14"
 """A database of its own (the run-store tests use 13); the test deletes its run's keys."""
@@ -82,10 +83,12 @@ def _serves_version_2_after_its_publication(store: RunStore, run_id: str, port: 
         assert client.act(request).policy_version == 1
         second = _weights(2, 2)
         store.publish_policy(run_id, 2, second, time.time())
-        deadline = time.monotonic() + DEADLINE_S
-        while (reply := client.act(request)).policy_version != 2:
-            assert time.monotonic() < deadline, f"version 2 not served within {DEADLINE_S} s"
-            time.sleep(0.05)
+
+        def reply_of_version_2() -> ActOutput | None:
+            reply = client.act(request)
+            return reply if reply.policy_version == 2 else None
+
+        reply = wait_until(reply_of_version_2, DEADLINE_S, 0.05, what="version 2 served")
         expected = policy_from_bytes(second)[0].eval().act(request.grid, request.box_mask, request.agent_pos,
                                                            greedy=True)
         assert np.array_equal(reply.actions, expected.actions)  # the new weights, not only the new number
@@ -129,8 +132,11 @@ class _FlakyStore(LocalRunStore):
         super().__init__(root)
         self.away = threading.Event()
 
+        self.refusals = 0  # waits refused while away: each one is a retry of the follower
+
     def wait_for_policy(self, run_id: str, after_version: int, timeout: float) -> PublishedPolicy | None:
         if self.away.is_set():
+            self.refusals += 1
             raise StoreUnavailable("test store away")
         return super().wait_for_policy(run_id, after_version, timeout)
 
@@ -143,21 +149,15 @@ def test_follower_skips_bad_versions_and_outlasts_an_outage(tmp_path: Path) -> N
     follower = StoreFollower(holder, store, run_id, wait_s=0.1, retry_s=(0.05, 0.1), log=lines.append).start()
     try:
         store.publish_policy(run_id, 2, b"not weights", time.time())
-        deadline = time.monotonic() + DEADLINE_S
-        while not any("skipped version 2" in line for line in lines):
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        wait_until(lambda: any("skipped version 2" in line for line in lines), DEADLINE_S, what="the skip line")
         store.away.set()
-        while not any("unavailable" in line for line in lines):
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        wait_until(lambda: any("unavailable" in line for line in lines), DEADLINE_S, what="the outage warning")
         store.publish_policy(run_id, 3, _weights(3, 3), time.time())
-        time.sleep(0.3)
+        retried = store.refusals
+        wait_until(lambda: store.refusals >= retried + 2, DEADLINE_S, what="two retries after the publication")
         assert holder.current.version == 1  # still serving through the outage
         store.away.clear()
-        while holder.current.version != 3:
-            assert time.monotonic() < deadline, lines
-            time.sleep(0.02)
+        wait_until(lambda: holder.current.version == 3, DEADLINE_S, what=f"version 3 served ({lines})")
         assert any("is back" in line for line in lines)
         assert sum("unavailable" in line for line in lines) == 1  # one warning per outage
     finally:

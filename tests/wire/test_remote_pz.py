@@ -6,11 +6,11 @@ import warnings
 
 import numpy as np
 from pettingzoo.test import parallel_api_test
-from wire_helpers import SMALL_MAP
 
 from env_server.client import remote_parallel_env
 from env_server.factory import make_env
 from env_server.remote_types import EnvSpec
+from tests.wire.wire_helpers import SMALL_MAP
 
 
 def test_parallel_api_test_against_a_remote_env(target: str) -> None:

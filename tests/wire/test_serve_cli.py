@@ -9,13 +9,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from wire_helpers import sosmarl_process
 
 from learner.config import ModelConfig
 from learner.policy import Policy
 from learner.weights_io import save_policy
 from serving.client import PolicyClient
 from sosmarl.cli import main
+from tests.wire.wire_helpers import sosmarl_process
 
 
 @pytest.mark.parametrize(("argv", "message"), [

@@ -1,0 +1,1 @@
+"""Tests of the base level ``common`` (atomic writes, seed streams)."""

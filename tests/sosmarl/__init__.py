@@ -1,0 +1,1 @@
+"""Tests of the ``sosmarl`` command line and the application code beside its commands."""
