@@ -23,11 +23,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from env_server.ascii_map import load_ascii, parse_ascii
-from env_server.constants import BOX_SIZE, UNREACHABLE, Mode
+from env_server.capacity import check_capacity
+from env_server.constants import BOX_SIZE, Mode
 from env_server.errors import BoxPushError
 from env_server.layout import Layout
 from env_server.maps import open_map, place_goals, prim_maze
@@ -199,7 +199,12 @@ def _paper_scenarios() -> tuple[Scenario, ...]:
         ascii_map=str(Path(__file__).with_name("arenas") / "arena_35.txt"),
         paper_table="VI",
     )
-    # Not from the paper: the learning smoke test of the whole pipeline (docs/SERVICE.md),
+    return (*generated, arena)
+
+
+def _project_scenarios() -> tuple[Scenario, ...]:
+    """The project's own settings, not from the paper: the learning smoke tests and the next step up."""
+    # The learning smoke test of the whole pipeline (docs/SERVICE.md),
     # a 10x10 open room where one pair must learn to push one box together.
     smoke = Scenario(
         name="close-1b2a-10",
@@ -243,7 +248,7 @@ def _paper_scenarios() -> tuple[Scenario, ...]:
         obstacle_density=0.0,
         paper_table="smoke",
     )
-    return (*generated, arena, smoke, room, smoke_fixed)
+    return (smoke, room, smoke_fixed)
 
 
 def list_scenarios() -> tuple[Scenario, ...]:
@@ -333,49 +338,6 @@ def build_layout(scenario: Scenario, seed: int = 0) -> Layout:
         raise BoxPushError(f"scenario {scenario.name}: {err}") from None
 
 
-def check_capacity(layout: Layout, potential: np.ndarray) -> None:
-    """Raise BoxPushError unless the map holds ``n_boxes`` boxes that can reach a goal plus ``n_agents`` agents.
-
-    Boxes need non-overlapping start anchors with a finite, non-zero potential
-    (zero would be a box already on a goal); the count is a greedy packing in
-    reading order, a lower bound on what fits. Agents need that many floor
-    cells left outside the boxes. potential: int32 [H, W] from ``box_potential``.
-    """
-    startable = (potential > 0) & (potential < UNREACHABLE)
-    room = _greedy_packing(startable)
-    if layout.n_boxes > room:
-        raise BoxPushError(
-            f"more boxes than fit: packing in reading order finds room for {room} non-overlapping boxes "
-            f"that can reach a goal, n_boxes={layout.n_boxes}"
-        )
-    free = int((~layout.walls).sum()) - BOX_SIZE * BOX_SIZE * layout.n_boxes
-    if layout.n_agents > free:
-        raise BoxPushError(
-            f"more agents than fit: {free} floor cells are left beside {layout.n_boxes} boxes, "
-            f"n_agents={layout.n_agents}"
-        )
-
-
-@numba.njit(cache=True)
-def _greedy_packing(startable: np.ndarray) -> int:
-    """Boxes placed greedily in reading order on startable anchors without overlap (2x2 footprints)."""
-    h, w = startable.shape
-    taken = np.zeros((h, w), dtype=np.bool_)
-    count = 0
-    for r in range(h):
-        for c in range(w):
-            if not startable[r, c]:
-                continue
-            # Earlier anchors that overlap (r, c): the row above (c-1..c+1) and (r, c-1).
-            if c > 0 and taken[r, c - 1]:
-                continue
-            if r > 0 and (taken[r - 1, c] or (c > 0 and taken[r - 1, c - 1]) or (c + 1 < w and taken[r - 1, c + 1])):
-                continue
-            taken[r, c] = True
-            count += 1
-    return count
-
-
 def _ascii_layout(scenario: Scenario) -> Layout:
     assert scenario.ascii_map is not None  # guaranteed by Scenario validation
     layout = _read_ascii(scenario.ascii_map)
@@ -441,7 +403,7 @@ def _show(value: object) -> str:
     return value.value if isinstance(value, enum.Enum) else str(value)
 
 
-SCENARIOS: tuple[Scenario, ...] = _paper_scenarios()
+SCENARIOS: tuple[Scenario, ...] = (*_paper_scenarios(), *_project_scenarios())
 """The registry, in the order of the paper's tables."""
 
 _FIELD_TYPES: dict[str, object] = typing.get_type_hints(Scenario)

@@ -22,6 +22,8 @@ if TYPE_CHECKING:
 
 NAME = "train"
 ALGOS = ("sos", "mappo", "ippo", "qmix", "vdn")
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> str:
     parser = subparsers.add_parser(
         NAME,
@@ -152,11 +154,11 @@ def _print_progress(progress: Progress) -> None:
     print(line, end=end, file=sys.stderr, flush=True)
 
 
-def run(args: argparse.Namespace) -> int:
-    # Everything a user can get wrong is checked before torch and Ray are imported (they take seconds).
+def _config_and_run_dir(args: argparse.Namespace) -> tuple[RunConfig, RunDirectory]:
+    """The run config and run directory: the resumed run's own, or a new one (from --config or the scenario's
+    recipe, and ``--set``) in a directory that holds no run yet."""
     from actors.run_config import load_run_config
     from actors.run_dir import RunDirectory
-    from env_server.scenarios import apply_overrides, get_scenario
     from sosmarl import preflight
 
     if args.resume is not None:
@@ -166,21 +168,28 @@ def run(args: argparse.Namespace) -> int:
             raise UserError("--resume continues the run's own algorithm; drop --algo")
         preflight.check_run_directory(args.resume, "--resume")
         run_dir = RunDirectory(args.resume)
-        config = run_dir.load_config(_overrides(args))
-    else:
-        config_path = args.config
-        if config_path is None:
-            from actors.run_config import RunConfig, scenario_config
+        return run_dir.load_config(_overrides(args)), run_dir
+    config_path = args.config
+    if config_path is None:
+        from actors.run_config import RunConfig, scenario_config
 
-            config_path = scenario_config(args.scenario or RunConfig.scenario)
-            if config_path is not None:
-                print(f"config: {config_path} (the recipe of this scenario; --config overrides it)", file=sys.stderr)
-        config = load_run_config(config_path, _overrides(args))
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        run_dir = RunDirectory(args.run_dir or Path("runs") / f"{config.scenario}-{stamp}")
-        preflight.check_run_directory(run_dir.root)
-        if run_dir.config_path.exists():
-            raise UserError(f"{str(run_dir.root)!r} already holds a run; use --resume {run_dir.root} to continue it")
+        config_path = scenario_config(args.scenario or RunConfig.scenario)
+        if config_path is not None:
+            print(f"config: {config_path} (the recipe of this scenario; --config overrides it)", file=sys.stderr)
+    config = load_run_config(config_path, _overrides(args))
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_dir = RunDirectory(args.run_dir or Path("runs") / f"{config.scenario}-{stamp}")
+    preflight.check_run_directory(run_dir.root)
+    if run_dir.config_path.exists():
+        raise UserError(f"{str(run_dir.root)!r} already holds a run; use --resume {run_dir.root} to continue it")
+    return config, run_dir
+
+
+def _check_before_start(args: argparse.Namespace, config: RunConfig, run_dir: RunDirectory) -> str | None:
+    """Every other check of the command line and the config that needs no Ray; returns the run store's spec."""
+    from env_server.scenarios import apply_overrides, get_scenario
+    from sosmarl import preflight
+
     apply_overrides(get_scenario(config.scenario), config.scenario_set)  # a bad scenario or override fails here
     if args.gif is not None:
         preflight.check_output_file(args.gif, "--gif", ".gif", created=run_dir.root)
@@ -200,19 +209,22 @@ def run(args: argparse.Namespace) -> int:
         preflight.check_ray_address(config.cluster.address, "--address" if args.address else "cluster.address")
     else:
         preflight.check_ray_address(os.environ["RAY_ADDRESS"], "RAY_ADDRESS")
-    resume_from = _resume_checkpoint(run_dir) if args.resume is not None else None
+    return store_spec
 
+
+def _train(args: argparse.Namespace, config: RunConfig, run_dir: RunDirectory, store_spec: str | None,
+           resume_from: Path | None, received: list[int]) -> Progress | None:
+    """Start Ray, train until the budget, Ctrl-C or SIGTERM (appended to ``received``), stop Ray; None when
+    the run failed (a line on stderr says how to continue it)."""
     from actors.cluster import start_ray, stop_ray
-    from actors.wiring import LearnerDiedError, WeightStoreLostError, resolve_scenario, run_training
+    from actors.wiring import LearnerDiedError, WeightStoreLostError, run_training
     from runstore.recorder import RunRecorder
 
     store = _open_run_store(store_spec, run_dir, config)
     dashboard = _start_dashboard(store, args.dashboard)
     run_dir.create(config)
     print(f"run directory: {run_dir.root}", file=sys.stderr)
-
     stop = threading.Event()
-    received: list[int] = []
 
     def request_stop(signum: int, _frame: object) -> None:
         # Ctrl-C and `ray job stop` (SIGTERM) end the run the same way: the update in flight finishes, then
@@ -227,15 +239,14 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(sig, request_stop)
         check_cluster_requests(config)
         try:
-            progress = run_training(config, run_dir, resume_from=resume_from, on_progress=_print_progress, stop=stop,
-                                    recorder=RunRecorder(store, run_dir.root.name, config.store))
+            return run_training(config, run_dir, resume_from=resume_from, on_progress=_print_progress, stop=stop,
+                                recorder=RunRecorder(store, run_dir.root.name, config.store))
         except LearnerDiedError as err:
             print(f"\nerror: the learner died ({err}); continue with "
                   f"`sosmarl train --resume {run_dir.root}`", file=sys.stderr)
-            return 1
         except WeightStoreLostError as err:
             print(f"\nerror: {err}; continue with `sosmarl train --resume {run_dir.root}`", file=sys.stderr)
-            return 1
+        return None
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -243,6 +254,17 @@ def run(args: argparse.Namespace) -> int:
         if dashboard is not None:
             dashboard.close()
         store.close()  # sends what it still holds (bounded wait)
+
+
+def run(args: argparse.Namespace) -> int:
+    # Everything a user can get wrong is checked before torch and Ray are imported (they take seconds).
+    config, run_dir = _config_and_run_dir(args)
+    store_spec = _check_before_start(args, config, run_dir)
+    resume_from = _resume_checkpoint(run_dir) if args.resume is not None else None
+    received: list[int] = []
+    progress = _train(args, config, run_dir, store_spec, resume_from, received)
+    if progress is None:
+        return 1
     ev = progress.last_eval
     print(file=sys.stderr)
     if ev is not None:
@@ -250,6 +272,7 @@ def run(args: argparse.Namespace) -> int:
               f"reach {ev.reach_rate:.0%}, return {ev.mean_return:.2f}", file=sys.stderr)
     print(f"checkpoints in {run_dir.checkpoints}, policy in {run_dir.policy_path}", file=sys.stderr)
     if args.gif is not None:
+        from actors.wiring import resolve_scenario
         from sosmarl.playback import render_checkpoint
 
         render_checkpoint(run_dir.policy_path, resolve_scenario(config), config.map_seed, args.gif)
