@@ -156,8 +156,6 @@ def test_the_cli_catches_a_library_input_error_as_one_line(capsys: pytest.Captur
     _one_line_error(capsys, "x.pt", "cannot be read safely")
 
 
-
-
 def _value_error_classes() -> list[tuple[str, str]]:
     """(module file, class name) of every class in the project's packages that names ValueError as a base."""
     found = []
@@ -168,7 +166,6 @@ def _value_error_classes() -> list[tuple[str, str]]:
                         isinstance(base, ast.Name) and base.id == "ValueError" for base in node.bases):
                     found.append((str(source.relative_to(ROOT)), node.name))
     return found
-
 
 
 def test_every_bad_input_error_derives_from_the_one_base() -> None:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import grpc
 import numpy as np
 import pytest
@@ -18,6 +16,7 @@ from env_server.scenarios import apply_overrides, build_layout, get_scenario
 from env_server.state import EnvState
 from protos.sosmarl.v1 import env_pb2_grpc
 from protos.transport import ClientAuth, TransportConfig, check_health, open_channel
+from tests.waiting import wait_until
 from tests.wire.wire_helpers import SMALL_MAP, TLS_CERT, TLS_KEY
 
 SCENARIO = "close-2b4a-30"
@@ -185,9 +184,7 @@ def test_idle_environments_are_reaped() -> None:
     server = EnvServer(TransportConfig(), HostingConfig(idle_timeout_s=0.2))
     try:
         client = EnvClient(f"127.0.0.1:{server.port}", EnvSpec(ascii_map=SMALL_MAP))
-        deadline = time.monotonic() + 10
-        while len(server.registry) and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_until(lambda: len(server.registry) == 0, 10.0, 0.05, what="the idle environment reaped")
         with pytest.raises(RemoteEnvError) as err:
             client.step(np.zeros((1, 2), np.int8))
         assert _code(err) == "NOT_FOUND"

@@ -21,6 +21,7 @@ from serving.client import PolicyClient
 from serving.holder import ServedPolicy
 from serving.server import PolicyServer
 from serving.types import ActInput
+from tests.waiting import wait_until
 from sosmarl.commands.serve_policy_cmd import load_versioned
 
 TINY = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), state_dim=16,
@@ -40,10 +41,7 @@ def _batch(n_envs: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _wait_for_version(client: PolicyClient, version: int) -> None:
-    deadline = time.monotonic() + 20
-    while client.config().policy_version != version:
-        assert time.monotonic() < deadline, f"version {version} was not picked up"
-        time.sleep(0.05)
+    wait_until(lambda: client.config().policy_version == version, 20.0, 0.05, what=f"version {version} picked up")
 
 
 def test_served_decisions_equal_in_process_act_and_new_versions_are_picked_up(tmp_path: Path) -> None:
