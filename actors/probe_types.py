@@ -58,7 +58,7 @@ class ProbeConfig:
     ``num_workers`` is 0 none is sampled: see ``sampled_fraction``)."""
 
     MERGED_SECTIONS: ClassVar[tuple[str, ...]] = ("labels",)
-    """Former sub-sections whose keys are now keys of this section (``learner.config_io`` names the new key)."""
+    """Former sub-sections whose keys are now keys of this section (``common.config_io`` names the new key)."""
 
     def __post_init__(self) -> None:
         for name in ("num_workers", "min_negative_pairs"):

@@ -13,7 +13,7 @@ import enum
 from dataclasses import dataclass
 
 from env_server.constants import NUM_ACTIONS
-from learner.config_io import (
+from common.config_io import (
     ConfigError,
     apply_overrides,
     from_dict,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from learner.config_io import require
+from common.config_io import require
 
 
 @dataclass(frozen=True)

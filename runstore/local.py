@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from learner.checkpoint import atomic_write_bytes
+from common.atomic import atomic_write_bytes
 from runstore.base import PublishedPolicy, RunRecord, RunStatus, RunStore
 
 POLL_SECONDS = 0.2

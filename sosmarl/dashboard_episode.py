@@ -76,7 +76,7 @@ def render_policy_bytes(weights: bytes, run_config: dict[str, object]) -> bytes:
 
     from actors.run_config import RunConfig
     from env_server.scenarios import apply_overrides, get_scenario
-    from learner.config_io import from_dict
+    from common.config_io import from_dict
     from sosmarl.playback import render_checkpoint
 
     torch.set_num_threads(1)  # a picture must not take the training run's cores

@@ -1,4 +1,4 @@
-"""Every config validates one way: its ``__post_init__`` calls ``learner.config_io.require`` (docs/INTERFACES.md).
+"""Every config validates one way: its ``__post_init__`` calls ``common.config_io.require`` (docs/INTERFACES.md).
 
 Pure source and dataclass inspection: no Ray, no torch.
 """
@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from actors.run_config import RunConfig
-from learner import config_io
-from learner.config_io import ConfigError, require
+from common import config_io
+from common.config_io import ConfigError, require
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("learner", "actors", "runstore")
@@ -76,7 +76,7 @@ def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
             where = str(source.relative_to(ROOT))
             for node in ast.walk(ast.parse(source.read_text(), where)):
                 if isinstance(node, ast.FunctionDef) and node.name in ("require", "_require") \
-                        and where != "learner/config_io.py":
+                        and where != "common/config_io.py":
                     helpers.append(f"{where}:{node.lineno}")
                 if isinstance(node, ast.ClassDef) and node.name.endswith("Config"):
                     for item in node.body:

@@ -173,7 +173,7 @@ def test_every_bad_input_error_derives_from_the_one_base() -> None:
     from env_server.errors import BoxPushError
     from common.input_error import InputError
     from learner.checkpoint import CheckpointError
-    from learner.config_io import ConfigError
+    from common.config_io import ConfigError
     from protos.arrays import WireError
     from runstore.url import StoreSpecError
 
