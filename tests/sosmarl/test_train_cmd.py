@@ -15,6 +15,7 @@ import pytest
 
 from sosmarl.cli import main
 from tests.sosmarl.train_runs import start_tiny_run, wait_for_updates
+from tests.waiting import wait_until
 
 
 @pytest.mark.parametrize(
@@ -174,12 +175,11 @@ def test_resume_after_a_driver_sigkill_continues_from_the_checkpoint_without_dup
     run_dir = tmp_path / "run"
     proc = start_tiny_run(run_dir, "--set", "limits.checkpoint_every=3", new_session=True)
     try:
-        deadline = time.monotonic() + 180
-        while time.monotonic() < deadline and proc.poll() is None:
+        def past_its_second_checkpoint_or_ended() -> bool:
             saved, records = _checkpointed_updates(run_dir), _records(run_dir)
-            if len(saved) >= 2 and records and records[-1]["updates"] > saved[-1]:
-                break
-            time.sleep(0.05)
+            return proc.poll() is not None or bool(len(saved) >= 2 and records and records[-1]["updates"] > saved[-1])
+
+        wait_until(past_its_second_checkpoint_or_ended, 180, 0.05, what="an update past the second checkpoint")
         assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
         os.kill(proc.pid, signal.SIGKILL)  # the crash: the driver alone, at once
         assert proc.wait(timeout=30) == -signal.SIGKILL
