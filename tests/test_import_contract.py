@@ -7,6 +7,8 @@ project's own ``acyclic`` contract type is tested here on small graphs of its ow
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -29,6 +31,15 @@ def test_the_import_contract_is_kept(capsys: pytest.CaptureFixture[str], monkeyp
     assert kept, report
     assert f"Contracts: {len(contracts)} kept, 0 broken." in report
     assert {c["type"] for c in contracts} >= {"layers", "acyclic"}
+
+
+@pytest.mark.slow
+def test_the_lint_imports_command_passes_as_a_developer_runs_it() -> None:
+    """The console script itself, from the repository root (a process of its own: the full suite and CI only)."""
+    command = Path(sys.executable).with_name("lint-imports")
+    done = subprocess.run([str(command), "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
+    assert " 0 broken." in done.stdout
 
 
 def test_every_package_of_the_project_is_in_the_contract() -> None:
