@@ -111,10 +111,11 @@ class TrainingLoop:
     def __init__(self, config: RunConfig, links: Links, run_dir: RunDirectory, metrics: RunMetrics,
                  recorder: RunRecorder, pool: ProbeSource | None, counters: RunCounters, version: int,
                  weights_ref: Any, on_progress: Callable[[Progress], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic, board: Board | None = None) -> None:
+                 clock: Callable[[], float] = time.monotonic, board: Board | None = None,
+                 on_eval: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.config, self.links, self.run_dir, self.metrics, self.recorder, self.pool = (
             config, links, run_dir, metrics, recorder, pool)
-        self.on_progress, self.clock, self.board = on_progress, clock, board
+        self.on_progress, self.clock, self.board, self.on_eval = on_progress, clock, board, on_eval
         self.progress = Progress(policy_version=version)
         self.progress.set_counters(counters)
         self.elapsed_before = counters.wall_seconds
@@ -235,6 +236,8 @@ class TrainingLoop:
             self.best_success = result.success_rate
             self.run_dir.write_best(with_run_config(self.links.get(weights_ref), self.config),
                                     {**record, "policy_version": result.version})
+        if self.on_eval is not None:  # last: a sweep's trial may block here while Tune decides on the record
+            self.on_eval(record)
 
     def on_labels(self, labels: list[LabelBatch]) -> None:
         self.recorder.beat("probe_pool")

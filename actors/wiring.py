@@ -205,7 +205,8 @@ def open_board(config: RunConfig, run_dir: RunDirectory, resumed_env_steps: int 
 
 
 def connect(config: RunConfig, run_dir: RunDirectory, resume_from: Path | None, recorder: RunRecorder,
-            on_progress: Callable[[Progress], None] | None) -> tuple[TrainingLoop, RayLinks, ProbePool | None]:
+            on_progress: Callable[[Progress], None] | None,
+            on_eval: Callable[[dict[str, Any]], None] | None = None) -> tuple[TrainingLoop, RayLinks, ProbePool | None]:
     """Build the actors and the loop over them (Ray must be initialised)."""
     metrics = RunMetrics()
     if config.cluster.metrics_port:
@@ -223,7 +224,7 @@ def connect(config: RunConfig, run_dir: RunDirectory, resume_from: Path | None, 
     pool = probe_pool(config, scenario, names)
     board = open_board(config, run_dir, None if resume_from is None else counters.env_steps)
     loop = TrainingLoop(config, links, run_dir, metrics, recorder, pool, counters, version, weights_ref, on_progress,
-                        board=board)
+                        board=board, on_eval=on_eval)
     return loop, links, pool
 
 
@@ -235,17 +236,20 @@ def run_training(
     on_progress: Callable[[Progress], None] | None = None,
     stop: threading.Event | None = None,
     recorder: RunRecorder | None = None,
+    on_eval: Callable[[dict[str, Any]], None] | None = None,
 ) -> Progress:
     """Train until a limit is reached or ``stop`` is set; always ends with a checkpoint.
 
     Ray must already be initialised (``actors.cluster.start_ray``). ``resume_from``: the learner checkpoint to
     continue from (``learner.checkpoint.readable_checkpoint`` picks it), None for a fresh run. ``recorder``:
     where the run's registry record, heartbeats, published policies and evaluations go (``runstore``).
+    ``on_eval``: called with each greedy evaluation's record (the line ``eval.jsonl`` gets, the final one
+    included), as a sweep's trial reports it to Ray Tune (``actors.sweep_trial``).
     Raises LearnerDiedError (the learner died beyond its restarts) and WeightStoreLostError (after the final
     checkpoint and policy are written).
     """
     stop, recorder = stop or threading.Event(), recorder or NullRecorder()
-    loop, links, pool = connect(config, run_dir, resume_from, recorder, on_progress)
+    loop, links, pool = connect(config, run_dir, resume_from, recorder, on_progress, on_eval)
     recorder.started(run_config_dict(config), str(run_dir.root))
     try:
         loop.run(list(links.workers), stop)

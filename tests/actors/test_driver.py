@@ -198,6 +198,22 @@ def test_an_evaluation_is_logged_and_frees_the_slot(tmp_path: Path) -> None:
     assert again.best_success == 1.0
 
 
+def test_on_eval_gets_each_evaluation_record_after_it_is_logged(tmp_path: Path) -> None:
+    # A sweep's trial reports what on_eval gets to Ray Tune; it must be the record eval.jsonl holds, logged first.
+    loop, links = _loop(tmp_path)
+    weights = {f"w{v}": policy_bytes(Policy(MODEL, seed=v), v) for v in (3, 4)}
+    links.get = weights.get  # type: ignore[method-assign]
+    seen: list[tuple[dict[str, Any], int]] = []
+    loop.on_eval = lambda record: seen.append((record, len(loop.run_dir.read_jsonl("eval.jsonl"))))
+    loop.progress.env_steps = 96
+    loop.on_eval_done(EvalResult(3, 2, 0.5, 0.25, -1.0, 20.0), "w3")
+    loop.progress.env_steps = 192
+    loop.on_eval_done(EvalResult(4, 2, 1.0, 1.0, 1.0, 4.0), "w4")
+    assert [(r["env_steps"], r["success_rate"], r["reach_rate"], logged) for r, logged in seen] == [
+        (96, 0.5, 0.25, 1), (192, 1.0, 1.0, 2)]
+    assert [r for r, _ in seen] == loop.run_dir.read_jsonl("eval.jsonl")
+
+
 def test_labels_go_to_the_learner(tmp_path: Path) -> None:
     from types import SimpleNamespace
 
