@@ -22,14 +22,14 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, Callable[[argpar
     # ``sosmarl --help`` stays fast and pulls in neither torch nor ray.
     from sosmarl.commands import (
         compare_cmd, dashboard_cmd, eval_cmd, render_cmd, runs_cmd, scenarios_cmd, serve_env_cmd, serve_policy_cmd,
-        train_cmd,
+        sweep_cmd, train_cmd,
     )
 
     parser = argparse.ArgumentParser(prog="sosmarl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     handlers: dict[str, Callable[[argparse.Namespace], int]] = {}
     for module in (scenarios_cmd, render_cmd, train_cmd, eval_cmd, runs_cmd, dashboard_cmd, serve_env_cmd,
-                   serve_policy_cmd, compare_cmd):
+                   serve_policy_cmd, compare_cmd, sweep_cmd):
         name = module.add_parser(sub)
         handlers[name] = module.run
     return parser, handlers

@@ -1,0 +1,132 @@
+"""A sweep's results: one row per trial, sorted by the final metric, as a table, CSV, JSON and the best config.
+
+The rows come from Tune's result grid (:func:`rows_from_grid`): each trial's last reported evaluation (the
+final one of a trial that trained its whole budget, the one ASHA stopped it at otherwise), its best, and the
+values it was given. The best trial's run config, read back from its run directory, is written as a YAML
+file that ``sosmarl train --config`` takes (:func:`write_best_config`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from actors.run_config import run_config_dict
+from actors.run_dir import RunDirectory
+from actors.sweep import METRICS, SweepSpec
+from learner.checkpoint import atomic_write_bytes
+
+RESULTS_CSV, RESULTS_JSON, BEST_CONFIG = "results.csv", "results.json", "best_config.yaml"
+
+
+@dataclass(frozen=True)
+class Row:
+    """One trial of a sweep."""
+
+    trial: str
+    status: str
+    """``finished`` (trained its budget), ``stopped`` (by ASHA, or an interrupted sweep), ``error``."""
+    env_steps: int
+    final: float | None
+    """The metric of its last reported evaluation (None: it reported none)."""
+    best: float | None
+    """The best value of the metric over its reported evaluations."""
+    params: dict[str, Any]
+    metrics: dict[str, float] = field(default_factory=dict)
+    """Every metric of the last reported evaluation."""
+    run_dir: str = ""
+    error: str = ""
+
+
+def _number(value: Any) -> float | None:
+    return None if value is None or (isinstance(value, float) and math.isnan(value)) else float(value)
+
+
+def rows_from_grid(grid: Any, spec: SweepSpec) -> list[Row]:
+    """The rows of a Tune ``ResultGrid`` (``Tuner.fit()``), sorted."""
+    rows = []
+    for result in grid:
+        metrics = dict(result.metrics or {})
+        history = result.metrics_dataframe
+        values = ([] if history is None or spec.metric not in history else
+                  [v for v in (_number(x) for x in history[spec.metric].tolist()) if v is not None])
+        steps = int(metrics.get("env_steps") or 0)
+        status = "error" if result.error is not None else "finished" if steps >= spec.budget_steps else "stopped"
+        rows.append(Row(
+            trial=str(metrics.get("trial_id") or Path(result.path).name), status=status, env_steps=steps,
+            final=_number(metrics.get(spec.metric)), best=(max if spec.mode == "max" else min)(values, default=None),
+            params={key: (result.config or {}).get(key) for key in spec.keys},
+            metrics={key: float(metrics[key]) for key in METRICS if _number(metrics.get(key)) is not None},
+            run_dir=str(metrics.get("run_dir", "")),
+            error="" if result.error is None else " ".join(str(result.error).split())[:300],
+        ))
+    return sort_rows(rows, spec.mode)
+
+
+def sort_rows(rows: Sequence[Row], mode: str) -> list[Row]:
+    """Best final metric first (ties: the better best, then more env steps); trials without a metric last."""
+    sign = -1.0 if mode == "max" else 1.0
+
+    def key(row: Row) -> tuple[bool, float, float, int, str]:
+        return (row.final is None, sign * (row.final or 0.0), sign * (row.best or 0.0), -row.env_steps, row.trial)
+
+    return sorted(rows, key=key)
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def table_lines(rows: Sequence[Row], spec: SweepSpec) -> list[str]:
+    """The results as aligned text columns, best first."""
+    header = ["rank", "trial", "status", "env_steps", spec.metric, f"best_{spec.metric}", *spec.keys]
+    body = [[str(i + 1), r.trial, r.status, str(r.env_steps), _cell(r.final), _cell(r.best),
+             *(_cell(r.params.get(k)) for k in spec.keys)] for i, r in enumerate(rows)]
+    widths = [max(len(line[c]) for line in [header, *body]) for c in range(len(header))]
+    return ["  ".join(text.ljust(w) for text, w in zip(line, widths)).rstrip() for line in [header, *body]]
+
+
+def write_results(out: Path, rows: Sequence[Row], spec: SweepSpec) -> list[Path]:
+    """``OUT/results.csv`` and ``OUT/results.json``, best first."""
+    columns = ["rank", "trial", "status", "env_steps", spec.metric, f"best_{spec.metric}", *METRICS, *spec.keys,
+               "run_dir", "error"]
+    csv_path = out / RESULTS_CSV
+    with csv_path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(columns)
+        for i, r in enumerate(rows):
+            writer.writerow([i + 1, r.trial, r.status, r.env_steps, r.final, r.best,
+                             *(r.metrics.get(m) for m in METRICS), *(json.dumps(r.params.get(k)) for k in spec.keys),
+                             r.run_dir, r.error])
+    json_path = out / RESULTS_JSON
+    data = {"metric": spec.metric, "mode": spec.mode, "budget_steps": spec.budget_steps,
+            "trials": [{"rank": i + 1, **asdict(r)} for i, r in enumerate(rows)]}
+    atomic_write_bytes(json_path, (json.dumps(data, indent=1, default=str) + "\n").encode())
+    return [csv_path, json_path]
+
+
+def write_best_config(out: Path, rows: Sequence[Row], spec: SweepSpec) -> Path | None:
+    """The best trial's run config as ``OUT/best_config.yaml`` for ``sosmarl train --config`` (None: no trial
+    reported an evaluation). The cluster address is left out: a train run chooses its own."""
+    best = next((r for r in rows if r.final is not None and r.run_dir), None)
+    if best is None:
+        return None
+    data = run_config_dict(RunDirectory(Path(best.run_dir)).load_config())
+    data["cluster"]["address"] = ""
+    header = (f"# The best trial of a sweep ({best.trial}: {spec.metric} {best.final:.4g} at {best.env_steps} env "
+              f"steps, run directory {best.run_dir}).\n# Train it: sosmarl train --config {out / BEST_CONFIG} "
+              "[--steps N]\n")
+    path = out / BEST_CONFIG
+    atomic_write_bytes(path, (header + yaml.safe_dump(data, sort_keys=False)).encode())
+    return path
