@@ -31,13 +31,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from actors.run_config import RunConfig, load_run_config, run_config_dict
 from env_server.input_error import InputError
 from env_server.scenarios import apply_overrides as scenario_overrides
 from env_server.scenarios import get_scenario
-from learner.config_io import apply_overrides, from_dict
+from learner.config_io import apply_overrides, from_dict, read_mapping
 
 METRICS: dict[str, str] = {"success_rate": "max", "reach_rate": "max", "mean_return": "max", "mean_length": "min"}
 """The numbers of an evaluation record (``eval.jsonl``) a sweep can rank by, each with its default mode."""
@@ -144,14 +142,7 @@ Recipe = Callable[[str], Path | None]
 
 def load_sweep(path: Path, recipe: Recipe = lambda _: None) -> SweepSpec:
     """Read and check a sweep file (raises SweepError or a config's ConfigError, one line each)."""
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise SweepError(f"cannot read sweep file {str(path)!r}: {err.strerror}") from None
-    except yaml.YAMLError as err:
-        raise SweepError(f"sweep file {str(path)!r} is not valid YAML: {' '.join(str(err).split())}") from None
-    if not isinstance(data, Mapping):
-        raise SweepError(f"sweep file {str(path)!r} must hold a mapping at the top level")
+    data = read_mapping(path, "sweep file")
     spec = parse_sweep(data, path.parent, recipe)
     check_sweep(spec)
     return spec
@@ -195,23 +186,11 @@ def _base(value: Any, folder: Path, recipe: Path | None) -> Mapping[str, Any]:
     if isinstance(value, Mapping):
         return value
     if value is None:  # as `sosmarl train --scenario` does: the scenario's recipe when the project ships one
-        return {} if recipe is None else _read_base(recipe)
+        return {} if recipe is None else read_mapping(recipe, "the base run config")
     if isinstance(value, str) and value:
         path = Path(value)
-        return _read_base(path if path.is_absolute() else folder / path)
+        return read_mapping(path if path.is_absolute() else folder / path, "the base run config")
     raise SweepError(f"base must be a run-config file or a mapping of run-config settings, got {value!r}")
-
-
-def _read_base(path: Path) -> Mapping[str, Any]:
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except OSError as err:
-        raise SweepError(f"cannot read the base run config {str(path)!r}: {err.strerror}") from None
-    except yaml.YAMLError as err:
-        raise SweepError(f"base run config {str(path)!r} is not valid YAML: {' '.join(str(err).split())}") from None
-    if not isinstance(data, Mapping):
-        raise SweepError(f"base run config {str(path)!r} must hold a mapping at the top level")
-    return data
 
 
 def _space(value: Any) -> tuple[tuple[str, Dimension], ...]:

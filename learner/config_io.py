@@ -213,19 +213,24 @@ def apply_overrides(data: Mapping[str, Any], overrides: Sequence[str]) -> dict[s
     return result
 
 
+def read_mapping(path: str | Path, what: str = "config file") -> Mapping[str, Any]:
+    """The mapping a YAML file holds (an empty file: an empty one); ConfigError naming ``what`` and the file
+    when it cannot be read, is not YAML or holds something else (a sweep file and its base use it too)."""
+    file = Path(path)
+    try:
+        data = yaml.safe_load(file.read_text()) or {}
+    except OSError as err:
+        raise ConfigError(f"cannot read {what} {str(file)!r}: {err.strerror}") from None
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{what} {str(file)!r} is not valid YAML: {' '.join(str(err).split())}") from None
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{what} {str(file)!r} must hold a mapping at the top level")
+    return data
+
+
 def load_yaml(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] = ()) -> T:
     """Load ``cls`` from a YAML file (or only defaults when ``path`` is None), then apply overrides."""
-    data: Any = {}
-    if path is not None:
-        file = Path(path)
-        try:
-            data = yaml.safe_load(file.read_text()) or {}
-        except OSError as err:
-            raise ConfigError(f"cannot read config file {str(file)!r}: {err.strerror}") from None
-        except yaml.YAMLError as err:
-            raise ConfigError(f"config file {str(file)!r} is not valid YAML: {err}") from None
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"config file {str(file)!r} must hold a mapping at the top level")
+    data = {} if path is None else read_mapping(path)
     return from_dict(cls, apply_overrides(data, overrides))
 
 
