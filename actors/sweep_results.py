@@ -99,7 +99,8 @@ def table_lines(rows: Sequence[Row], spec: SweepSpec) -> list[str]:
 
 def write_results(out: Path, rows: Sequence[Row], spec: SweepSpec) -> list[Path]:
     """``OUT/results.csv`` and ``OUT/results.json``, best first."""
-    columns = ["rank", "trial", "status", "env_steps", spec.metric, f"best_{spec.metric}", *METRICS, *spec.keys,
+    others = [m for m in METRICS if m != spec.metric]  # the other numbers of the last reported evaluation
+    columns = ["rank", "trial", "status", "env_steps", spec.metric, f"best_{spec.metric}", *others, *spec.keys,
                "run_dir", "error"]
     csv_path = out / RESULTS_CSV
     with csv_path.open("w", newline="") as handle:
@@ -107,7 +108,7 @@ def write_results(out: Path, rows: Sequence[Row], spec: SweepSpec) -> list[Path]
         writer.writerow(columns)
         for i, r in enumerate(rows):
             writer.writerow([i + 1, r.trial, r.status, r.env_steps, r.final, r.best,
-                             *(r.metrics.get(m) for m in METRICS), *(json.dumps(r.params.get(k)) for k in spec.keys),
+                             *(r.metrics.get(m) for m in others), *(json.dumps(r.params.get(k)) for k in spec.keys),
                              r.run_dir, r.error])
     json_path = out / RESULTS_JSON
     data = {"metric": spec.metric, "mode": spec.mode, "budget_steps": spec.budget_steps,

@@ -72,6 +72,11 @@ class StopsItsService:
             session.training_thread.join(STOP_GRACE_SECONDS)
         super().cleanup()  # type: ignore[misc]
 
+    def reset_config(self, new_config: dict[str, Any]) -> bool:
+        """Never reused for another trial (False: Tune starts a new actor): a trial's actor process holds its
+        run's stop event and owns its service's actors, and a reused one would be ended without cleanup."""
+        return False
+
 
 def sweep_trial(params: dict[str, Any], plan: TrialPlan) -> None:
     """One trial: ``run_training`` of the trial's run config, each evaluation reported to Tune.

@@ -172,6 +172,11 @@ def test_the_results_are_a_table_csv_json_and_the_best_config_train_takes(tmp_pa
     assert lines[0].split()[:6] == ["rank", "trial", "status", "env_steps", "success_rate", "best_success_rate"]
     assert lines[1].split()[:2] == ["1", "t1"] and lines[2].split()[:2] == ["2", "t0"]
     write_results(tmp_path, rows, spec)
+    with (tmp_path / "results.csv").open() as handle:
+        header = next(csv.reader(handle))
+    assert header == ["rank", "trial", "status", "env_steps", "success_rate", "best_success_rate", "reach_rate",
+                      "mean_return", "mean_length", "learner.lr", "loss.entropy_coef", "grouping.mode", "run_dir",
+                      "error"]
     table = list(csv.DictReader((tmp_path / "results.csv").open()))
     assert [(r["trial"], float(r["success_rate"])) for r in table] == [("t1", 0.75), ("t0", 0.25)]
     assert json.loads((tmp_path / "results.json").read_text())["trials"][0]["trial"] == "t1"
