@@ -32,7 +32,8 @@ class Row:
 
     trial: str
     status: str
-    """``finished`` (trained its budget), ``stopped`` (by ASHA, or an interrupted sweep), ``error``."""
+    """``finished`` (trained its budget), ``stopped`` (by ASHA, or in an interrupted sweep), ``unevaluated`` (no
+    evaluation reported yet: not started, or interrupted before its first), ``error``."""
     env_steps: int
     final: float | None
     """The metric of its last reported evaluation (None: it reported none)."""
@@ -57,11 +58,12 @@ def rows_from_grid(grid: Any, spec: SweepSpec) -> list[Row]:
         history = result.metrics_dataframe
         values = ([] if history is None or spec.metric not in history else
                   [v for v in (_number(x) for x in history[spec.metric].tolist()) if v is not None])
-        steps = int(metrics.get("env_steps") or 0)
-        status = "error" if result.error is not None else "finished" if steps >= spec.budget_steps else "stopped"
+        steps, final = int(metrics.get("env_steps") or 0), _number(metrics.get(spec.metric))
+        status = ("error" if result.error is not None else "unevaluated" if final is None
+                  else "finished" if steps >= spec.budget_steps else "stopped")
         rows.append(Row(
             trial=str(metrics.get("trial_id") or Path(result.path).name), status=status, env_steps=steps,
-            final=_number(metrics.get(spec.metric)), best=(max if spec.mode == "max" else min)(values, default=None),
+            final=final, best=(max if spec.mode == "max" else min)(values, default=None),
             params={key: (result.config or {}).get(key) for key in spec.keys},
             metrics={key: float(metrics[key]) for key in METRICS if _number(metrics.get(key)) is not None},
             run_dir=str(metrics.get("run_dir", "")),

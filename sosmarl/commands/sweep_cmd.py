@@ -42,8 +42,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
                         help="where the sweep, its trials' run directories and its results go")
     parser.add_argument("--address", metavar="ADDR",
                         help="join this Ray cluster ('auto' or host:port; also RAY_ADDRESS) instead of a local one")
-    parser.add_argument("--parallel", type=int, default=1, metavar="K",
-                        help="trials trained at once (default 1; on 2 cores 1 or 2, on a cluster as many as it holds)")
+    parser.add_argument("--parallel", type=int, metavar="K",
+                        help="trials trained at once (default 1; on 2 cores 1 or 2, on a cluster as many as it holds); "
+                        "a resumed sweep keeps its own")
     parser.add_argument("--resume", action="store_true",
                         help="continue the sweep in --out (Tune's restore): finished trials are kept, "
                         "interrupted ones continue from their checkpoints, the rest are started")
@@ -115,9 +116,10 @@ def _tuner(spec: SweepSpec, config: RunConfig, out: Path, address: str, parallel
                                reduction_factor=asha.reduction_factor))
     return tune.Tuner(
         trial, param_space=param_space(spec),
+        # --parallel is the generator's own limit: Tune ignores max_concurrent_trials beside a generator instance
         tune_config=tune.TuneConfig(metric=spec.metric, mode=spec.mode, scheduler=scheduler, num_samples=spec.trials,
-                                    max_concurrent_trials=parallel, reuse_actors=False,
-                                    search_alg=BasicVariantGenerator(random_state=spec.seed)),
+                                    reuse_actors=False,
+                                    search_alg=BasicVariantGenerator(max_concurrent=parallel, random_state=spec.seed)),
         run_config=tune.RunConfig(name=EXPERIMENT_NAME, storage_path=str(out.resolve()), verbose=1,
                                   failure_config=tune.FailureConfig(max_failures=0)),
     )
@@ -126,8 +128,12 @@ def _tuner(spec: SweepSpec, config: RunConfig, out: Path, address: str, parallel
 def run(args: argparse.Namespace) -> int:
     from actors.sweep import check_sweep
 
-    if args.parallel < 1:
+    if args.parallel is not None and args.parallel < 1:
         raise UserError(f"--parallel must be >= 1, got {args.parallel}")
+    if args.resume and args.parallel is not None:  # Tune restores the search with its concurrency limit
+        print("note: a resumed sweep trains as many trials at once as when it started; --parallel is ignored",
+              file=sys.stderr)
+    args.parallel = args.parallel or 1
     spec = _spec(args)
     address = args.address or os.environ.get("RAY_ADDRESS", "")
     config = check_sweep(spec, address)  # everything a trial may get is checked here, before Ray
@@ -136,9 +142,10 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if not args.resume:
         (out / SPEC_NAME).write_text(yaml.safe_dump(spec.as_data(), sort_keys=False))
-    print(f"sweep: {spec.trials} trials of {spec.budget_steps:,} env steps on {spec.scenario}, {args.parallel} at "
-          f"a time, ASHA on {spec.metric} ({spec.mode})" + ("" if spec.asha else " off") + f", into {out}",
-          file=sys.stderr)
+    at_once = "as many at once as it started with" if args.resume else f"{args.parallel} at a time"
+    print(f"{'resuming the ' if args.resume else ''}sweep: {spec.trials} trials of {spec.budget_steps:,} env steps on "
+          f"{spec.scenario}, {at_once}, ASHA on {spec.metric} ({spec.mode})" + ("" if spec.asha else " off")
+          + f", into {out}", file=sys.stderr)
 
     from actors.cluster import start_ray, stop_ray
     from actors.sweep_results import rows_from_grid, table_lines, write_best_config, write_results

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -13,7 +14,7 @@ import yaml
 from actors.run_config import load_run_config, run_config_dict
 from actors.run_dir import RunDirectory
 from actors.sweep import Choice, SweepError, Uniform, check_sweep, load_sweep, parse_sweep, trial_config
-from actors.sweep_results import Row, sort_rows, table_lines, write_best_config, write_results
+from actors.sweep_results import Row, rows_from_grid, sort_rows, table_lines, write_best_config, write_results
 from actors.sweep_trial import param_space, trial_bundles
 from env_server.input_error import InputError
 from sosmarl.commands.train_cmd import scenario_config
@@ -187,3 +188,28 @@ def test_the_results_are_a_table_csv_json_and_the_best_config_train_takes(tmp_pa
     assert run_config_dict(loaded) == {**run_config_dict(trial), "cluster": {**run_config_dict(trial)["cluster"],
                                                                              "address": ""}}
     assert write_best_config(tmp_path, [_row("x", None, None, status="error")], spec) is None
+
+
+def test_rows_from_tunes_results_tell_finished_stopped_unevaluated_and_failed_trials(tmp_path: Path) -> None:
+    import pandas as pd
+
+    spec = _spec(tmp_path)
+
+    def result(trial: str, reports: list[tuple[int, float]], error: Exception | None = None) -> SimpleNamespace:
+        history = pd.DataFrame([{"env_steps": s, "success_rate": v} for s, v in reports]) if reports else None
+        last: dict[str, Any] = {"trial_id": trial}  # what Tune holds for a trial before its first report
+        if reports:
+            last |= {"env_steps": reports[-1][0], "success_rate": reports[-1][1], "reach_rate": 1.0,
+                     "run_dir": f"/runs/{trial}"}
+        return SimpleNamespace(metrics=last, metrics_dataframe=history, config={"learner.lr": 0.001}, error=error,
+                               path=f"/tune/sweep_trial_{trial}_0_lr=0.001")
+
+    grid = [result("a", [(5000, 0.5), (10_000, 0.25)]), result("b", [(5000, 0.4), (20_000, 0.75)]),
+            result("c", []), result("d", [(5000, 0.0)], RuntimeError("the learner died"))]
+    rows = rows_from_grid(grid, spec)
+    assert [(r.trial, r.status, r.env_steps, r.final, r.best) for r in rows] == [
+        ("b", "finished", 20_000, 0.75, 0.75), ("a", "stopped", 10_000, 0.25, 0.5), ("d", "error", 5000, 0.0, 0.0),
+        ("c", "unevaluated", 0, None, None)]
+    assert rows[0].metrics == {"success_rate": 0.75, "reach_rate": 1.0} and rows[0].run_dir == "/runs/b"
+    assert rows[0].params == {"learner.lr": 0.001, "loss.entropy_coef": None, "grouping.mode": None}
+    assert "the learner died" in rows[2].error

@@ -154,12 +154,21 @@ def test_a_tiny_sweep_end_to_end_writes_the_table_and_a_best_config_and_resumes_
     best_run = RunDirectory(Path(table[0]["run_dir"])).load_config()
     assert best == best_run
     assert took < 240, f"the tiny sweep took {took:.0f} s"
+    # sosmarl train takes the best config (beside the resume below, which trains nothing)
+    trained = tmp_path / "best-run"
+    train = subprocess.Popen([sys.executable, "-m", "sosmarl", "train", "--config", str(out / "best_config.yaml"),
+                              "--steps", "32", "--run-dir", str(trained)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
     # --resume of a finished sweep: the same table, no trial trains again
     before = _trained(out)
     again = _sweep("--out", str(out), "--resume")
     assert again.returncode == 0, again.stderr[-3000:]
     assert _trained(out) == before
     assert [line.split()[:2] for line in again.stdout.strip().splitlines()[-2:]] == [r[:2] for r in rows]
+    _, train_err = train.communicate(timeout=300)
+    assert train.returncode == 0, train_err[-3000:]
+    assert RunDirectory(trained).load_config() == load_run_config(out / "best_config.yaml", ["limits.env_steps=32"])
+    assert RunDirectory(trained).policy_path.is_file()
 
 
 @pytest.mark.slow
