@@ -1,8 +1,9 @@
 # A sweep over the entropy schedule and the critic replay share on the smallest close task
 # (docs/OPERATIONS.md, "Sweeps"):  sosmarl sweep --config configs/sweeps/close-1b2a-10.yaml --out runs/sweep-close
 # 8 trials of 256,000 env steps; ASHA stops a trial at 64k or 128k env steps when its greedy success is in the
-# worse half of what the trials before it reached there. On 2 cores one trial at a time: about 8 x 10 minutes
-# when no trial is stopped, nearer half that with ASHA.
+# worse half of what the trials before it reached there. On 2 cores one trial at a time (the recipe's service
+# needs 1 CPU, so --parallel 2 fits too, each at half speed): about 2-3 minutes a trial at the service's
+# ~2,000 env steps/s on this task, 20-25 minutes when no trial is stopped (an estimate, not a measured sweep).
 scenario: close-1b2a-10
 base: ../close-1b2a-10.yaml          # the scenario's recipe (relative to this file); or a mapping of settings
 set:                                 # fixed overrides of every trial, as `sosmarl train --set` takes them
