@@ -23,6 +23,7 @@ trainable's ``cleanup`` set the run's stop event and wait for ``run_training`` t
 
 from __future__ import annotations
 
+import shutil
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,11 +94,11 @@ def sweep_trial(params: dict[str, Any], plan: TrialPlan) -> None:
     trial_id = tune.get_context().get_trial_id()
     stop = _stop_event(trial_id)
     run_dir = RunDirectory(plan.runs / trial_id)
-    resume_from = None
-    if run_dir.config_path.is_file():
+    resume_from = readable_checkpoint(run_dir.checkpoints)[0] if run_dir.config_path.is_file() else None
+    if resume_from is not None:
         config = run_dir.load_config()
-        resume_from = readable_checkpoint(run_dir.checkpoints)[0]
-    else:
+    else:  # a new trial, or one interrupted before its first checkpoint: from nothing, without its old records
+        shutil.rmtree(run_dir.root, ignore_errors=True)
         config = trial_config(plan.spec, params, plan.address)
         run_dir.create(config)
 
