@@ -32,8 +32,11 @@ from typing import Any
 from actors.run_config import RunConfig
 from actors.sweep import SweepSpec, Uniform, trial_config
 
-STOP_GRACE_SECONDS = 120.0
-"""How long a stopped trial may take for its final checkpoint, policy and evaluation before Tune ends it."""
+STOP_GRACE_SECONDS = 300.0
+"""How long a stopped trial may take for its final checkpoint, policy and evaluation before Tune ends it (Tune
+itself kills a trial's actor 600 s after asking it to stop, ``TUNE_FORCE_TRIAL_CLEANUP_S``). The final
+evaluation can need a fresh worker process, which imports torch: on a loaded 2-core machine that alone has
+taken 40 s."""
 
 REPORTED = ("success_rate", "reach_rate", "mean_return", "mean_length", "env_steps", "wall_seconds")
 """The numbers of each evaluation record that go to Tune (the metrics ``actors.sweep.METRICS`` and the clock)."""

@@ -172,7 +172,7 @@ def test_a_tiny_sweep_end_to_end_writes_the_table_and_a_best_config_and_resumes_
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(400)
+@pytest.mark.timeout(600)
 def test_a_trial_that_tune_stops_ends_its_service_with_a_final_checkpoint(ray_cluster: Any, tmp_path: Path) -> None:
     # Tune's stop of a trial (ASHA's STOP decision, a stop criterion, an interrupted sweep) goes through the
     # trainable's cleanup: the run must end as a stopped train run ends, and leave no actor behind.
@@ -195,7 +195,8 @@ def test_a_trial_that_tune_stops_ends_its_service_with_a_final_checkpoint(ray_cl
     run = RunDirectory(Path(result.metrics["run_dir"]))
     evals, metrics = run.read_jsonl("eval.jsonl"), run.read_jsonl("metrics.jsonl")
     assert metrics[-1]["env_steps"] < 100_000  # stopped long before its budget
-    assert len(evals) >= 2 and evals[0]["env_steps"] == result.metrics["env_steps"]  # the reported one, then the final
+    assert len(evals) >= 2, f"no final evaluation after the stop: {evals}"  # the reported one(s), then the final
+    assert result.metrics["env_steps"] in [e["env_steps"] for e in evals[:-1]]
     assert evals[-1]["env_steps"] == metrics[-1]["env_steps"]
     assert run.policy_path.is_file() and (run.checkpoints / f"ckpt_{metrics[-1]['updates']:09d}.pt").is_file()
     trial = run.root.name
