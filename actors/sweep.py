@@ -32,10 +32,10 @@ from pathlib import Path
 from typing import Any
 
 from actors.run_config import RunConfig, load_run_config, run_config_dict
-from env_server.input_error import InputError
+from common.input_error import InputError
 from env_server.scenarios import apply_overrides as scenario_overrides
 from env_server.scenarios import get_scenario
-from learner.config_io import apply_overrides, from_dict, read_mapping
+from common.config_io import apply_overrides, from_dict, read_mapping
 
 METRICS: dict[str, str] = {"success_rate": "max", "reach_rate": "max", "mean_return": "max", "mean_length": "min"}
 """The numbers of an evaluation record (``eval.jsonl``) a sweep can rank by, each with its default mode."""

@@ -54,7 +54,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
 def _spec(args: argparse.Namespace) -> SweepSpec:
     """The sweep to run: the file's, or on --resume the copy in OUT (which a --config must match)."""
     from actors.sweep import SweepError, load_sweep
-    from sosmarl.commands.train_cmd import scenario_config
+    from actors.run_config import scenario_config
 
     out: Path = args.out
     if out.exists() and not out.is_dir():

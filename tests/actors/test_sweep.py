@@ -16,8 +16,8 @@ from actors.run_dir import RunDirectory
 from actors.sweep import Choice, SweepError, Uniform, check_sweep, load_sweep, parse_sweep, trial_config
 from actors.sweep_results import Row, rows_from_grid, sort_rows, table_lines, write_best_config, write_results
 from actors.sweep_trial import param_space, trial_bundles
-from env_server.input_error import InputError
-from sosmarl.commands.train_cmd import scenario_config
+from common.input_error import InputError
+from actors.run_config import scenario_config
 
 ROOT = Path(__file__).resolve().parents[2]
 SPACE = {"learner.lr": {"loguniform": [1e-4, 1e-2]}, "loss.entropy_coef": {"uniform": [0.0, 0.05]},
