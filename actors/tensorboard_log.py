@@ -10,6 +10,7 @@ side by side). Tags:
                                                      grouping statistics), as the learner reports it
     service/{steps_per_second, policy_lag, dropped_batches, curriculum_radius, ...}
     time/<process>/<phase>                           the time breakdown (docs/PERFORMANCE.md)
+    episode/frames                                   with ``sosmarl train --gif``: frames of the rendered episode
 
 plus the run config as text. A resumed run rewinds: the writer is opened with ``purge_step`` one past the
 checkpoint's env steps, so TensorBoard drops the events an interrupted sitting logged after it (as
@@ -20,8 +21,11 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 __all__ = ["TensorBoardLog"]
 
@@ -29,6 +33,8 @@ TRAIN_KEYS = ("success_rate", "reach_rate", "mean_return")
 EVAL_KEYS = ("success_rate", "reach_rate", "mean_return", "mean_length")
 SERVICE_KEYS = ("steps_per_second", "policy_lag", "dropped_batches", "worker_restarts", "learner_restarts",
                 "probe_labels", "probe_label_lag", "updates", "episodes", "wall_seconds", "curriculum_radius")
+MAX_EPISODE_FRAMES = 16
+"""Frames of a rendered episode kept in its image summary (a grid stays readable; the GIF holds them all)."""
 
 
 def _number(value: Any) -> float | None:
@@ -78,6 +84,16 @@ class TensorBoardLog:
             value = _number(record.get(key))
             if value is not None:
                 self._writer.add_scalar(f"eval/{key}", value, step)
+        self._writer.flush()
+
+    def episode(self, frames: Sequence[np.ndarray], env_steps: int, max_frames: int = MAX_EPISODE_FRAMES) -> None:
+        """A rendered episode of the trained policy (uint8 [H, W, 3] frames, as the run's GIF holds them) as one
+        image summary of at most ``max_frames`` frames spread evenly from the first to the last, at ``env_steps``.
+        An image grid, not a video: TensorBoard's video summary needs moviepy, which the project does not pin."""
+        if not frames:
+            return
+        picks = np.unique(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))).round().astype(int))
+        self._writer.add_images("episode/frames", np.stack([frames[i] for i in picks]), env_steps, dataformats="NHWC")
         self._writer.flush()
 
     def rewind(self, env_steps: int) -> None:

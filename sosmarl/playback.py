@@ -68,8 +68,10 @@ def trained_policy(policy: SosPolicy, n_agents: int) -> Policy:
     return decide
 
 
-def render_checkpoint(path: Path, scenario: Scenario, map_seed: int, out: Path, steps: int | None = None) -> None:
-    """Render a trained policy on its run's map to ``out`` (GIF or PNG), one episode from seed 0."""
+def render_checkpoint(path: Path, scenario: Scenario, map_seed: int, out: Path,
+                      steps: int | None = None) -> list[np.ndarray]:
+    """Render a trained policy on its run's map to ``out`` (GIF or PNG), one episode from seed 0; returns its
+    frames (uint8 [H, W, 3])."""
     from env_server.render import save_gif, save_png
 
     env = episode_env(scenario, map_seed, 0)
@@ -80,6 +82,7 @@ def render_checkpoint(path: Path, scenario: Scenario, map_seed: int, out: Path, 
         save_gif(frames, out, fps=DEFAULT_FPS)
     else:
         save_png(frames[-1], out)
+    return frames
 
 
 def random_policy(n_agents: int, seed: int) -> Policy:

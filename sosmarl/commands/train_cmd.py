@@ -275,8 +275,14 @@ def run(args: argparse.Namespace) -> int:
         from actors.wiring import resolve_scenario
         from sosmarl.playback import render_checkpoint
 
-        render_checkpoint(run_dir.policy_path, resolve_scenario(config), config.map_seed, args.gif)
+        frames = render_checkpoint(run_dir.policy_path, resolve_scenario(config), config.map_seed, args.gif)
         print(f"rendered the trained policy to {args.gif}", file=sys.stderr)
+        if config.limits.tensorboard:  # the run's curves end there; its episode goes beside them
+            from actors.tensorboard_log import TensorBoardLog
+
+            board = TensorBoardLog(run_dir.tensorboard)
+            board.episode(frames, progress.env_steps)
+            board.close()
     if not received:
         return 0
     return 143 if received[0] == signal.SIGTERM else 130  # 128 + the signal, as a shell reports it

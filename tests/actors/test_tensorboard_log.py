@@ -57,3 +57,23 @@ def test_a_resume_and_a_rewind_drop_the_events_after_the_checkpoint(tmp_path: Pa
     events = read(tmp_path).Scalars("train/success_rate")
     assert [e.step for e in events] == [100, 200, 300, 400, 500]
     assert [round(e.value, 6) for e in events] == [0.1, 0.1, 0.3, 0.5, 0.5]
+
+
+def test_a_rendered_episode_becomes_one_image_summary_of_evenly_spread_frames(tmp_path: Path) -> None:
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    frames = [np.full((6, 8, 3), 5 * i, np.uint8) for i in range(40)]  # frame i is all 5 i: the kept ones show
+    log = TensorBoardLog(tmp_path)
+    log.episode(frames, env_steps=5000, max_frames=4)
+    log.episode([], env_steps=6000)  # nothing rendered: nothing written
+    log.close()
+    board = read(tmp_path)
+    assert board.Tags()["images"] == ["episode/frames"]
+    (event,) = board.Images("episode/frames")
+    grid = np.array(Image.open(io.BytesIO(event.encoded_image_string)))
+    assert event.step == 5000 and grid.shape == (6, 4 * 8, 3)  # the four frames side by side
+    # frames 0, 13, 26 and 39: the first, the last, and two evenly between
+    assert [int(grid[0, 8 * k, 0]) for k in range(4)] == [0, 65, 130, 195]
