@@ -82,6 +82,30 @@ class UpdateStats:
     """Wall seconds of each part of the update (``learner.phase_clock``; empty for a dropped batch)."""
 
 
+@dataclass(frozen=True)
+class BatchTargets:
+    """What every minibatch step of an update reads: the batch's rows and the targets of its pre-pass, computed
+    once per update with the weights at its start (per agent flat [T*E*N], per state [T*E])."""
+
+    data: StateRows
+    actions: torch.Tensor
+    """[T*E*N] the actions taken."""
+    advantages: torch.Tensor
+    """[T*E*N] the critic's Q^m - V^m."""
+    gae_adv: torch.Tensor
+    """[T*E*N] GAE of the team reward against each agent's value head."""
+    value_targets: torch.Tensor
+    """[T*E*N] the value head's targets (GAE + V)."""
+    old_log_prob: torch.Tensor
+    """[T*E*N] the ratio's denominator: pi_prox (stale batches corrected) or the behaviour policy."""
+    rho: torch.Tensor
+    """[T*E*N] the truncated importance weights of the decoupled PPO objective (ones without correction)."""
+    returns: torch.Tensor
+    """[T*E] the TD(lambda) (or n-step) targets of Q_tot."""
+    box_feats: torch.Tensor
+    """[T*E*N, 4] the auxiliary loss's box features."""
+
+
 class Learner:
     """Owns the policy, its target copy and the optimisers; ``update`` learns from one batch."""
 
@@ -112,9 +136,8 @@ class Learner:
         lag = self.version - batch.policy_version
         if lag > self.config.max_policy_lag:
             return UpdateStats(self.version, lag, True, clock.total(), batch.agent_steps)
-        steps, n_envs, n_agents = batch.actions.shape
+        steps, n_envs, _ = batch.actions.shape
         data = StateRows.of(batch, self.policy.device, prepare=self.policy.prepare)
-        now_rows = np.arange(steps * n_envs)
         actions_flat = data.tensor(batch.actions.reshape(-1).astype(np.int64))  # [T*E*N]
         behaviour = data.tensor(batch.log_prob.reshape(-1))  # [T*E*N]
         replayed = self._sample_replay(batch, data)
@@ -128,36 +151,10 @@ class Learner:
             next_q, *replay_next = shared_target_pass(self.target, requests, self._chooser, self.precision)
             next_q = next_q.reshape(steps, n_envs)
             clock.lap("targets")
-            pre = forward(self.policy, data, now_rows, actions_flat, self.config.critic_trains_encoder, self.precision)
-            q_tot_now = pre.q_tot.reshape(steps, n_envs)
-            truncated = data.tensor(batch.truncated)
-            terminated = data.tensor(batch.terminated)
-            returns = self._returns(data.tensor(batch.reward), next_q, terminated, terminated | truncated)
-            adv_gk = sequential_advantages(pre.q_taken, pre.values)
-            prox_gk = action_log_prob(pre.logits, pre.actions)
-            flat_size = steps * n_envs * n_agents
-            advantages = scatter_flat(adv_gk, pre, flat_size)  # [T*E*N]
-            prox = scatter_flat(prox_gk, pre, flat_size)  # [T*E*N]
-            # Return-based advantage: GAE of the team reward against each agent's value head.
-            v_now = scatter_flat(pre.value, pre, flat_size).reshape(steps, n_envs, n_agents)
-            # One pass for the states after the batch (row T) and the final states of truncated episodes.
-            tail = np.concatenate([now_rows[-n_envs:] + n_envs, next_rows[batch.truncated.reshape(-1)]])
-            v_tail = state_values(self.policy, data, tail, self.precision).reshape(len(tail), n_agents)
-            v_final = torch.zeros(steps * n_envs, n_agents, device=data.device)
-            v_final[data.tensor(np.flatnonzero(batch.truncated.reshape(-1)))] = v_tail[n_envs:]
-            team_reward = data.tensor(batch.reward)[..., None].expand(steps, n_envs, n_agents)
-            gae_adv = gae(team_reward, torch.cat([v_now, v_tail[:n_envs].reshape(1, n_envs, n_agents)]), terminated,
-                          truncated, self.loss.gamma, self.loss.gae_lambda,
-                          v_final.reshape(steps, n_envs, n_agents))  # [T, E, N]
-            value_targets = (gae_adv + v_now).reshape(-1)  # [T*E*N]
-            gae_adv = gae_adv.reshape(-1)
-            box_feats = data.box_features(data.tensor(now_rows))  # [T*E*N, 4]
+            targets, q_tot_now = self._pre_pass(batch, data, actions_flat, behaviour, next_q)
             clock.lap("pre_pass")
         for group in self.optimizer.param_groups:
             group["lr"] = self.config.lr_at(self.updates)
-        correct = self.config.stale_policy is StalePolicy.CORRECT
-        rho = torch.exp(prox - behaviour).clamp(max=self.config.rho_bar) if correct else torch.ones_like(prox)
-        old_log_prob = prox if correct else behaviour
 
         totals: dict[str, float] = {}
         count = 0
@@ -166,10 +163,7 @@ class Learner:
             order = self.rng.permutation(steps * n_envs)
             for rows in np.array_split(order, self.config.minibatches):
                 rows = np.sort(rows)
-                parts = self._minibatch_loss(
-                    data, rows, actions_flat, advantages, gae_adv, value_targets, old_log_prob, rho,
-                    returns.reshape(-1), box_feats, train_actor,
-                )
+                parts = self._minibatch_loss(targets, rows, train_actor)
                 self._optimise(parts["total"])
                 for name, value in parts.items():
                     totals[name] = totals.get(name, 0.0) + float(value.detach())
@@ -191,9 +185,46 @@ class Learner:
         losses["entropy_coef"] = self.loss.entropy_weight(self.schedule_updates)
         losses["lr"] = self.optimizer.param_groups[0]["lr"]
         losses["q_tot_mean"] = float(q_tot_now.mean())
-        losses["return_target_mean"] = float(returns.mean())
+        losses["return_target_mean"] = float(targets.returns.mean())
         clock.lap("polyak")
         return UpdateStats(self.version, lag, False, clock.total(), batch.agent_steps, losses, clock.phases)
+
+    def _pre_pass(self, batch: TrajectoryBatch, data: StateRows, actions_flat: torch.Tensor, behaviour: torch.Tensor,
+                  next_q: torch.Tensor) -> tuple[BatchTargets, torch.Tensor]:
+        """The targets every minibatch reads, from one pass of the current networks over the batch (under
+        no_grad; ``next_q`` [T, E]: Q̄_tot of each row's next state from the shared target pass); also Q_tot of
+        the taken joint actions [T, E] (a reported figure)."""
+        steps, n_envs, n_agents = batch.actions.shape
+        now_rows, next_rows = np.arange(steps * n_envs), batch.next_rows()  # [T*E] each
+        pre = forward(self.policy, data, now_rows, actions_flat, self.config.critic_trains_encoder, self.precision)
+        q_tot_now = pre.q_tot.reshape(steps, n_envs)
+        truncated = data.tensor(batch.truncated)
+        terminated = data.tensor(batch.terminated)
+        returns = self._returns(data.tensor(batch.reward), next_q, terminated, terminated | truncated)
+        adv_gk = sequential_advantages(pre.q_taken, pre.values)
+        prox_gk = action_log_prob(pre.logits, pre.actions)
+        flat_size = steps * n_envs * n_agents
+        advantages = scatter_flat(adv_gk, pre, flat_size)  # [T*E*N]
+        prox = scatter_flat(prox_gk, pre, flat_size)  # [T*E*N]
+        # Return-based advantage: GAE of the team reward against each agent's value head.
+        v_now = scatter_flat(pre.value, pre, flat_size).reshape(steps, n_envs, n_agents)
+        # One pass for the states after the batch (row T) and the final states of truncated episodes.
+        tail = np.concatenate([now_rows[-n_envs:] + n_envs, next_rows[batch.truncated.reshape(-1)]])
+        v_tail = state_values(self.policy, data, tail, self.precision).reshape(len(tail), n_agents)
+        v_final = torch.zeros(steps * n_envs, n_agents, device=data.device)
+        v_final[data.tensor(np.flatnonzero(batch.truncated.reshape(-1)))] = v_tail[n_envs:]
+        team_reward = data.tensor(batch.reward)[..., None].expand(steps, n_envs, n_agents)
+        gae_adv = gae(team_reward, torch.cat([v_now, v_tail[:n_envs].reshape(1, n_envs, n_agents)]), terminated,
+                      truncated, self.loss.gamma, self.loss.gae_lambda,
+                      v_final.reshape(steps, n_envs, n_agents))  # [T, E, N]
+        value_targets = (gae_adv + v_now).reshape(-1)  # [T*E*N]
+        gae_adv = gae_adv.reshape(-1)
+        box_feats = data.box_features(data.tensor(now_rows))  # [T*E*N, 4]
+        correct = self.config.stale_policy is StalePolicy.CORRECT
+        rho = torch.exp(prox - behaviour).clamp(max=self.config.rho_bar) if correct else torch.ones_like(prox)
+        old_log_prob = prox if correct else behaviour
+        return BatchTargets(data, actions_flat, advantages, gae_adv, value_targets, old_log_prob, rho,
+                            returns.reshape(-1), box_feats), q_tot_now
 
     @property
     def _chooser(self) -> Policy | None:
@@ -248,38 +279,27 @@ class Learner:
             return lambda_returns(reward, next_values, terminated, episode_end, cfg.gamma, cfg.td_lambda)
         return n_step_returns(reward, next_values, terminated, episode_end, cfg.gamma, cfg.n_step)
 
-    def _minibatch_loss(
-        self,
-        data: StateRows,
-        rows: np.ndarray,
-        actions_flat: torch.Tensor,
-        advantages: torch.Tensor,
-        gae_adv: torch.Tensor,
-        value_targets: torch.Tensor,
-        old_log_prob: torch.Tensor,
-        rho: torch.Tensor,
-        returns: torch.Tensor,
-        box_feats: torch.Tensor,
-        train_actor: bool = True,
-    ) -> dict[str, torch.Tensor]:
+    def _minibatch_loss(self, targets: BatchTargets, rows: np.ndarray, train_actor: bool = True) -> dict[str, torch.Tensor]:
+        """The SOS-MARL loss of the minibatch ``rows`` (state rows of the batch) and its parts."""
+        t, data = targets, targets.data
         cfg = self.loss
         agents = data.tensor(data.agent_ids(rows))  # flat ids in batch
-        fwd = forward(self.policy, data, rows, actions_flat[agents], self.config.critic_trains_encoder,
+        fwd = forward(self.policy, data, rows, t.actions[agents], self.config.critic_trains_encoder,
                       self.precision)
         global_ids = agents[fwd.index]  # [G, K] ids into the whole batch
         mask = fwd.mask
-        adv_critic, adv_gae = advantages[global_ids], gae_adv[global_ids]
+        adv_critic, adv_gae = t.advantages[global_ids], t.gae_adv[global_ids]
         if cfg.normalise_advantages:
             adv_critic, adv_gae = normalise_advantages(adv_critic, mask), normalise_advantages(adv_gae, mask)
         adv = _actor_advantage(cfg, adv_critic, adv_gae, mask)
         log_prob = action_log_prob(fwd.logits, fwd.actions)
-        weight = rho[global_ids]
-        actor = ppo_clip_loss(log_prob, old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
+        weight = t.rho[global_ids]
+        actor = ppo_clip_loss(log_prob, t.old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
         entropy = entropy_bonus(fwd.logits, mask)
-        critic = self._critic_losses(fwd, returns[data.tensor(rows)])
-        value = value_loss(fwd.value, value_targets[global_ids], mask)
+        critic = self._critic_losses(fwd, t.returns[data.tensor(rows)])
+        value = value_loss(fwd.value, t.value_targets[global_ids], mask)
         pos = data.agent_pos[data.tensor(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
-        aux_target = aux_state_targets(pos, box_feats[global_ids], mask)
+        aux_target = aux_state_targets(pos, t.box_feats[global_ids], mask)
         aux = aux_state_loss(fwd.aux, aux_target, mask)
         actor_on = float(train_actor)
         total = (
@@ -288,7 +308,7 @@ class Learner:
             + cfg.value_coef * value
             + cfg.aux_coef * aux
         )
-        kl = approx_kl(log_prob, old_log_prob[global_ids], mask)
+        kl = approx_kl(log_prob, t.old_log_prob[global_ids], mask)
         return {"total": total, "actor": actor, "entropy": entropy, "kl": kl, **critic, "value": value, "aux": aux}
 
     # ------------------------------------------------------------------ weights and state

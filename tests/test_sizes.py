@@ -30,8 +30,6 @@ EXCEPTIONS: dict[str, str] = {
     "env_server/placement.py::place_draws": _KERNEL,
     "actors/shaping.py::_agent_distances": _KERNEL,
     "actors/rollout.py::rollout_with_probes": _ON_MAIN,
-    "learner/update.py::update": _ON_MAIN,
-    "learner/update.py::_minibatch_loss": _ON_MAIN,
     "actors/driver.py::__init__": _ON_MAIN,
 }
 """``file::function`` -> why it may be longer or take more parameters than the figures allow."""
