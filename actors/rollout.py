@@ -22,6 +22,7 @@ from actors.shaping import PushCellShaping
 from env_server.client import EnvClient, spec_for_scenario
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
+from env_server.state import StepResult
 from common.seeds import Stream, stream_seed
 from learner.batch import EpisodeStats, FinalStates, TrajectoryBatch
 from learner.config import GroupingConfig, ModelConfig
@@ -197,21 +198,7 @@ class RolloutWorker:
                     clock.lap("env")
                     finals.append(self._final_states(t, cut, out.hidden))
                     clock.lap("inference")
-                idx = np.flatnonzero(done)
-                # Each box's delivered flag only where the start priorities learn from it (a full state copy).
-                ended_delivered = core.state().delivered[idx] if self.curriculum.needs_delivered else None
-                self.curriculum.record(idx, res.success[idx], ended_delivered)
-                core.reset(env_ids=idx)
-                self.curriculum.restart(idx)
-                self._phi = self._potential()
-                finished.append(
-                    EpisodeStats(
-                        self._return[idx].copy(), res.success[idx].copy(), res.reach_rate[idx].copy(),
-                        res.steps[idx].astype(np.int32),
-                    )
-                )
-                self._return[idx] = 0.0
-                self._hidden[idx] = 0.0  # a new episode's affect history starts empty
+                finished.append(self._restart(np.flatnonzero(done), res))
         first_step = self.env_steps
         self.env_steps += steps * e
         batch = TrajectoryBatch(
@@ -231,6 +218,22 @@ class RolloutWorker:
         clock.lap("probes")
         self.phases = clock.phases
         return batch, requests
+
+    def _restart(self, idx: np.ndarray, res: StepResult) -> EpisodeStats:
+        """Record the episodes that just ended in copies ``idx`` (with the curriculum too), reset those copies
+        (curriculum starts where it runs) and clear their returns and affect histories; their stats."""
+        core = self.core
+        # Each box's delivered flag only where the start priorities learn from it (a full state copy).
+        ended_delivered = core.state().delivered[idx] if self.curriculum.needs_delivered else None
+        self.curriculum.record(idx, res.success[idx], ended_delivered)
+        core.reset(env_ids=idx)
+        self.curriculum.restart(idx)
+        self._phi = self._potential()
+        stats = EpisodeStats(self._return[idx].copy(), res.success[idx].copy(), res.reach_rate[idx].copy(),
+                             res.steps[idx].astype(np.int32))
+        self._return[idx] = 0.0
+        self._hidden[idx] = 0.0  # a new episode's affect history starts empty
+        return stats
 
     def _final_states(self, t: int, envs: np.ndarray, hidden: np.ndarray) -> FinalStates:
         """The current (final, not yet reset) states of copies ``envs``, whose transition t was truncated, with

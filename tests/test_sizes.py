@@ -29,7 +29,6 @@ EXCEPTIONS: dict[str, str] = {
     "env_server/grid.py::replace_copies": _KERNEL,
     "env_server/placement.py::place_draws": _KERNEL,
     "actors/shaping.py::_agent_distances": _KERNEL,
-    "actors/rollout.py::rollout_with_probes": _ON_MAIN,
     "actors/driver.py::__init__": _ON_MAIN,
 }
 """``file::function`` -> why it may be longer or take more parameters than the figures allow."""
