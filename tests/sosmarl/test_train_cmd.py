@@ -154,8 +154,12 @@ def _checkpointed_updates(run_dir: Path) -> list[int]:
 
 
 def _records(run_dir: Path, name: str = "metrics.jsonl") -> list[dict[str, Any]]:
+    """The complete records of a JSON-lines file a live run may be appending to: a last line without its newline
+    is still being written (read mid-write once under load), so it is left for the next read."""
     path = run_dir / name
-    return [json.loads(line) for line in path.read_text().splitlines()] if path.is_file() else []
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().split("\n")[:-1] if line]
 
 
 @pytest.mark.ray
