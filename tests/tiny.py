@@ -6,3 +6,9 @@ from learner.config import ModelConfig
 
 TINY_MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8,
                          state_dim=16, scoring_hidden=8)
+
+TINY_MODEL_SETS = [
+    "model.embed_dim=16", "model.num_heads=2", "model.env_cnn_channels=[4, 8]", "model.box_cnn_channels=[4, 8]",
+    "model.state_dim=16", "model.mixer_hidden=8", "model.scoring_hidden=8",
+]
+"""The same tiny model as ``--set`` overrides of a run config (the service, rollout and sweep tests)."""

@@ -5,11 +5,11 @@ Shared by the service's tests under tests/actors (the service, the baselines, th
 
 from __future__ import annotations
 
+from tests.tiny import TINY_MODEL_SETS
 
 TINY = [
     "scenario=close-1b2a-10",
-    "model.embed_dim=16", "model.num_heads=2", "model.env_cnn_channels=[4, 8]", "model.box_cnn_channels=[4, 8]",
-    "model.state_dim=16", "model.mixer_hidden=8", "model.scoring_hidden=8",
+    *TINY_MODEL_SETS,
     "rollout.num_workers=2", "rollout.envs_per_worker=4", "rollout.length=8",
     "learner.epochs=1", "learner.minibatches=1", "learner.scoring_batch=8",
     "probe.request_fraction=0.2", "probe.window=4",

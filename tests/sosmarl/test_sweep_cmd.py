@@ -14,11 +14,11 @@ import pytest
 import yaml
 
 from sosmarl.cli import main
+from tests.tiny import TINY_MODEL_SETS
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = [  # tests/actors/test_service.py's tiny model, a few updates between evaluations
-    "model.embed_dim=16", "model.num_heads=2", "model.env_cnn_channels=[4, 8]", "model.box_cnn_channels=[4, 8]",
-    "model.state_dim=16", "model.mixer_hidden=8", "model.scoring_hidden=8",
+    *TINY_MODEL_SETS,
     "rollout.envs_per_worker=4", "rollout.length=8", "learner.epochs=1", "learner.minibatches=1",
     "limits.checkpoint_every=8", "limits.eval_every=8", "limits.eval_episodes=2",
 ]

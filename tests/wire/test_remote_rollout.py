@@ -20,13 +20,13 @@ from learner.config import GroupingConfig, ModelConfig
 from serving.holder import PolicyHolder, ServedPolicy
 from serving.updaters import RunWatcher
 from sosmarl.commands.serve_policy_cmd import load_versioned
+from tests.tiny import TINY_MODEL_SETS
 
 TINY_MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8),
                          state_dim=16, mixer_hidden=8, scoring_hidden=8)
 TINY_RUN = [
     "scenario=close-1b2a-10",
-    "model.embed_dim=16", "model.num_heads=2", "model.env_cnn_channels=[4, 8]", "model.box_cnn_channels=[4, 8]",
-    "model.state_dim=16", "model.mixer_hidden=8", "model.scoring_hidden=8",
+    *TINY_MODEL_SETS,
     "rollout.num_workers=1", "rollout.envs_per_worker=4", "rollout.length=8",
     "learner.epochs=1", "learner.minibatches=1", "probe.num_workers=0",
     "limits.env_steps=128", "limits.checkpoint_every=2", "limits.eval_every=0", "limits.eval_episodes=2",
