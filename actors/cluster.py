@@ -67,7 +67,9 @@ def local_ray(num_cpus: int, worker_niceness: int = 0, task_events_kept: int = 1
     (tests/conftest.py) is started by this function as well.
     """
     with _single_machine():
-        return ray.init(num_cpus=num_cpus, include_dashboard=False, dashboard_host=LOOPBACK,
+        # address="local": always a new cluster. Without it ray.init joins a cluster that `ray start` (or a
+        # test's ray.cluster_utils.Cluster) left running on this machine, and then refuses num_cpus.
+        return ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, dashboard_host=LOOPBACK,
                         _node_ip_address=LOOPBACK, _system_config={"worker_niceness": worker_niceness,
                                                 "task_events_max_num_task_in_gcs": task_events_kept},
                         **kwargs)

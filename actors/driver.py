@@ -20,8 +20,9 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from ray.exceptions import RayActorError, RayTaskError
+from ray.exceptions import ObjectLostError, RayActorError, RayTaskError
 
+from actors.capacity import CapacityWatch
 from actors.checkpoints import CheckpointSchedule
 from actors.evaluation import EVAL_SEED, EvalResult
 from actors.messages import RolloutInfo, RunCounters, UpdateReport
@@ -39,6 +40,10 @@ class LearnerDiedError(RuntimeError):
 
 class WeightStoreLostError(RuntimeError):
     """The weight store is gone for good; the run ended with a final checkpoint and policy."""
+
+
+class CapacityLostError(RuntimeError):
+    """No rollout worker could run for ``cluster.capacity_wait_seconds``; the run ended with a final checkpoint."""
 
 
 class Links(Protocol):
@@ -137,6 +142,7 @@ class TrainingLoop:
         self.checkpoints = CheckpointSchedule(run_dir.checkpoints, config.limits.checkpoint_every,
                                               config.limits.keep_checkpoints, links.get)
         self.store_lost = False
+        self.capacity = CapacityWatch(config.cluster.capacity_wait_seconds, clock, _rollout_needs(config))
 
     def wall(self) -> float:
         return self.elapsed_before + self.clock() - self.start
@@ -144,6 +150,7 @@ class TrainingLoop:
     def launch(self, worker_id: int) -> None:
         batch_ref, info_ref = self.links.launch_rollout(worker_id)
         self.rollouts[info_ref] = (worker_id, batch_ref)
+        self.capacity.launched(worker_id)
 
     def _save(self, path: Path) -> Any:
         return self.links.save(path, self.progress.counters(self.wall()))
@@ -152,6 +159,7 @@ class TrainingLoop:
 
     def on_rollout_done(self, batch_ref: Any, info: RolloutInfo) -> None:
         i, limit = info.worker_id, self.config.rollout.max_queued_batches
+        self.capacity.returned(i)
         self.recorder.beat(f"rollout-{i}")
         self.metrics.record_rollout(info)
         self.progress.add_phases("rollout", info.phases)
@@ -272,6 +280,12 @@ class TrainingLoop:
         p.policy_version = version
         self._publish(version, weights_ref)
 
+    def on_batch_lost(self) -> None:
+        """The update's batch was in the object store of a node that died (it had not reached the learner's):
+        nothing was learned from it and it is not counted; the run goes on with the next batch."""
+        self.update = None
+        self._dropped()
+
     def on_store_lost(self) -> None:
         """The weight store did not come back: end the run (the final checkpoint does not need the store)."""
         self.store_lost = True
@@ -315,7 +329,7 @@ class TrainingLoop:
 
     def done(self, stop: threading.Event) -> bool:
         limits = self.config.limits
-        return (stop.is_set() or self.store_lost or self.progress.env_steps >= limits.env_steps
+        return (stop.is_set() or self.store_lost or self.capacity.exhausted or self.progress.env_steps >= limits.env_steps
                 or bool(limits.minutes and self.clock() - self.start >= 60.0 * limits.minutes))
 
     def waitables(self) -> list[Any]:
@@ -347,6 +361,10 @@ class TrainingLoop:
                 report = self.links.get(ref)
             except RayActorError:
                 self.on_learner_lost()
+            except (ObjectLostError, RayTaskError) as err:
+                if not _lost_with_its_node(err):
+                    raise
+                self.on_batch_lost()
             else:
                 self.on_update_done(report, self.update[1])
         elif ref == self.evaluation:
@@ -382,6 +400,7 @@ class TrainingLoop:
             self.dispatch(ref)
         self.poll_probes()
         self.start_next_update()
+        self.capacity.check(learner_idle=self.update is None and not self.queue)
         m = self.metrics
         m.queue_depth.labels(queue="batches").set(len(self.queue))
         m.queue_depth.labels(queue="rollouts_in_flight").set(len(self.rollouts))
@@ -410,6 +429,19 @@ class TrainingLoop:
         version, weights = self.links.final_weights()
         self.run_dir.write_policy(with_run_config(weights, self.config))
         self.recorder.policy(version, self.run_dir.policy_path.read_bytes())
-        final = self.links.put(weights)
-        self.on_eval_done(self.links.get(self.links.start_eval(final, EVAL_SEED)), final)
+        if not self.capacity.exhausted:  # an evaluation placed with the rollout nodes would wait for ever
+            final = self.links.put(weights)
+            self.on_eval_done(self.links.get(self.links.start_eval(final, EVAL_SEED)), final)
         self.run_dir.write_metrics(self.metrics.exposition())
+
+
+def _rollout_needs(config: RunConfig) -> str:
+    """What a rollout worker asks a node for, in words (the capacity watch's lines)."""
+    label = config.placement.rollout
+    return f"{config.rollout.num_cpus:g} CPU free" + (f" and the resource {label!r}" if label else "")
+
+
+def _lost_with_its_node(err: Exception) -> bool:
+    """Whether a task failed because an object it needed died with its node (Ray cannot rebuild a batch an actor
+    made): the error itself, or a task error caused by it."""
+    return isinstance(err, ObjectLostError) or isinstance(getattr(err, "cause", None), ObjectLostError)

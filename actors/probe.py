@@ -152,9 +152,10 @@ class ProbeWorker:
         )
 
 
-def probe_actor_class(num_cpus: float = 1.0, max_restarts: int = 0) -> Any:
+def probe_actor_class(num_cpus: float = 1.0, max_restarts: int = 0, resources: dict[str, float] | None = None) -> Any:
     """``ProbeWorker`` as a Ray actor class with these options (``ProbePool`` restarts dead actors itself,
-    hence no automatic restarts by default). Build actors with ``cls.remote(world, config, seed=...)``."""
+    hence no automatic restarts by default; ``resources``: custom resources, ``PlacementConfig.request``). Build
+    actors with ``cls.remote(world, config, seed=...)``."""
     import ray  # imported here: the plain worker must not need Ray
 
-    return ray.remote(num_cpus=num_cpus, max_restarts=max_restarts)(ProbeWorker)
+    return ray.remote(num_cpus=num_cpus, max_restarts=max_restarts, resources=resources or {})(ProbeWorker)

@@ -175,25 +175,28 @@ class LearnerActor:
 
 
 def rollout_actor(config: RunConfig) -> Any:
-    """The Ray actor class of rollout workers, sized by the config."""
-    return ray.remote(num_cpus=config.rollout.num_cpus)(RolloutActor)
+    """The Ray actor class of rollout workers, sized and placed by the config."""
+    return ray.remote(num_cpus=config.rollout.num_cpus, resources=config.placement.request("rollout"))(RolloutActor)
 
 
 def learner_actor(config: RunConfig) -> Any:
     # No task retries: an update in flight when the learner dies is lost with its batch (the driver sees
     # the error and waits for the restart); retrying it on the restored learner would apply it twice.
     return ray.remote(num_cpus=config.cluster.learner_num_cpus, num_gpus=config.cluster.learner_num_gpus,
+                      resources=config.placement.request("learner"),
                       max_restarts=config.cluster.max_learner_restarts, max_task_retries=0)(LearnerActor)
 
 
 def probe_actor(config: RunConfig) -> Any:
     """Probe actors: the ProbePool restarts dead ones itself, so Ray does not."""
-    return probe_actor_class(num_cpus=config.probe.num_cpus, max_restarts=0)
+    return probe_actor_class(num_cpus=config.probe.num_cpus, max_restarts=0, resources=config.placement.request("probe"))
 
 
 def weight_store_actor(config: RunConfig | None = None) -> Any:
     # The store only moves references: it needs no CPU of its own. Its calls are idempotent (publish
     # ignores stale versions, latest only reads), so Ray retries them across a restart (-1: as often as
-    # it restarts); the restarted store is empty until the driver publishes again.
+    # it restarts); the restarted store is empty until the driver publishes again. It sits on the learner's
+    # node (placement.learner): the node the run cannot do without anyway.
     restarts = (ClusterConfig() if config is None else config.cluster).max_store_restarts
-    return ray.remote(num_cpus=0, max_restarts=restarts, max_task_retries=-1)(WeightStore)
+    resources = {} if config is None else config.placement.request("learner")
+    return ray.remote(num_cpus=0, max_restarts=restarts, max_task_retries=-1, resources=resources)(WeightStore)

@@ -142,6 +142,9 @@ class ClusterConfig:
     work (measured: a test suite's Ray actors at 3-5% CPU beside two nice-0 jobs on 2 cores). 0 = the
     driver's priority; 19 = yield to everything. A joined cluster (``address``) keeps its own setting
     (``ray start --system-config='{"worker_niceness": 0}'``)."""
+    capacity_wait_seconds: float = 600.0
+    """How long a run whose every rollout worker waits for a node (its own was lost, no other has room) goes
+    on waiting, with the learner idle, before it ends with a final checkpoint (``actors.capacity``)."""
     task_events_kept: int = 1000
     """Tasks whose events the local cluster's GCS keeps for ``ray list tasks`` and the dashboard (Ray's
     ``task_events_max_num_task_in_gcs``; Ray's default is 100,000). A run submits tasks without end (rollouts,
@@ -160,11 +163,55 @@ class ClusterConfig:
             0 <= self.worker_niceness <= 19, f"cluster.worker_niceness must lie in 0..19, got {self.worker_niceness}"
         )
         require(self.task_events_kept >= 1, f"cluster.task_events_kept must be >= 1, got {self.task_events_kept}")
+        require(self.capacity_wait_seconds > 0,
+                f"cluster.capacity_wait_seconds must be > 0, got {self.capacity_wait_seconds}")
         require(
             self.learner_restart_wait_seconds > 0,
             f"cluster.learner_restart_wait_seconds must be > 0, got {self.learner_restart_wait_seconds}",
         )
         require(0 <= self.metrics_port <= 65535, f"cluster.metrics_port must be a port number, got {self.metrics_port}")
+
+
+@dataclass(frozen=True)
+class PlacementConfig:
+    """Which nodes of a Ray cluster each role of a run goes to, by a Ray custom resource the nodes offer.
+
+    A node offers a resource when it is started with it (``ray start --resources '{"rollout": 1}'``, or
+    ``rayStartParams.resources`` in KubeRay). Every actor of a role whose resource is named here requests a
+    thousandth of a unit of it: the resource is a label of the node, and how many actors a node holds is
+    still set by their CPU requests (``rollout.num_cpus``, ...). The weight store goes with the learner.
+    Empty (the default): the role goes wherever Ray finds CPUs, as on a single node. docs/OPERATIONS.md,
+    "Several nodes"."""
+
+    learner: str = ""
+    """Resource of the node(s) that hold the learner actor and the weight store (e.g. ``learner`` on the head)."""
+    rollout: str = ""
+    """Resource of the nodes that hold rollout workers."""
+    probe: str = ""
+    """Resource of the nodes that hold counterfactual-probe workers."""
+    evaluation: str = ""
+    """Resource of the nodes where the periodic greedy evaluations run."""
+
+    def __post_init__(self) -> None:
+        for role in ("learner", "rollout", "probe", "evaluation"):
+            name = getattr(self, role)
+            require(name == name.strip() and name not in RAY_OWN_RESOURCES,
+                    f"placement.{role} must name a custom resource of the nodes (not one of Ray's own "
+                    f"{', '.join(sorted(RAY_OWN_RESOURCES))}, no spaces around it), got {name!r}")
+
+    def request(self, role: str) -> dict[str, float]:
+        """The custom resources an actor or task of ``role`` requests (``ray.remote(resources=...)``)."""
+        name = getattr(self, role)
+        return {name: LABEL_SHARE} if name else {}
+
+    @property
+    def is_set(self) -> bool:
+        return any((self.learner, self.rollout, self.probe, self.evaluation))
+
+
+RAY_OWN_RESOURCES = frozenset({"CPU", "GPU", "memory", "object_store_memory"})
+LABEL_SHARE = 0.001
+"""Share of its role's resource that each actor requests: a label, so that one unit holds a thousand actors."""
 
 
 @dataclass(frozen=True)
@@ -201,6 +248,8 @@ class RunConfig:
     """Stopping, checkpoints, evaluation."""
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     """Ray cluster and metrics endpoint."""
+    placement: PlacementConfig = field(default_factory=PlacementConfig)
+    """Which nodes each role runs on (custom resources); empty: wherever Ray finds CPUs."""
     store: RunStoreConfig = field(default_factory=RunStoreConfig)
     """Run-store write rates and outage handling (the store itself: ``--run-store`` / SOSMARL_RUN_STORE)."""
 

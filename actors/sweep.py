@@ -296,6 +296,9 @@ def check_sweep(spec: SweepSpec, address: str = "") -> RunConfig:
                 raise SweepError(f"space {key!r} = {value!r}: {err}") from None
     config = trial_config(spec, first, address)
     scenario_overrides(get_scenario(config.scenario), config.scenario_set)  # a bad scenario fails here
+    if config.placement.is_set or any(key.startswith("placement.") for key, _ in spec.space):
+        raise SweepError("placement.*: a trial's actors share one placement-group bundle, so one node "
+                         "(actors.sweep_trial.trial_bundles); leave the placement to Ray in a sweep")
     per_update = config.rollout.env_steps_per_batch
     if spec.asha is not None:
         if not config.limits.eval_every:

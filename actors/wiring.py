@@ -26,7 +26,7 @@ from typing import Any
 import ray
 from ray.exceptions import ActorUnavailableError
 
-from actors.driver import LearnerDiedError, TrainingLoop, WeightStoreLostError
+from actors.driver import CapacityLostError, LearnerDiedError, TrainingLoop, WeightStoreLostError
 from actors.evaluation import evaluate_weights
 from actors.messages import RunCounters
 from actors.metrics import RunMetrics
@@ -42,7 +42,7 @@ from learner.label_batch import LabelBatch
 from runstore.base import RunStatus
 from runstore.recorder import NullRecorder, RunRecorder
 
-__all__ = ["ActorNames", "LearnerDeviceError", "LearnerDiedError", "Progress", "RayLinks", "WeightStoreLostError",
+__all__ = ["ActorNames", "CapacityLostError", "LearnerDeviceError", "LearnerDiedError", "Progress", "RayLinks", "WeightStoreLostError",
            "connect", "resolve_scenario", "run_training"]
 
 
@@ -84,7 +84,7 @@ class RayLinks:
         self._rollout_cls = rollout_actor(config)
         self._generation: dict[int, int] = {}
         self.workers = {i: self._new_worker(i) for i in range(config.rollout.num_workers)}
-        self._eval_task = ray.remote(num_cpus=0)(evaluate_weights)
+        self._eval_task = ray.remote(num_cpus=0, resources=config.placement.request("evaluation"))(evaluate_weights)
 
     def _new_worker(self, i: int) -> Any:
         # A replacement gets a fresh name: the dead actor's name may not be released yet.
@@ -245,8 +245,8 @@ def run_training(
     where the run's registry record, heartbeats, published policies and evaluations go (``runstore``).
     ``on_eval``: called with each greedy evaluation's record (the line ``eval.jsonl`` gets, the final one
     included), as a sweep's trial reports it to Ray Tune (``actors.sweep_trial``).
-    Raises LearnerDiedError (the learner died beyond its restarts) and WeightStoreLostError (after the final
-    checkpoint and policy are written).
+    Raises LearnerDiedError (the learner died beyond its restarts), WeightStoreLostError and CapacityLostError
+    (after the final checkpoint and policy are written).
     """
     stop, recorder = stop or threading.Event(), recorder or NullRecorder()
     loop, links, pool = connect(config, run_dir, resume_from, recorder, on_progress, on_eval)
@@ -256,6 +256,9 @@ def run_training(
         loop.finish()
         if loop.store_lost:
             raise WeightStoreLostError(f"the weight store is gone; final checkpoint in {run_dir.checkpoints}")
+        if loop.capacity.exhausted:
+            raise CapacityLostError(f"no node could hold a rollout worker for cluster.capacity_wait_seconds="
+                                    f"{config.cluster.capacity_wait_seconds:g} s; final checkpoint in {run_dir.checkpoints}")
         recorder.stopped(RunStatus.STOPPED if stop.is_set() else RunStatus.FINISHED)
         return loop.progress
     except BaseException:

@@ -17,6 +17,11 @@ cluster:
   address: auto
   learner_num_cpus: 4
   learner_num_gpus: 1
+placement:            # the node labels of deploy/kuberay/rayjob.yaml's worker groups (docs/OPERATIONS.md, "Several nodes")
+  learner: learner    # the learner and the weight store on the GPU node
+  rollout: rollout
+  probe: rollout
+  evaluation: rollout
 limits:
   env_steps: 200000000
   checkpoint_every: 100

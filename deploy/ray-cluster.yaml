@@ -11,6 +11,10 @@
 #
 # The dashboard and its job API listen on the head's loopback only (--dashboard-host=127.0.0.1):
 # `ray dashboard deploy/ray-cluster.yaml` forwards them over SSH to 127.0.0.1:8265 on this machine.
+#
+# Roles (placement in deploy/job-large.yaml; docs/OPERATIONS.md, "Several nodes"): the head offers the label
+# `learner` (the learner, with the GPU, and the weight store go there), every worker `rollout` (rollout and
+# probe workers, evaluations).
 cluster_name: sosmarl
 provider:
   type: local
@@ -30,7 +34,7 @@ setup_commands:
   - cd ~/sosmarl && bash scripts/setup.sh
 head_start_ray_commands:
   - ~/sosmarl/.venv/bin/ray stop
-  - RAY_AUTH_MODE=token ~/sosmarl/.venv/bin/ray start --head --port=6380 --dashboard-host=127.0.0.1 --autoscaling-config=~/ray_bootstrap_config.yaml
+  - RAY_AUTH_MODE=token ~/sosmarl/.venv/bin/ray start --head --port=6380 --dashboard-host=127.0.0.1 --resources='{"learner":1}' --autoscaling-config=~/ray_bootstrap_config.yaml
 worker_start_ray_commands:
   - ~/sosmarl/.venv/bin/ray stop
-  - RAY_AUTH_MODE=token ~/sosmarl/.venv/bin/ray start --address=$RAY_HEAD_IP:6380
+  - RAY_AUTH_MODE=token ~/sosmarl/.venv/bin/ray start --address=$RAY_HEAD_IP:6380 --resources='{"rollout":1}'

@@ -12,6 +12,7 @@ import socket
 import time
 from pathlib import Path
 
+from actors.run_config import RAY_OWN_RESOURCES, PlacementConfig
 from sosmarl.errors import UserError
 
 
@@ -82,6 +83,19 @@ def check_cluster_resources(available: dict[str, float], requests: dict[str, flo
                 f"{available.get(name, 0.0):g}; lower the request (e.g. --set cluster.learner_num_gpus=0) "
                 "or add nodes that have it"
             )
+
+
+def check_placement(available: dict[str, float], placement: PlacementConfig, address: str) -> None:
+    """Every custom resource ``placement`` names is offered by some node of the cluster (a typo, or nodes
+    started without ``--resources``, would leave that role's actors waiting for ever)."""
+    for role in ("learner", "rollout", "probe", "evaluation"):
+        name = getattr(placement, role)
+        if name and available.get(name, 0.0) <= 0:
+            custom = sorted(k for k in available if k not in RAY_OWN_RESOURCES and not k.startswith("node:"))
+            raise UserError(
+                f"placement.{role}={name!r}: no node of the Ray cluster at {address} offers the resource {name!r} "
+                f"(custom resources there: {', '.join(custom) or 'none'}); start the nodes with "
+                f"`ray start --resources '{{\"{name}\": N}}'` or clear the setting")
 
 
 RAY_ADDRESS_WAIT_SECONDS = 20.0

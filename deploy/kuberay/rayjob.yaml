@@ -81,7 +81,8 @@ spec:
         replicas: 4
         minReplicas: 4
         maxReplicas: 4
-        rayStartParams: {}
+        rayStartParams:
+          resources: '"{\"rollout\": 1}"'   # the label placement.rollout / placement.probe ask for (job-large.yaml)
         template:
           spec:
             containers:
@@ -104,6 +105,7 @@ spec:
         maxReplicas: 1
         rayStartParams:
           num-gpus: "1"
+          resources: '"{\"learner\": 1}"'   # the label placement.learner asks for (job-large.yaml)
         template:
           spec:
             containers:

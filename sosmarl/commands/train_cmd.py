@@ -88,16 +88,17 @@ def _resume_checkpoint(run_dir: RunDirectory) -> Path | None:
 
 
 def check_cluster_requests(config: RunConfig) -> None:
-    """On a joined cluster, the learner's GPU request must exist there (a local run checked it before Ray)."""
+    """On a joined cluster, the learner's GPU request must exist there (a local run checked it before Ray), and
+    some node must offer each resource that ``placement`` names."""
     import ray
 
     from sosmarl import preflight
 
+    address = config.cluster.address or os.environ.get("RAY_ADDRESS", "local")
     if config.cluster.learner_num_gpus > 0:
-        preflight.check_cluster_resources(
-            ray.cluster_resources(), {"GPU": config.cluster.learner_num_gpus},
-            config.cluster.address or os.environ.get("RAY_ADDRESS", "local"),
-        )
+        preflight.check_cluster_resources(ray.cluster_resources(), {"GPU": config.cluster.learner_num_gpus}, address)
+    if config.placement.is_set:
+        preflight.check_placement(ray.cluster_resources(), config.placement, address)
 
 
 def _check_store_spec(flag: str | None) -> str | None:
@@ -217,7 +218,7 @@ def _train(args: argparse.Namespace, config: RunConfig, run_dir: RunDirectory, s
     """Start Ray, train until the budget, Ctrl-C or SIGTERM (appended to ``received``), stop Ray; None when
     the run failed (a line on stderr says how to continue it)."""
     from actors.cluster import start_ray, stop_ray
-    from actors.wiring import LearnerDiedError, WeightStoreLostError, run_training
+    from actors.wiring import CapacityLostError, LearnerDiedError, WeightStoreLostError, run_training
     from runstore.recorder import RunRecorder
 
     store = _open_run_store(store_spec, run_dir, config)
@@ -244,7 +245,7 @@ def _train(args: argparse.Namespace, config: RunConfig, run_dir: RunDirectory, s
         except LearnerDiedError as err:
             print(f"\nerror: the learner died ({err}); continue with "
                   f"`sosmarl train --resume {run_dir.root}`", file=sys.stderr)
-        except WeightStoreLostError as err:
+        except (WeightStoreLostError, CapacityLostError) as err:
             print(f"\nerror: {err}; continue with `sosmarl train --resume {run_dir.root}`", file=sys.stderr)
         return None
     finally:

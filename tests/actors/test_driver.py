@@ -335,3 +335,20 @@ def test_the_curriculum_radius_is_the_farthest_behind_and_minus_one_once_every_w
     assert loop.progress.curriculum_radius == 3
     loop.on_rollout_done("b3", RolloutInfo(1, 0, 32, _episodes([]), curriculum_radius=-1))
     assert loop.progress.curriculum_radius == -1 and loop.progress.as_dict()["curriculum_radius"] == -1
+
+
+def test_an_update_whose_batch_died_with_its_node_is_a_dropped_batch_and_the_run_goes_on(tmp_path: Path) -> None:
+    from ray.exceptions import ObjectLostError, ObjectReconstructionFailedError
+
+    loop, links = _loop(tmp_path)
+
+    class LostBatch(FakeLinks):
+        def get(self, ref: Any) -> Any:
+            raise ObjectReconstructionFailedError("0" * 56)
+
+    loop.links = LostBatch()
+    loop.queue.append("b1")
+    loop.start_next_update()
+    loop.dispatch(loop.update[0])
+    assert loop.update is None and loop.progress.dropped_batches == 1 and loop.progress.updates == 0
+    assert issubclass(ObjectReconstructionFailedError, ObjectLostError)

@@ -95,6 +95,8 @@ def test_the_stored_form_of_a_spec_parses_back_to_the_same_spec(tmp_path: Path) 
         ({"space": {"grouping.mode": {"choice": ["single", "solo"]}}}, "'solo' is not a valid GroupingMode"),
         ({"space": {"rollout.num_workers": {"choice": [1, 0]}}}, "rollout.num_workers must be >= 1"),
         ({"space": {"limits.env_steps": {"choice": [1000, 2000]}}}, "the sweep sets this key itself"),
+        ({"space": {"placement.rollout": {"choice": ["", "rollout"]}}}, "leave the placement to Ray in a sweep"),
+        ({"set": ["placement.learner=head"]}, "leave the placement to Ray in a sweep"),
         ({"metric": "succes_rate"}, "metric 'succes_rate' is not a number of an evaluation"),
         ({"mode": "best"}, "mode must be max or min"),
         ({"budget_steps": None}, "budget_steps must be an integer >= 1"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import shlex
 import tomllib
@@ -77,6 +78,19 @@ def test_cluster_launcher_config() -> None:
     starts = [c for c in config["head_start_ray_commands"] + config["worker_start_ray_commands"] if " start " in c]
     assert len(starts) == 2 and all(c.startswith("RAY_AUTH_MODE=token ") for c in starts), starts
     assert config["file_mounts"] == {"~/.ray/auth_token": "~/.ray/auth_token"}  # every node gets the token
+    # the nodes offer the labels the large job's placement asks for (docs/OPERATIONS.md, "Several nodes")
+    placement = load_run_config(DEPLOY / "job-large.yaml").placement
+    offered = [json.loads(shlex.split(c.split("--resources=", 1)[1])[0]) for c in starts]
+    assert placement.learner in offered[0] and {placement.rollout, placement.probe, placement.evaluation} <= set(offered[1])
+
+
+def test_the_kuberay_groups_offer_the_labels_the_large_job_places_its_roles_by() -> None:
+    job = yaml.safe_load((DEPLOY / "kuberay" / "rayjob.yaml").read_text())
+    groups = {g["groupName"]: json.loads(json.loads(g["rayStartParams"]["resources"]))
+              for g in job["spec"]["rayClusterSpec"]["workerGroupSpecs"]}
+    placement = load_run_config(DEPLOY / "job-large.yaml").placement
+    assert placement.learner in groups["learner"]
+    assert {placement.rollout, placement.probe, placement.evaluation} <= set(groups["rollout"])
 
 
 def test_the_job_runtime_env_runs_the_projects_python() -> None:

@@ -93,6 +93,25 @@ def test_cluster_resource_check_names_the_missing_resource() -> None:
         preflight.check_cluster_resources({"CPU": 2.0}, {"GPU": 1.0}, "auto")
 
 
+def test_placement_check_names_the_setting_and_the_labels_the_cluster_has() -> None:
+    from actors.run_config import load_run_config
+
+    placement = load_run_config(None, ["placement.rollout=rollout", "placement.learner=learner"]).placement
+    preflight.check_placement({"CPU": 3.0, "rollout": 2.0, "learner": 1.0}, placement, "auto")
+    with pytest.raises(UserError, match=r"placement.rollout='rollout': no node of the Ray cluster at auto offers "
+                                        r"the resource 'rollout' \(custom resources there: learner\)"):
+        preflight.check_placement({"CPU": 3.0, "learner": 1.0, "node:127.0.0.1": 1.0}, placement, "auto")
+
+
+def test_placement_must_name_a_custom_resource() -> None:
+    from actors.run_config import load_run_config
+    from learner.config import ConfigError
+
+    with pytest.raises(ConfigError, match="placement.rollout must name a custom resource"):
+        load_run_config(None, ["placement.rollout=CPU"])
+    assert load_run_config(None, ["placement.probe=cpu-nodes"]).placement.request("probe") == {"cpu-nodes": 0.001}
+
+
 def _run_dir_with_checkpoints(tmp_path: Path, *payloads: bytes) -> Path:
     from actors.run_config import load_run_config
     from actors.run_dir import RunDirectory
