@@ -30,6 +30,11 @@ def main() -> None:
     if len(args.paths) < 2 or args.paths[-1].suffix != ".png":
         parser.error("give one or more run directories and then the output .png")
     *runs, out = args.paths
+    names = [r.name for r in runs]
+    # Runs of several folders with the same names (OUT_A/seed1, OUT_B/seed1): label them by folder, and give
+    # each folder one colour.
+    by_folder = len(set(names)) < len(names)
+    folders = list(dict.fromkeys(r.parent.name for r in runs))
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
     episodes = set()
     for run_dir in runs:
@@ -41,8 +46,10 @@ def main() -> None:
                   f"{r['reach_rate']:>6.2f}")
         for ax, key in ((axes[0], "env_steps"), (axes[1], "wall_seconds")):
             xs = [r[key] for r in rows]
-            name = run_dir.name if len(runs) > 1 else "greedy success"
-            ax.plot(xs, [r["success_rate"] for r in rows], marker="o", markersize=3, label=name)
+            name = (f"{run_dir.parent.name}/{run_dir.name}" if by_folder else run_dir.name) if len(runs) > 1 \
+                else "greedy success"
+            style = {"color": f"C{folders.index(run_dir.parent.name)}"} if by_folder else {}
+            ax.plot(xs, [r["success_rate"] for r in rows], marker="o", markersize=3, label=name, **style)
             if len(runs) == 1:
                 ax.plot(xs, [r["reach_rate"] for r in rows], marker="s", markersize=3, label="greedy reach rate")
     for ax, label in ((axes[0], "environment steps"), (axes[1], "wall time (s)")):
@@ -51,7 +58,7 @@ def main() -> None:
     axes[0].set_ylabel(f"greedy rate ({'/'.join(str(e) for e in sorted(episodes))} episodes)")
     axes[0].set_ylim(-0.05, 1.05)
     axes[1].legend(loc="upper left", fontsize=8)
-    fig.suptitle(args.title or ", ".join(r.name for r in runs))
+    fig.suptitle(args.title or ", ".join(folders if by_folder else names))
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
