@@ -68,6 +68,7 @@ class Training:
     updates_at: list[tuple[float, int]] = field(default_factory=list)  # (monotonic time, updates) per progress record
     final: list[Progress] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
+    stop: threading.Event = field(default_factory=threading.Event)  # ends the run early (as Ctrl-C does)
 
     def __post_init__(self) -> None:
         self.thread = threading.Thread(target=self._train)
@@ -82,7 +83,7 @@ class Training:
 
     def _train(self) -> None:
         try:
-            self.final.append(run_training(self.config, self.run_dir, on_progress=self._progress))
+            self.final.append(run_training(self.config, self.run_dir, on_progress=self._progress, stop=self.stop))
         except Exception as err:  # noqa: BLE001 - reported in the case's record, asserted on by the test
             self.errors.append(f"{type(err).__name__}: {err}")
             self.reached.set()
@@ -134,7 +135,7 @@ def spread_loss_join(out: Path) -> dict[str, Any]:
     update 12 one rollout node is removed, and its worker's replacement waits too; 5-60 s later (once the
     other worker has fed two updates) a third rollout node with two CPUs joins and takes both."""
     head, (first, second), run = _start("spread", out, "rollout.num_workers=3", "rollout.num_cpus=1",
-                                        "limits.env_steps=102400", rollout_nodes=2, at_update=12)
+                                        "limits.env_steps=10240000", rollout_nodes=2, at_update=12)
     names = ActorNames("spread")
     nodes = {"head": head.head_node.node_id, "first": first.node_id, "second": second.node_id}
     placed_before = _actor_nodes(names.run)
@@ -154,12 +155,18 @@ def spread_loss_join(out: Path) -> dict[str, Any]:
         return any(where["state"] != "ALIVE" for name, where in states.items()
                    if ":rollout:" in name and name != names.rollout(lost))
 
-    while waiting() and run.thread.is_alive():
+    while waiting() and run.thread.is_alive() and time.monotonic() - joined < 120.0:
         time.sleep(0.2)
     all_alive = time.monotonic() - joined
+    placed_after_join = _actor_nodes(names.run)
+    # Ten more updates with every worker placed, then the run ends (its budget is out of reach on purpose).
+    while run.updates_between(joined + all_alive) < 10 and run.thread.is_alive() and time.monotonic() - joined < 240.0:
+        time.sleep(0.2)
+    run.stop.set()
     run.finish()
     return {"nodes": nodes, "lost_worker": lost, "placed_before_loss": placed_before,
-            "placed_while_waiting": placed_while_waiting, "placed_at_end": _actor_nodes(names.run),
+            "placed_while_waiting": placed_while_waiting, "placed_after_join": placed_after_join,
+            "placed_at_end": _actor_nodes(names.run),
             "seconds_from_join_to_all_workers_alive": all_alive,
             "updates_between_loss_and_join": run.updates_between(removed, joined),
             "updates_after_join": run.updates_between(joined), **_progress_of(run)}
@@ -174,6 +181,7 @@ def loss_without_capacity(out: Path) -> dict[str, Any]:
     removed = time.monotonic()
     run.finish(timeout=120.0)
     return {"seconds_from_loss_to_end": time.monotonic() - removed, "updates_after_loss": run.updates_between(removed),
+            "max_queued_batches": run.config.rollout.max_queued_batches,
             **_progress_of(run)}
 
 

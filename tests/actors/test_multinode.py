@@ -54,8 +54,11 @@ def test_a_run_whose_rollout_nodes_are_all_gone_says_so_and_ends_with_a_checkpoi
     seen, stderr = _case("loss-without-capacity", tmp_path)
     assert len(seen["errors"]) == 1 and seen["errors"][0].startswith("CapacityLostError: no node could hold")
     assert "no node with 0.5 CPU free and the resource 'rollout' is left" in stderr
-    # cluster.capacity_wait_seconds=15 counts from the last batch back, a moment before the node went
-    assert 10.0 <= seen["seconds_from_loss_to_end"] < 60.0 and seen["updates_after_loss"] == 0
+    # cluster.capacity_wait_seconds=15 counts from the last batch back, a moment before the node went; the
+    # batches that had reached the learner's node before may still be learned (the update in flight and the
+    # queue, rollout.max_queued_batches), nothing after them
+    assert 10.0 <= seen["seconds_from_loss_to_end"] < 60.0
+    assert seen["updates_after_loss"] <= 1 + seen["max_queued_batches"]
     assert seen["checkpoint_counters"]["updates"] >= 5  # the final checkpoint after the loss
     assert seen["checkpoint_counters"]["env_steps"] == seen["checkpoint_counters"]["updates"] * seen["batch_env_steps"]
 
