@@ -15,88 +15,65 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
-
 import numpy as np
+from pydantic import Field
 
 from env_server.core import BoxPushCore
 from env_server.state import EnvState
 from actors.shaping import push_cells
 from actors.start_priorities import StartPriorities
-from learner.config import require
+from learner.config import ConfigModel
 
 
-@dataclass(frozen=True)
-class ExplorationConfig:
+class ExplorationConfig(ConfigModel):
     """Training-side exploration aids (docs/LEARNING.md); the task's rules, rewards and evaluation stay the paper's."""
 
-    shaping_coef: float = 0.1
+    SECTION = "explore"
+
+    shaping_coef: float = Field(0.1, ge=0)
     """Weight of the potential-based shaping towards the push cells (0 = off; ``actors.shaping``)."""
-    shaping_cap: int = 10
+    shaping_cap: int = Field(10, ge=1)
     """Walking distance beyond which the shaping no longer sees an agent (bounds its search)."""
-    shaping_box_weight: float = 0.0
+    shaping_box_weight: float = Field(0.0, ge=0)
     """kappa: walking cells one push of a box towards its goal is worth in the shaping potential (0 = the
     potential sees only the agents' distance to the push cells, and a push that changes direction lowers it
     by the walk to the new push cells; ``actors.shaping``)."""
     curriculum: bool = True
     """Start training episodes near the boxes, widening the radius with the measured success."""
-    start_radius: int = 0
+    start_radius: int = Field(0, ge=0)
     """First curriculum level R: each curriculum start draws a radius r uniformly in 0..R and puts each
     pushing agent within Manhattan distance r of its push cell."""
     move_boxes: bool = True
     """Curriculum starts also move each box to an anchor drawn uniformly among those at most R + 1 pushes
     from a goal (the reverse curriculum); False: boxes start where the scenario puts them and only the
     agents are placed near them."""
-    radius_growth: int = 1
+    radius_growth: int = Field(1, ge=1)
     """Radius added each time the curriculum episodes reach ``promote_success``."""
-    radius_growth_factor: float = 1.0
+    radius_growth_factor: float = Field(1.0, ge=1)
     """Geometric growth on top: a promotion takes R to max(R + ``radius_growth``, ceil(R x factor)), capped at
     the full radius (1.0: additive only). On the 30x30 scenarios the full radius is 46, and one cell per promotion
     needs that many promotions; 1.25 reaches 46 from 4 in 10 promotions, and the early, short
     levels still grow one cell at a time."""
-    promote_success: float = 0.6
+    promote_success: float = Field(0.6, gt=0, le=1)
     """Success rate over the last ``promote_window`` curriculum episodes that widens the radius."""
-    promote_window: int = 32
+    promote_window: int = Field(32, ge=1)
     """Curriculum episodes the success rate is measured over (the window restarts after each promotion).
     32: with the reverse curriculum the early levels are mastered within seconds, and a shorter window
     promotes sooner (measured: the whole curriculum done within 6-8 minutes on ``close-1b2a-10``, where 64
     had reached level 4-5 after 5 minutes)."""
-    scenario_fraction: float = 0.2
+    scenario_fraction: float = Field(0.2, ge=0, le=1)
     """Fraction of training episodes that start from the scenario's own distribution while the curriculum runs."""
     prioritise_starts: bool = False
     """Draw each curriculum box's anchor with weight ``priority_floor`` + (1 - s), s the moving average of
     whether boxes that started there were delivered (``actors.start_priorities``), instead of uniformly."""
-    priority_rate: float = 0.1
+    priority_rate: float = Field(0.1, gt=0, le=1)
     """Rate of the per-anchor moving average s (about the last 1 / rate boxes started at an anchor)."""
-    priority_floor: float = 0.1
+    priority_floor: float = Field(0.1, gt=0)
     """Weight an anchor keeps when every box from it is delivered (> 0: solved starts stay in the mix)."""
-    priority_fraction: float = 0.5
+    priority_fraction: float = Field(0.5, ge=0, lt=1)  # 1 would leave no start to promote on
     """Share of the curriculum starts whose boxes are drawn by priority; the others are drawn uniformly, and
     only they count towards a promotion, so that the radius grows with the typical start's success and is
     not held back by the starts the team fails most (which may need skills of a later level)."""
-
-    def __post_init__(self) -> None:
-        require(self.shaping_coef >= 0, f"explore.shaping_coef must be >= 0, got {self.shaping_coef}")
-        require(self.shaping_box_weight >= 0,
-                f"explore.shaping_box_weight must be >= 0, got {self.shaping_box_weight}")
-        require(self.shaping_cap >= 1, f"explore.shaping_cap must be >= 1, got {self.shaping_cap}")
-        require(self.start_radius >= 0, f"explore.start_radius must be >= 0, got {self.start_radius}")
-        require(self.radius_growth >= 1, f"explore.radius_growth must be >= 1, got {self.radius_growth}")
-        require(self.radius_growth_factor >= 1.0,
-                f"explore.radius_growth_factor must be >= 1, got {self.radius_growth_factor}")
-        require(
-            0 < self.promote_success <= 1,
-            f"explore.promote_success must lie in (0, 1], got {self.promote_success}",
-        )
-        require(0 < self.priority_rate <= 1, f"explore.priority_rate must lie in (0, 1], got {self.priority_rate}")
-        require(self.priority_floor > 0, f"explore.priority_floor must be > 0, got {self.priority_floor}")
-        require(0 <= self.priority_fraction < 1,  # 1 would leave no start to promote on
-                f"explore.priority_fraction must lie in [0, 1), got {self.priority_fraction}")
-        require(self.promote_window >= 1, f"explore.promote_window must be >= 1, got {self.promote_window}")
-        require(
-            0 <= self.scenario_fraction <= 1,
-            f"explore.scenario_fraction must lie in [0, 1], got {self.scenario_fraction}",
-        )
 
 
 def place_boxes_near_goals(

@@ -11,20 +11,19 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
 
 import numpy as np
+from pydantic import Field
 
 from env_server.constants import NUM_ACTIONS
 from env_server.state import EnvState
-from learner.config import ConfigError, require
+from learner.config import ConfigError, ConfigModel, require
 from learner.label_batch import SampleKey
 
 __all__ = ["ProbeConfig", "ProbeRequest"]
 
 
-@dataclass(frozen=True)
-class ProbeConfig:
+class ProbeConfig(ConfigModel):
     """The ``probe:`` section of the run config: the probe pool's size and the labels its workers make.
 
     One flat section (docs/PROBE.md "Settings"): the pool reads the first four fields, the probe workers
@@ -32,44 +31,34 @@ class ProbeConfig:
     nested ``probe.labels`` section before; that spelling is refused with the new key's name.
     """
 
-    num_workers: int = 1
+    num_workers: int = Field(1, ge=0)
     """Probe actors (0 disables labelling: the scoring nets then stay untrained)."""
-    max_in_flight: int = 2
+    max_in_flight: int = Field(2, ge=1)
     """Requests in flight per probe actor (2 hides the round trip)."""
-    max_queued: int = 64
+    max_queued: int = Field(64, ge=1)
     """Requests waiting for a probe actor; beyond it the oldest is dropped (counted)."""
-    num_cpus: float = 0.25
+    num_cpus: float = Field(0.25, ge=0)
     """Logical CPUs each probe actor requests."""
-    affect_threshold: float = 0.5
+    affect_threshold: float = Field(0.5, ge=0)
     """affect_inst = 1 when max_u' delta_i(u') exceeds this (one box anchor moving one cell gives delta 1)."""
-    gamma_label: float = 0.9
+    gamma_label: float = Field(0.9, ge=0, le=1)
     """Discount of the carry-back along the window: label[k] = max(inst[k], gamma_label * label[k + 1])."""
-    neighbour_distance: float = 3.0
+    neighbour_distance: float = Field(3.0, gt=0)
     """v: candidate pairs are agents at Euclidean cell distance < v; must equal grouping.neighbour_distance."""
-    max_agents_per_request: int = 16
+    max_agents_per_request: int = Field(16, ge=1)
     """Agent samples per request: every agent with a nonzero label is kept, then others are drawn up to this many."""
-    min_negative_pairs: int = 4
+    min_negative_pairs: int = Field(4, ge=0)
     """Negative pairs drawn per request even when it has fewer positives (the design's 'as many negatives as
     positives' alone would never show the related net a negative pair from a window without positives)."""
-    window: int = 8
+    window: int = Field(8, ge=1)
     """W: steps per request (the carry-back horizon); rollout workers cut windows of at most this length."""
-    request_fraction: float = 0.02
+    request_fraction: float = Field(0.02, ge=0, le=1)
     """Fraction of env steps (per environment copy) at which a rollout worker samples a request (when
     ``num_workers`` is 0 none is sampled: see ``sampled_fraction``)."""
 
-    MERGED_SECTIONS: ClassVar[tuple[str, ...]] = ("labels",)
-    """Former sub-sections whose keys are now keys of this section (``common.config_io`` names the new key)."""
+    SECTION = "probe"
+    MERGED_SECTIONS = ("labels",)  # the nested ``probe.labels`` section of before
 
-    def __post_init__(self) -> None:
-        for name in ("num_workers", "min_negative_pairs"):
-            require(getattr(self, name) >= 0, f"probe.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("max_in_flight", "max_queued", "max_agents_per_request", "window"):
-            require(getattr(self, name) >= 1, f"probe.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("num_cpus", "affect_threshold"):
-            require(getattr(self, name) >= 0.0, f"probe.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("gamma_label", "request_fraction"):
-            require(0.0 <= getattr(self, name) <= 1.0, f"probe.{name} must lie in [0, 1], got {getattr(self, name)}")
-        require(self.neighbour_distance > 0.0, f"probe.neighbour_distance must be > 0, got {self.neighbour_distance}")
 
     @property
     def sampled_fraction(self) -> float:

@@ -1,4 +1,4 @@
-"""The config of a training run: one frozen dataclass tree, from YAML and ``--set`` overrides.
+"""The config of a training run: one tree of frozen pydantic models, from YAML and ``--set`` overrides.
 
 ``RunConfig`` composes the model-side configs of the learner (networks,
 grouping, losses, the update) with the service's own (rollout workers, probe
@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import enum
 import json
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from pydantic import Field, model_validator
+
 from actors.curriculum import ExplorationConfig
 from actors.probe_types import ProbeConfig
-from learner.config import GroupingConfig, LossConfig, ModelConfig, load_yaml, require, to_dict
+from learner.config import ConfigModel, GroupingConfig, LossConfig, ModelConfig, load_yaml, require, to_dict
 from learner.baseline_config import BaselineConfig
 from learner.train_config import LearnerConfig
 from runstore.config import RunStoreConfig
@@ -45,19 +46,20 @@ class Algorithm(enum.Enum):
         return self is not Algorithm.SOS
 
 
-@dataclass(frozen=True)
-class RolloutConfig:
+class RolloutConfig(ConfigModel):
     """Rollout workers: each steps ``envs_per_worker`` copies with a CPU policy replica."""
 
-    num_workers: int = 2
+    SECTION = "rollout"
+
+    num_workers: int = Field(2, ge=1)
     """Rollout worker actors."""
-    envs_per_worker: int = 32
+    envs_per_worker: int = Field(32, ge=1)
     """E: environment copies per worker."""
-    length: int = 32
+    length: int = Field(32, ge=1)
     """T: transitions per trajectory batch."""
-    num_cpus: float = 0.5
+    num_cpus: float = Field(0.5, ge=0)
     """Logical CPUs each rollout actor requests (fractional so the local mode fits on 2 cores)."""
-    max_queued_batches: int = 2
+    max_queued_batches: int = Field(2, ge=1)
     """Batches waiting for the learner; beyond it the oldest is dropped (counted)."""
     flow_control: bool = True
     """Hold a finished worker back while max_queued_batches wait, instead of letting it sample batches that
@@ -74,106 +76,76 @@ class RolloutConfig:
     env_tls_ca: str = ""
     """PEM file of the CA of the env server's certificate: reach ``env_address`` over TLS (empty = plaintext)."""
 
-    def __post_init__(self) -> None:
-        for name in ("num_workers", "envs_per_worker", "length", "max_queued_batches"):
-            require(getattr(self, name) >= 1, f"rollout.{name} must be >= 1, got {getattr(self, name)}")
-        # A float bound reads ``not x < b``, not ``x >= b`` (here and below): the same verdict as ever for NaN.
-        require(not self.num_cpus < 0, f"rollout.num_cpus must be >= 0, got {self.num_cpus}")
 
     @property
     def env_steps_per_batch(self) -> int:
         return self.envs_per_worker * self.length
 
 
-@dataclass(frozen=True)
-class RunLimits:
+class RunLimits(ConfigModel):
     """When a run stops and how often it reports, checkpoints and evaluates."""
 
-    env_steps: int = 2_000_000
+    SECTION = "limits"
+
+    env_steps: int = Field(2_000_000, ge=1)
     """Stop after this many environment steps (all copies) consumed by the learner."""
-    minutes: float = 0.0
+    minutes: float = Field(0.0, ge=0)
     """Stop after this many minutes of training (0 = no time limit)."""
-    checkpoint_every: int = 50
+    checkpoint_every: int = Field(50, ge=1)
     """Learner updates between checkpoints (a final one is always written)."""
-    keep_checkpoints: int = 3
+    keep_checkpoints: int = Field(3, ge=1)
     """Checkpoints kept in the run directory (older ones are deleted)."""
-    eval_every: int = 25
+    eval_every: int = Field(25, ge=0)
     """Learner updates between greedy evaluations (0 = only at the end)."""
-    eval_episodes: int = 20
+    eval_episodes: int = Field(20, ge=1)
     """Episodes per greedy evaluation."""
     tensorboard: bool = True
     """Write TensorBoard event files into RUN_DIR/tensorboard/ (``actors.tensorboard_log``): the curves of
     ``metrics.jsonl`` and ``eval.jsonl`` against env steps, and the run config as text."""
 
-    def __post_init__(self) -> None:
-        require(self.env_steps >= 1, f"limits.env_steps must be >= 1, got {self.env_steps}")
-        require(not self.minutes < 0, f"limits.minutes must be >= 0, got {self.minutes}")
-        for name in ("checkpoint_every", "keep_checkpoints", "eval_episodes"):
-            require(getattr(self, name) >= 1, f"limits.{name} must be >= 1, got {getattr(self, name)}")
-        require(self.eval_every >= 0, f"limits.eval_every must be >= 0, got {self.eval_every}")
 
-
-@dataclass(frozen=True)
-class ClusterConfig:
+class ClusterConfig(ConfigModel):
     """Where the Ray actors run."""
+
+    SECTION = "cluster"
 
     address: str = ""
     """Ray cluster to join ("auto" or host:port); empty = start a single-node cluster here (the local mode)."""
-    num_cpus: int = 0
+    num_cpus: int = Field(0, ge=0)
     """Logical CPUs of the local cluster (0 = this machine's core count)."""
-    learner_num_cpus: float = 0.5
+    learner_num_cpus: float = Field(0.5, ge=0)
     """Logical CPUs the learner actor requests."""
-    learner_num_gpus: float = 0.0
+    learner_num_gpus: float = Field(0.0, ge=0)
     """GPUs the learner actor requests (the learner then trains on CUDA)."""
-    metrics_port: int = 0
+    metrics_port: int = Field(0, ge=0, le=65535)
     """Serve Prometheus metrics on 127.0.0.1:PORT (0 = off)."""
-    max_learner_restarts: int = 3
+    max_learner_restarts: int = Field(3, ge=0)
     """Times Ray restarts a crashed learner actor (from the run's newest readable checkpoint) before the run ends."""
-    max_store_restarts: int = 3
+    max_store_restarts: int = Field(3, ge=0)
     """Times Ray restarts a crashed weight-store actor before the run ends (with a final checkpoint)."""
-    learner_restart_wait_seconds: float = 300.0
+    learner_restart_wait_seconds: float = Field(300.0, gt=0)
     """How long the driver waits for a restarting learner to answer (its constructor imports torch and loads the
     checkpoint; on a cluster Ray may first have to find or start a node for it) before the run ends as if the
     learner were gone for good."""
-    worker_niceness: int = 0
+    worker_niceness: int = Field(0, ge=0, le=19)
     """Scheduling niceness of the local cluster's actors (rollout, learner, probe, weight store). Ray's own
     default is 15, which suits background tasks beside an interactive driver but here gives any other process
     on the machine about 60 times the actors' share of a busy core, while the actors are the run's whole
     work (measured: a test suite's Ray actors at 3-5% CPU beside two nice-0 jobs on 2 cores). 0 = the
     driver's priority; 19 = yield to everything. A joined cluster (``address``) keeps its own setting
     (``ray start --system-config='{"worker_niceness": 0}'``)."""
-    capacity_wait_seconds: float = 600.0
+    capacity_wait_seconds: float = Field(600.0, gt=0)
     """How long a run whose every rollout worker waits for a node (its own was lost, no other has room) goes
     on waiting, with the learner idle, before it ends with a final checkpoint (``actors.capacity``)."""
-    task_events_kept: int = 1000
+    task_events_kept: int = Field(1000, ge=1)
     """Tasks whose events the local cluster's GCS keeps for ``ray list tasks`` and the dashboard (Ray's
     ``task_events_max_num_task_in_gcs``; Ray's default is 100,000). A run submits tasks without end (rollouts,
     updates, weight pulls, evaluations), and at Ray's default the GCS grew by about 0.8 MiB a minute for the
     whole of a 30-minute soak; 1,000 keeps the last few minutes of a run inspectable. A joined cluster keeps
     its own setting."""
 
-    def __post_init__(self) -> None:
-        require(
-            not (self.num_cpus < 0 or self.learner_num_cpus < 0 or self.learner_num_gpus < 0),
-            "cluster CPU/GPU requests must be >= 0",
-        )
-        for name in ("max_learner_restarts", "max_store_restarts"):
-            require(getattr(self, name) >= 0, f"cluster.{name} must be >= 0, got {getattr(self, name)}")
-        require(
-            0 <= self.worker_niceness <= 19, f"cluster.worker_niceness must lie in 0..19, got {self.worker_niceness}"
-        )
-        require(self.task_events_kept >= 1, f"cluster.task_events_kept must be >= 1, got {self.task_events_kept}")
-        require(self.capacity_wait_seconds > 0,
-                f"cluster.capacity_wait_seconds must be > 0, got {self.capacity_wait_seconds}")
-        require(
-            self.learner_restart_wait_seconds > 0,
-            f"cluster.learner_restart_wait_seconds must be > 0, got {self.learner_restart_wait_seconds}",
-        )
-        require(0 <= self.metrics_port <= 65535, f"cluster.metrics_port must be a port number, got {self.metrics_port}")
 
-
-@dataclass(frozen=True)
-class PlacementConfig:
+class PlacementConfig(ConfigModel):
     """Which nodes of a Ray cluster each role of a run goes to, by a Ray custom resource the nodes offer.
 
     A node offers a resource when it is started with it (``ray start --resources '{"rollout": 1}'``, or
@@ -182,6 +154,8 @@ class PlacementConfig:
     still set by their CPU requests (``rollout.num_cpus``, ...). The weight store goes with the learner.
     Empty (the default): the role goes wherever Ray finds CPUs, as on a single node. docs/OPERATIONS.md,
     "Several nodes"."""
+
+    SECTION = "placement"
 
     learner: str = ""
     """Resource of the node(s) that hold the learner actor and the weight store (e.g. ``learner`` on the head)."""
@@ -192,12 +166,14 @@ class PlacementConfig:
     evaluation: str = ""
     """Resource of the nodes where the periodic greedy evaluations run."""
 
-    def __post_init__(self) -> None:
+    @model_validator(mode="after")
+    def _custom_resources(self) -> PlacementConfig:
         for role in ("learner", "rollout", "probe", "evaluation"):
             name = getattr(self, role)
             require(name == name.strip() and name not in RAY_OWN_RESOURCES,
                     f"placement.{role} must name a custom resource of the nodes (not one of Ray's own "
                     f"{', '.join(sorted(RAY_OWN_RESOURCES))}, no spaces around it), got {name!r}")
+        return self
 
     def request(self, role: str) -> dict[str, float]:
         """The custom resources an actor or task of ``role`` requests (``ray.remote(resources=...)``)."""
@@ -214,50 +190,46 @@ LABEL_SHARE = 0.001
 """Share of its role's resource that each actor requests: a label, so that one unit holds a thousand actors."""
 
 
-@dataclass(frozen=True)
-class RunConfig:
+class RunConfig(ConfigModel):
     """A whole training run."""
 
     scenario: str = "close-2b4a-30"
     """Registry name of the scenario (``sosmarl scenarios`` lists them)."""
     scenario_set: tuple[str, ...] = ()
     """Scenario overrides as ``key=value`` strings (e.g. ``max_steps=100``)."""
-    map_seed: int = 0
+    map_seed: int = Field(0, ge=0)
     """Seed of the scenario's map: one map for the whole run."""
-    seed: int = 0
+    seed: int = Field(0, ge=0)
     """Seed of the networks, the workers' episodes and the minibatch order."""
     algorithm: Algorithm = Algorithm.SOS
     """Learning algorithm (``sosmarl train --algo``)."""
-    baselines: BaselineConfig = field(default_factory=BaselineConfig)
+    baselines: BaselineConfig = BaselineConfig()
     """Hyperparameters of the baselines (read only when ``algorithm`` is not sos)."""
-    model: ModelConfig = field(default_factory=ModelConfig)
+    model: ModelConfig = ModelConfig()
     """Network sizes."""
-    grouping: GroupingConfig = field(default_factory=GroupingConfig)
+    grouping: GroupingConfig = GroupingConfig()
     """Self-organised grouping and its ablations."""
-    loss: LossConfig = field(default_factory=LossConfig)
+    loss: LossConfig = LossConfig()
     """Loss coefficients and targets."""
-    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    learner: LearnerConfig = LearnerConfig()
     """The update step."""
-    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    rollout: RolloutConfig = RolloutConfig()
     """Rollout workers."""
-    probe: ProbeConfig = field(default_factory=ProbeConfig)
+    probe: ProbeConfig = ProbeConfig()
     """Counterfactual-probe pool: its size and the labels it makes (one flat section)."""
-    explore: ExplorationConfig = field(default_factory=ExplorationConfig)
+    explore: ExplorationConfig = ExplorationConfig()
     """Training-side exploration aids: shaping and start curriculum (evaluation never uses them)."""
-    limits: RunLimits = field(default_factory=RunLimits)
+    limits: RunLimits = RunLimits()
     """Stopping, checkpoints, evaluation."""
-    cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    cluster: ClusterConfig = ClusterConfig()
     """Ray cluster and metrics endpoint."""
-    placement: PlacementConfig = field(default_factory=PlacementConfig)
+    placement: PlacementConfig = PlacementConfig()
     """Which nodes each role runs on (custom resources); empty: wherever Ray finds CPUs."""
-    store: RunStoreConfig = field(default_factory=RunStoreConfig)
+    store: RunStoreConfig = RunStoreConfig()
     """Run-store write rates and outage handling (the store itself: ``--run-store`` / SOSMARL_RUN_STORE)."""
 
-    def __post_init__(self) -> None:
-        require(
-            self.map_seed >= 0 and self.seed >= 0,
-            f"seeds must be >= 0, got map_seed={self.map_seed}, seed={self.seed}",
-        )
+    @model_validator(mode="after")
+    def _sections_agree(self) -> RunConfig:
         require(
             self.probe.neighbour_distance == self.grouping.neighbour_distance,
             f"probe.neighbour_distance ({self.probe.neighbour_distance}) must equal "
@@ -269,6 +241,7 @@ class RunConfig:
             f"algorithm {self.algorithm.value} acts per agent: it needs grouping.mode=none and probe.num_workers=0 "
             f"(got {self.grouping.mode.value} and {self.probe.num_workers}; `sosmarl train --algo` sets both)",
         )
+        return self
 
 
 def rollout_settings(config: RunConfig, seed: int, probe_fraction: float | None = None) -> RolloutSettings:

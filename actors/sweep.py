@@ -19,7 +19,7 @@ early stopping (docs/OPERATIONS.md, "Sweeps"):
 
 Everything is checked here, before Ray starts (``check_sweep``): a bad sweep is one :class:`SweepError`
 line, exit status 2. The trial's run config is built by :func:`trial_config`, from the same loader as
-``sosmarl train`` (``learner.config_io``), so a value the search samples is checked as a typed one would be.
+``sosmarl train`` (``common.config_io``), so a value the search samples is checked as a typed one would be.
 This module imports neither Ray nor torch.
 """
 

@@ -48,7 +48,7 @@ def main() -> int:
     learners = {}
     for precision in precisions:
         torch.manual_seed(config.seed)
-        learner_config = dataclasses.replace(config.learner, precision=precision)
+        learner_config = config.learner.replace(precision=precision)
         learners[precision] = Learner(Policy(config.model, config.grouping, seed=config.seed), learner_config,
                                       config.loss, seed=config.seed)
     phases: dict[Precision, list[dict[str, float]]] = {p: [] for p in precisions}

@@ -1,23 +1,17 @@
-"""Generic loader of frozen config dataclasses: nested dicts, YAML files and ``--set`` overrides.
+"""The config plumbing around the pydantic models of ``common.config_model``: YAML files, ``--set`` overrides
+and one-line errors.
 
-Strict by design: an unknown key, a value of the wrong type or a value that a
-config's ``__post_init__`` rejects raises :class:`ConfigError` whose message
-names the full dotted path of the offending key, so a typo in a YAML file or
-on the command line never silently falls back to a default.
-Every config's ``__post_init__`` validates through :func:`require` (one call
-per rule, the message as the user reads it); no config raises by hand.
-A config may list in ``MERGED_SECTIONS`` (a ``ClassVar``) former sub-sections
-whose keys are now its own: the old spelling is refused with the new key's
-name (``'probe.labels.window' is now 'probe.window'``).
-
-Supported field types: ``int``, ``float``, ``bool``, ``str``, ``enum.Enum``
-subclasses (given by value or by name), ``tuple[T, ...]`` and ``tuple[A, B]``,
-``X | None`` and nested config dataclasses.
+Strict by design: an unknown key, a value of the wrong type or a value out of its bounds raises
+:class:`ConfigError` whose message names the full dotted key and what is accepted (``probe.window must be
+>= 1, got 0``), so a typo in a YAML file or on the command line never silently falls back to a default.
+pydantic validates; :func:`error_message` turns the first error of its ``ValidationError`` into that line.
+A config's cross-field rules validate through :func:`require` (one call per rule, the message as the user
+reads it). A config may list in ``MERGED_SECTIONS`` former sub-sections whose keys are now its own: the old
+spelling is refused with the new key's name (``'probe.labels.window' is now 'probe.window'``).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import types
 import typing
@@ -26,13 +20,11 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
+from pydantic import BaseModel, ValidationError
 
 from common.input_error import InputError
 
-T = TypeVar("T")
-
-_TRUE_STRINGS = frozenset({"true", "yes", "on", "1"})
-_FALSE_STRINGS = frozenset({"false", "no", "off", "0"})
+T = TypeVar("T", bound=BaseModel)
 
 
 class ConfigError(InputError):
@@ -40,7 +32,7 @@ class ConfigError(InputError):
 
 
 def require(ok: bool, message: str) -> None:
-    """Raise :class:`ConfigError` with ``message`` unless ``ok``: the one way a config's ``__post_init__`` validates.
+    """Raise :class:`ConfigError` with ``message`` unless ``ok``: the one way a config's cross-field rule validates.
 
     ``message`` is the whole one-line error (it names the key, e.g. ``"probe.window must be >= 1, got 0"``);
     the loader prefixes the section path where the message does not already start with it.
@@ -49,110 +41,49 @@ def require(ok: bool, message: str) -> None:
         raise ConfigError(message)
 
 
-def _where(path: str) -> str:
-    return path if path else "<root>"
+_EXPECTED = {"int": "an int", "float": "a float", "bool": "a bool (true/false)", "string": "a string",
+             "tuple": "a list", "list": "a list"}
+_BOUNDS = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
 
 
-def _coerce_scalar(value: Any, kind: type, path: str) -> Any:
-    if kind is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.strip().lower() in _TRUE_STRINGS | _FALSE_STRINGS:
-            return value.strip().lower() in _TRUE_STRINGS
-        raise ConfigError(f"{_where(path)}: expected a bool (true/false), got {value!r}")
-    if kind is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        if isinstance(value, str):
-            try:
-                return int(value.strip())
-            except ValueError:
-                pass
-        raise ConfigError(f"{_where(path)}: expected an int, got {value!r}")
-    if kind is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        if isinstance(value, str):
-            try:
-                return float(value.strip())
-            except ValueError:
-                pass
-        raise ConfigError(f"{_where(path)}: expected a float, got {value!r}")
-    if kind is str:
-        if isinstance(value, str):
-            return value
-        raise ConfigError(f"{_where(path)}: expected a string, got {value!r}")
-    if isinstance(kind, type) and issubclass(kind, enum.Enum):
-        if isinstance(value, kind):
-            return value
-        for member in kind:
-            if value == member.value or (isinstance(value, str) and value == member.name):
-                return member
-        valid = ", ".join(repr(m.value) for m in kind)
-        raise ConfigError(f"{_where(path)}: {value!r} is not a valid {kind.__name__}; valid: {valid}")
-    raise ConfigError(f"{_where(path)}: unsupported field type {kind!r}")
-
-
-def _coerce(value: Any, hint: Any, path: str) -> Any:
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(hint)
-        if value is None and type(None) in args:
+def _model_at(cls: type[BaseModel], loc: Sequence[int | str]) -> type[BaseModel] | None:
+    """The config class that ``loc`` (field names from ``cls`` down) points to, None where it is no config."""
+    node: Any = cls
+    for part in loc:
+        if not (isinstance(node, type) and issubclass(node, BaseModel)) or part not in node.model_fields:
             return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(value, arg, path)
-            except ConfigError as err:
-                errors.append(str(err))
-        raise ConfigError(errors[0] if len(errors) == 1 else f"{_where(path)}: {value!r} matches none of {hint}")
-    if origin is tuple:
-        args = typing.get_args(hint)
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{_where(path)}: expected a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(f"{_where(path)}: expected a list of {len(args)} items, got {len(value)}")
-        return tuple(_coerce(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    if dataclasses.is_dataclass(hint) and isinstance(hint, type):
-        if isinstance(value, hint):
-            return value
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{_where(path)}: expected a mapping for {hint.__name__}, got {value!r}")
-        return from_dict(hint, value, path)
-    return _coerce_scalar(value, hint, path)
+        node = node.model_fields[str(part)].annotation
+        if typing.get_origin(node) in (typing.Union, types.UnionType):
+            node = next((a for a in typing.get_args(node) if a is not type(None)), None)
+    return node if isinstance(node, type) and issubclass(node, BaseModel) else None
 
 
-def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
-    """Build the config dataclass ``cls`` from a nested mapping; missing keys take their defaults.
+def _dotted(prefix: str, loc: Sequence[int | str]) -> str:
+    path = prefix
+    for part in loc:
+        path = f"{path}[{part}]" if isinstance(part, int) else (f"{path}.{part}" if path else str(part))
+    return path
 
-    Raises ConfigError for an unknown key (listing the valid ones), a value of
-    the wrong type, or a value that the dataclass's ``__post_init__`` rejects.
-    """
-    if not (dataclasses.is_dataclass(cls) and isinstance(cls, type)):
-        raise TypeError(f"{cls!r} is not a dataclass type")
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{_where(path)}: expected a mapping for {cls.__name__}, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = [k for k in data if k not in fields]
-    if unknown:
-        key = f"{path}.{unknown[0]}" if path else str(unknown[0])
-        if unknown[0] in getattr(cls, "MERGED_SECTIONS", ()):
-            raise ConfigError(_merged_section_message(key, data[unknown[0]], path))
-        raise ConfigError(f"unknown config key {key!r}; valid keys of {cls.__name__}: {', '.join(sorted(fields))}")
-    kwargs = {name: _coerce(value, hints[name], f"{path}.{name}" if path else name) for name, value in data.items()}
-    try:
-        return cls(**kwargs)
-    except ConfigError as err:
-        message = str(err)
-        # A config whose own messages name their dotted key (``probe.window must be >= 1``) is not prefixed again.
-        raise ConfigError(f"{path}: {message}" if path and not message.startswith(f"{path}.") else message) from None
+
+def _number(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _accepted_range(owner: type[BaseModel] | None, name: Any, ctx: Mapping[str, Any]) -> str:
+    """``>= 1``, ``lie in [0, 1)`` or ``lie in 0..19``: the bounds of field ``name`` of ``owner``."""
+    bounds = dict(ctx)
+    field = owner.model_fields.get(str(name)) if owner is not None else None
+    if field is not None:
+        bounds = {key: getattr(m, key) for m in field.metadata for key in _BOUNDS if hasattr(m, key)}
+    low = next(((k, v) for k, v in bounds.items() if k in ("ge", "gt")), None)
+    high = next(((k, v) for k, v in bounds.items() if k in ("le", "lt")), None)
+    if low is None or high is None:
+        key, value = low or high or next(iter(ctx.items()))
+        return f"be {_BOUNDS[key]} {_number(value)}"
+    if field is not None and field.annotation is int and low[0] == "ge" and high[0] == "le":
+        return f"lie in {low[1]}..{high[1]}"
+    return (f"lie in {'[' if low[0] == 'ge' else '('}{_number(low[1])}, "
+            f"{_number(high[1])}{']' if high[0] == 'le' else ')'}")
 
 
 def _merged_section_message(key: str, value: Any, path: str) -> str:
@@ -165,12 +96,52 @@ def _merged_section_message(key: str, value: Any, path: str) -> str:
     return f"config key {key!r} is gone: its keys are keys of {section} itself"
 
 
+def error_message(err: ValidationError, cls: type[BaseModel], prefix: str = "") -> str:
+    """The one-line message of the first error of ``err``, raised validating ``cls`` mounted at ``prefix``."""
+    first = err.errors(include_url=False)[0]
+    kind, loc, value, ctx = first["type"], first["loc"], first.get("input"), first.get("ctx") or {}
+    key, owner = _dotted(prefix, loc) or "<root>", _model_at(cls, loc[:-1]) if loc else None
+    if kind == "extra_forbidden" and owner is not None:
+        if loc[-1] in getattr(owner, "MERGED_SECTIONS", ()):
+            return _merged_section_message(key, value, _dotted(prefix, loc[:-1]))
+        return f"unknown config key {key!r}; valid keys of {owner.__name__}: {', '.join(sorted(owner.model_fields))}"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        return f"{key} must {_accepted_range(owner, loc[-1] if loc else None, ctx)}, got {_number(value)}"
+    if kind in ("value_error", "assertion_error") and "error" in ctx:
+        message = str(ctx["error"])
+        if _model_at(cls, loc) is None and loc:  # a field's own check: the key, then what it accepts
+            return f"{key}: {message}"
+        path = _dotted(prefix, loc)  # a config's cross-field rule: its message, under its section's name
+        return f"{path}: {message}" if path and not message.startswith(f"{path}.") else message
+    if kind in ("model_type", "dict_type", "model_attributes_type"):
+        return f"{key}: expected a mapping for {ctx.get('class_name', 'a config section')}, got {value!r}"
+    expected = _EXPECTED.get(kind.partition("_")[0])
+    if expected is not None:
+        return f"{key}: expected {expected}, got {value!r}"
+    return f"{key}: {' '.join(first['msg'].split())}, got {value!r}"
+
+
+def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
+    """Build the config ``cls`` from a nested mapping; missing keys take their defaults.
+
+    Raises ConfigError for an unknown key (listing the valid ones), a value of the wrong type or one that
+    the config rejects; ``path`` (default: the class's own ``SECTION``) is where ``cls`` sits in the run config.
+    """
+    prefix = path or getattr(cls, "SECTION", "")
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{prefix or '<root>'}: expected a mapping for {cls.__name__}, got {data!r}")
+    try:
+        return cls.model_validate(dict(data))
+    except ValidationError as err:
+        raise ConfigError(error_message(err, cls, prefix)) from None
+
+
 def to_dict(config: Any) -> dict[str, Any]:
     """Plain nested dict of a config (enums as their values, tuples as lists): YAML/JSON ready."""
 
     def plain(value: Any) -> Any:
-        if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value) if f.init}
+        if isinstance(value, BaseModel):
+            return {name: plain(getattr(value, name)) for name in type(value).model_fields}
         if isinstance(value, enum.Enum):
             return value.value
         if isinstance(value, tuple):

@@ -33,8 +33,6 @@ def make_learner(
     if algorithm in ("qmix", "vdn"):
         cfg = baselines.qmix
         if algorithm == "vdn" and not cfg.vdn:
-            from dataclasses import replace
-
-            cfg = replace(cfg, vdn=True)
+            cfg = cfg.replace(vdn=True)
         return QmixLearner(policy, cfg, seed=seed)
     raise ConfigError(f"unknown algorithm {algorithm!r}: choose sos, {', '.join(BASELINES)}")

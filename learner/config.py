@@ -1,18 +1,20 @@
 """Model-side configs of SOS-MARL (networks, grouping, losses) and the project's config entry points.
 
-Every config is a frozen dataclass with a docstring per field; derived values
-are properties. Configs are built with :func:`from_dict` / :func:`load_yaml`
-(strict: unknown keys, wrong types and invalid values raise
-:class:`ConfigError`), and later configs (the trainer's) compose these as
-nested fields.
+Every config is a frozen pydantic model (``common.config_model.ConfigModel``) with a docstring per field
+(its description) and its bounds as ``Field`` constraints; derived values are properties. Configs are built
+by keywords or with :func:`from_dict` / :func:`load_yaml` (strict: unknown keys, wrong types and invalid
+values raise :class:`ConfigError`), and later configs (the trainer's) compose these as nested fields.
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from typing import Annotated
+
+from pydantic import Field, model_validator
 
 from env_server.constants import NUM_ACTIONS
+from common.config_model import ConfigModel
 from common.config_io import (
     ConfigError,
     apply_overrides,
@@ -26,6 +28,7 @@ from common.config_io import (
 
 __all__ = [
     "ConfigError",
+    "ConfigModel",
     "GroupingConfig",
     "AdvantageForm",
     "GroupingMode",
@@ -43,6 +46,10 @@ __all__ = [
 ]
 
 
+_Channels = Annotated[int, Field(ge=1)]
+"""A convolution's channel count."""
+
+
 class StatePooling(enum.Enum):
     """How the global-state encoder pools a set of entities into one vector."""
 
@@ -52,52 +59,49 @@ class StatePooling(enum.Enum):
     """One learned query attends over the set (pooling by multi-head attention)."""
 
 
-@dataclass(frozen=True)
-class ModelConfig:
+class ModelConfig(ConfigModel):
     """Sizes of the SOS-MARL networks (one set shared by actor, critic, mixer and scoring nets)."""
 
-    embed_dim: int = 64
+    SECTION = "model"
+
+    embed_dim: int = Field(64, ge=1)
     """d: width of observation codes, transformer tokens and action embeddings."""
-    num_heads: int = 2
+    num_heads: int = Field(2, ge=1)
     """Attention heads of the group encoder, the decoders and the GAT fusion; divides embed_dim.
 
     Few heads on purpose: groups have K <= 4 tokens, where attention costs per (group, head)
     pair, not per FLOP (4 heads measured 1.6x slower than 2 forward + backward)."""
-    encoder_layers: int = 1
+    encoder_layers: int = Field(1, ge=0)
     """Transformer encoder blocks over a group's codes."""
-    decoder_layers: int = 1
+    decoder_layers: int = Field(1, ge=1)
     """Causal decoder blocks of the actor and of the critic (each has its own)."""
-    mlp_ratio: int = 2
+    mlp_ratio: int = Field(2, ge=1)
     """Hidden width of every transformer MLP, as a multiple of embed_dim."""
-    obs_boxes: int = 3
+    obs_boxes: int = Field(3, ge=1)
     """x: box maps per observation (the observation has 3 + 2x channels)."""
-    env_cnn_channels: tuple[int, int] = (16, 32)
+    env_cnn_channels: tuple[_Channels, _Channels] = (16, 32)
     """Channels of the two 2x2 stride-2 convolutions of the environment-map CNN (12x12 -> 6x6 -> 3x3)."""
-    box_cnn_channels: tuple[int, int] = (8, 16)
+    box_cnn_channels: tuple[_Channels, _Channels] = (8, 16)
     """Channels of the box-map CNN (shared by the x box maps, which carry one 2x2 box each)."""
-    mixer_hidden: int = 32
+    mixer_hidden: int = Field(32, ge=1)
     """Hidden width of the QMIX mixing layer."""
-    state_dim: int = 64
+    state_dim: int = Field(64, ge=1)
     """Width of the global-state encoding that feeds the mixer's hypernetworks."""
     state_pooling: StatePooling = StatePooling.MEAN
     """Entity-set pooling of the global-state encoder."""
-    scoring_hidden: int = 32
+    scoring_hidden: int = Field(32, ge=1)
     """Hidden width of the affect GRU and of the related-score MLP."""
     mask_wall_moves: bool = True
     """Mask moves into a wall out of the actor's choices and out of the critic's max over actions
     (``learner.networks.action_mask``): they are no-ops, and a greedy policy that picks one loops forever."""
 
-    def __post_init__(self) -> None:
-        for name in ("embed_dim", "num_heads", "mlp_ratio", "obs_boxes", "mixer_hidden", "state_dim", "scoring_hidden"):
-            require(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
-        require(self.encoder_layers >= 0, f"encoder_layers must be >= 0, got {self.encoder_layers}")
-        require(self.decoder_layers >= 1, f"decoder_layers must be >= 1, got {self.decoder_layers}")
+    @model_validator(mode="after")
+    def _heads_divide_width(self) -> ModelConfig:
         require(
             self.embed_dim % self.num_heads == 0,
             f"embed_dim ({self.embed_dim}) must be divisible by num_heads ({self.num_heads})",
         )
-        for name in ("env_cnn_channels", "box_cnn_channels"):
-            require(all(c >= 1 for c in getattr(self, name)), f"{name} must be positive, got {getattr(self, name)}")
+        return self
 
     @property
     def obs_channels(self) -> int:
@@ -133,26 +137,22 @@ class DecisionOrder(enum.Enum):
     workers): an untrained sigma differs between agents by ~0.002 and its order flips at random."""
 
 
-@dataclass(frozen=True)
-class GroupingConfig:
+class GroupingConfig(ConfigModel):
     """Self-organised grouping (DESIGN.md 3.2)."""
+
+    SECTION = "grouping"
 
     mode: GroupingMode = GroupingMode.AUTO
     """Which grouping procedure runs every step."""
-    tau: float = 0.5
+    tau: float = Field(0.5, ge=0, le=1)
     """Edge threshold: i and j are joined when w_ij > tau (auto and random modes)."""
-    neighbour_distance: float = 3.0
+    neighbour_distance: float = Field(3.0, gt=0)
     """v: only agents at Euclidean cell distance < v are candidate pairs."""
-    max_group_size: int = 4
+    max_group_size: int = Field(4, ge=1)
     """Cap on the size of a group in auto and random modes (single mode ignores it)."""
     order: DecisionOrder = DecisionOrder.AFFECT
     """The decision order inside a group (random mode draws sigma at random, so ``affect`` is a random order
     there); ``index`` where no probe workers train the affect scorer."""
-
-    def __post_init__(self) -> None:
-        require(0.0 <= self.tau <= 1.0, f"tau must lie in [0, 1], got {self.tau}")
-        require(self.neighbour_distance > 0.0, f"neighbour_distance must be > 0, got {self.neighbour_distance}")
-        require(self.max_group_size >= 1, f"max_group_size must be >= 1, got {self.max_group_size}")
 
 
 class ReturnTarget(enum.Enum):
@@ -180,19 +180,20 @@ class AdvantageForm(enum.Enum):
     its group, so the real returns teach it directly, in the batch that saw them."""
 
 
-@dataclass(frozen=True)
-class LossConfig:
+class LossConfig(ConfigModel):
     """Coefficients and targets of the SOS-MARL losses (DESIGN.md 3.4)."""
 
-    clip_eps: float = 0.2
+    SECTION = "loss"
+
+    clip_eps: float = Field(0.2, gt=0, lt=1)
     """PPO clip range epsilon of the per-agent ratio (paper eq. 2)."""
-    entropy_coef: float = 0.03
+    entropy_coef: float = Field(0.03, ge=0)
     """Weight of the entropy bonus (subtracted from the actor loss) at the first update."""
     entropy_coef_final: float = 0.002
     """Entropy weight reached after ``entropy_decay_updates`` updates, linearly (< 0: no schedule, the
     weight stays ``entropy_coef``). A high start keeps the team exploring until the critic has seen joint
     pushes; the decay lets the policy sharpen on what it learned."""
-    entropy_decay_updates: int = 200
+    entropy_decay_updates: int = Field(200, ge=0)
     """Updates over which the entropy weight moves from ``entropy_coef`` to ``entropy_coef_final``."""
     entropy_decay_after_curriculum: bool = True
     """Count the schedule's updates from the first batch whose episodes start from the scenario's own
@@ -201,23 +202,23 @@ class LossConfig:
     final greedy 0.52-0.62 against 0.03-0.20 without it, docs/LEARNING.md); False: from the first update, when
     the weight reaches its floor around curriculum level 3. A run without a curriculum (fixed starts, or
     ``explore.curriculum: false``) decays from its first update either way."""
-    gamma: float = 0.99
+    gamma: float = Field(0.99, ge=0, le=1)
     """Discount factor of the TD targets."""
     target: ReturnTarget = ReturnTarget.LAMBDA
     """TD(lambda) or n-step target for Q_tot."""
-    td_lambda: float = 0.8
+    td_lambda: float = Field(0.8, ge=0, le=1)
     """lambda of the TD(lambda) target."""
-    n_step: int = 3
+    n_step: int = Field(3, ge=1)
     """n of the n-step target."""
-    td_coef: float = 1.0
+    td_coef: float = Field(1.0, ge=0)
     """Weight of the TD loss on Q_tot (paper eq. 3)."""
-    decomposition_coef: float = 1.0
+    decomposition_coef: float = Field(1.0, ge=0)
     """Weight of the recursive decomposition loss Q^m -> V^{m+1}."""
-    aux_coef: float = 0.1
+    aux_coef: float = Field(0.1, ge=0)
     """Weight of the auxiliary state-reconstruction loss (paper eq. 1)."""
-    affect_coef: float = 1.0
+    affect_coef: float = Field(1.0, ge=0)
     """Weight of the affect-score MSE."""
-    related_coef: float = 1.0
+    related_coef: float = Field(1.0, ge=0)
     """Weight of the related-score MSE."""
     normalise_advantages: bool = False
     """Normalise each advantage (critic and GAE) to zero mean, unit std over the valid agents of a minibatch.
@@ -227,17 +228,17 @@ class LossConfig:
     the value differences until the joint pushes show up."""
     advantage: AdvantageForm = AdvantageForm.SEQUENTIAL
     """The actor's advantage (see AdvantageForm)."""
-    advantage_mix: float = 0.5
+    advantage_mix: float = Field(0.5, ge=0, le=1)
     """alpha of ``advantage: mix``: A = alpha A_GAE + (1 - alpha) (Q^m - V^m)."""
     match_leader_scale: bool = False
     """With ``advantage: sequential``: rescale the leaders' critic advantages in each minibatch to the spread of
     the last deciders' GAE advantages (``learner.advantages.match_leader_scale``), so that a group's leader
     does not learn several times slower than its last decider."""
-    gae_lambda: float = 0.95
+    gae_lambda: float = Field(0.95, ge=0, le=1)
     """lambda of the GAE advantage (MAPPO's and MAT's default)."""
-    value_coef: float = 0.5
+    value_coef: float = Field(0.5, ge=0)
     """Weight of the value head's MSE against the GAE return targets."""
-    anchor_coef: float = 1.0
+    anchor_coef: float = Field(1.0, ge=0)
     """Weight of the VDN-style anchor (sum of a state's Q_g -> the TD target of Q_tot), which keeps the group
     values, and so the critic's advantage, sensitive to the joint action (docs/LEARNING.md)."""
 
@@ -249,24 +250,3 @@ class LossConfig:
             return self.entropy_coef_final
         frac = min(1.0, updates / self.entropy_decay_updates)
         return self.entropy_coef + frac * (self.entropy_coef_final - self.entropy_coef)
-
-    def __post_init__(self) -> None:
-        require(0.0 < self.clip_eps < 1.0, f"clip_eps must lie in (0, 1), got {self.clip_eps}")
-        require(0.0 <= self.gamma <= 1.0, f"gamma must lie in [0, 1], got {self.gamma}")
-        require(0.0 <= self.td_lambda <= 1.0, f"td_lambda must lie in [0, 1], got {self.td_lambda}")
-        require(self.n_step >= 1, f"n_step must be >= 1, got {self.n_step}")
-        require(0.0 <= self.advantage_mix <= 1.0, f"advantage_mix must lie in [0, 1], got {self.advantage_mix}")
-        require(self.entropy_decay_updates >= 0,
-                f"entropy_decay_updates must be >= 0, got {self.entropy_decay_updates}")
-        require(0.0 <= self.gae_lambda <= 1.0, f"gae_lambda must lie in [0, 1], got {self.gae_lambda}")
-        for name in (
-            "entropy_coef",
-            "td_coef",
-            "decomposition_coef",
-            "aux_coef",
-            "affect_coef",
-            "related_coef",
-            "value_coef",
-            "anchor_coef",
-        ):
-            require(getattr(self, name) >= 0.0, f"{name} must be >= 0, got {getattr(self, name)}")

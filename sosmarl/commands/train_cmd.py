@@ -174,7 +174,7 @@ def _config_and_run_dir(args: argparse.Namespace) -> tuple[RunConfig, RunDirecto
     if config_path is None:
         from actors.run_config import RunConfig, scenario_config
 
-        config_path = scenario_config(args.scenario or RunConfig.scenario)
+        config_path = scenario_config(args.scenario or RunConfig.model_fields["scenario"].default)
         if config_path is not None:
             print(f"config: {config_path} (the recipe of this scenario; --config overrides it)", file=sys.stderr)
     config = load_run_config(config_path, _overrides(args))

@@ -1,29 +1,31 @@
-"""Every config validates one way: its ``__post_init__`` calls ``common.config_io.require`` (docs/INTERFACES.md).
+"""Every config validates one way (docs/INTERFACES.md): a frozen pydantic model (``common.config_model``) that
+refuses unknown keys, its bounds as ``Field`` constraints, its cross-field rules in ``model_validator`` methods
+that call ``common.config_io.require``.
 
-Pure source and dataclass inspection: no Ray, no torch.
+Pure source and model inspection: no Ray, no torch.
 """
 
 from __future__ import annotations
 
 import ast
-import dataclasses
 import inspect
 import textwrap
-import typing
 from pathlib import Path
 
 import pytest
+from pydantic import BaseModel
 
 from actors.run_config import RunConfig
 from common import config_io
 from common.config_io import ConfigError, require
+from common.config_model import ConfigModel
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("learner", "actors", "runstore")
 
 
-def _config_classes() -> list[type]:
-    """RunConfig and every config dataclass nested in it, down to the leaves."""
+def _config_classes() -> list[type[ConfigModel]]:
+    """RunConfig and every config model nested in it, down to the leaves."""
     seen: list[type] = []
     todo: list[type] = [RunConfig]
     while todo:
@@ -31,9 +33,8 @@ def _config_classes() -> list[type]:
         if cls in seen:
             continue
         seen.append(cls)
-        hints = typing.get_type_hints(cls)
-        todo += [hints[f.name] for f in dataclasses.fields(cls)
-                 if dataclasses.is_dataclass(hints[f.name]) and isinstance(hints[f.name], type)]
+        todo += [f.annotation for f in cls.model_fields.values()
+                 if isinstance(f.annotation, type) and issubclass(f.annotation, BaseModel)]
     return seen
 
 
@@ -52,24 +53,34 @@ def test_require_raises_config_error_with_the_message_as_given() -> None:
     assert str(err.value) == "probe.window must be >= 1, got 0"
 
 
-def test_every_section_of_the_run_config_validates_through_require() -> None:
+def test_every_section_of_the_run_config_is_a_frozen_strict_described_model() -> None:
     classes = _config_classes()
     names = {cls.__name__ for cls in classes}
     assert {"RunConfig", "ModelConfig", "GroupingConfig", "LossConfig", "LearnerConfig", "MappoConfig", "QmixConfig",
             "RolloutConfig", "ProbeConfig", "ExplorationConfig", "RunLimits", "ClusterConfig",
-            "RunStoreConfig"} <= names
+            "RunStoreConfig", "BaselineConfig"} <= names
     for cls in classes:
-        if "__post_init__" not in vars(cls):
-            continue  # a pure composition (BaselineConfig): its parts validate themselves
-        post_init = cls.__post_init__
-        tree = ast.parse(textwrap.dedent(inspect.getsource(post_init)))
-        raises, calls = _raises_and_require_calls(tree)
-        assert raises == [] and calls >= 1, f"{cls.__qualname__}.__post_init__ must validate through require()"
-        assert post_init.__globals__["require"] is config_io.require, cls
+        assert issubclass(cls, ConfigModel), cls
+        assert cls.model_config["frozen"] and cls.model_config["extra"] == "forbid", cls
+        assert "__post_init__" not in vars(cls), cls
+        undescribed = [name for name, f in cls.model_fields.items() if not f.description]
+        assert undescribed == [], f"{cls.__name__}: fields without a docstring: {undescribed}"
+        assert cls is RunConfig or cls.SECTION, f"{cls.__name__} names no SECTION for its errors"
+
+
+def test_cross_field_rules_validate_through_require() -> None:
+    for cls in _config_classes():
+        for decorator in cls.__pydantic_decorators__.model_validators.values():
+            function = decorator.func
+            tree = ast.parse(textwrap.dedent(inspect.getsource(function)))
+            raises, calls = _raises_and_require_calls(tree)
+            assert raises == [] and calls >= 1, f"{cls.__qualname__}.{function.__name__} must validate through require()"
+            assert function.__globals__["require"] is config_io.require, cls
 
 
 def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
-    """No second copy of the helper, and no config class (by name) outside the run config's tree raising by hand."""
+    """No second copy of the helper, and no config class (by name) raising by hand in a validator or a
+    ``__post_init__``."""
     helpers, hand_raised = [], []
     for package in PACKAGES:
         for source in sorted((ROOT / package).rglob("*.py")):
@@ -80,7 +91,9 @@ def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
                     helpers.append(f"{where}:{node.lineno}")
                 if isinstance(node, ast.ClassDef) and node.name.endswith("Config"):
                     for item in node.body:
-                        if isinstance(item, ast.FunctionDef) and item.name == "__post_init__":
+                        validator = any(isinstance(d, ast.Call) and getattr(d.func, "id", "") == "model_validator"
+                                        for d in getattr(item, "decorator_list", ()))
+                        if isinstance(item, ast.FunctionDef) and (item.name == "__post_init__" or validator):
                             raises, _ = _raises_and_require_calls(item)
                             hand_raised += [f"{where}:{line} ({node.name})" for line in raises]
     assert helpers == []

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
 
 from learner.config import (
     ConfigError,
+    ConfigModel,
     GroupingConfig,
     GroupingMode,
     LossConfig,
@@ -24,15 +24,14 @@ from learner.config import (
 )
 
 
-@dataclass(frozen=True)
-class ComposedConfig:
+class ComposedConfig(ConfigModel):
     """A trainer-like config composing the model-side ones (as a later TrainConfig will)."""
 
-    model: ModelConfig = field(default_factory=ModelConfig)
+    model: ModelConfig = ModelConfig()
     """Networks."""
-    grouping: GroupingConfig = field(default_factory=GroupingConfig)
+    grouping: GroupingConfig = GroupingConfig()
     """Grouping."""
-    loss: LossConfig = field(default_factory=LossConfig)
+    loss: LossConfig = LossConfig()
     """Losses."""
     name: str = "run"
     """Run name."""
@@ -116,7 +115,10 @@ def test_validation_hook_messages(cls: type, data: dict, fragment: str) -> None:
 def test_nested_validation_error_names_the_section() -> None:
     with pytest.raises(ConfigError) as err:
         from_dict(ComposedConfig, {"grouping": {"tau": -1}})
-    assert str(err.value).startswith("grouping:")
+    assert str(err.value) == "grouping.tau must lie in [0, 1], got -1"  # the full dotted key, what is accepted
+    with pytest.raises(ConfigError) as err:
+        from_dict(ComposedConfig, {"model": {"embed_dim": 30, "num_heads": 4}})
+    assert str(err.value).startswith("model: embed_dim (30) must be divisible")  # a cross-field rule: its section
 
 
 def test_config_error_is_a_value_error() -> None:

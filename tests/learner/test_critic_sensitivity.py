@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import pytest
 
-import dataclasses
 
 import numpy as np
 import torch
@@ -94,6 +93,6 @@ def test_critic_learns_that_a_lone_push_is_worse_than_stay(default_gap: float) -
 
 @pytest.mark.slow
 def test_without_the_anchor_encoder_gradients_and_replay_the_critic_sees_far_less(default_gap: float) -> None:
-    blind = dataclasses.replace(WARM, critic_trains_encoder=False, replay_batches=0, replay_steps=0)
+    blind = WARM.replace(critic_trains_encoder=False, replay_batches=0, replay_steps=0)
     gap = _train_critic(LossConfig(anchor_coef=0.0), blind)
     assert gap > default_gap + 0.1, (gap, default_gap)

@@ -25,7 +25,7 @@ def _world(seed: int = 1, n_envs: int = 3, steps: int = 6) -> WorldRollout:
 
 def _learner(**changes: object) -> Learner:
     torch.manual_seed(0)
-    config = dataclasses.replace(LearnerConfig(epochs=2, minibatches=2), **changes)
+    config = LearnerConfig(epochs=2, minibatches=2).replace(**changes)
     return Learner(Policy(MODEL, GROUPING, seed=0), config, LossConfig(), seed=3)
 
 
@@ -198,7 +198,7 @@ def test_entropy_schedule_starts_when_the_curriculum_is_done() -> None:
     assert fresh.schedule_updates == learner.schedule_updates == 3
     # the old behaviour: counted from the first update
     eager = Learner(Policy(MODEL, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1),
-                    dataclasses.replace(loss, entropy_decay_after_curriculum=False), seed=3)
+                    loss.replace(entropy_decay_after_curriculum=False), seed=3)
     world.set_weights(eager.weights())
     assert eager.update(dataclasses.replace(world.next_batch(), scenario_starts=False)).losses["entropy_coef"] == pytest.approx(0.02)
 
