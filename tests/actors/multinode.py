@@ -97,6 +97,19 @@ class Training:
         return sum(1 for t, _ in self.updates_at if start < t < end)
 
 
+def _newest_workers(placed: dict[str, dict[str, str]]) -> dict[int, dict[str, str]]:
+    """Rollout worker id -> its newest incarnation's state and node (``<run>:rollout:<id>[#<generation>]``)."""
+    newest: dict[int, tuple[int, dict[str, str]]] = {}
+    for name, where in placed.items():
+        if ":rollout:" not in name:
+            continue
+        worker, _, generation = name.rsplit(":", 1)[1].partition("#")
+        gen = int(generation or 0)
+        if int(worker) not in newest or gen > newest[int(worker)][0]:
+            newest[int(worker)] = (gen, where)
+    return {worker: where for worker, (_, where) in sorted(newest.items())}
+
+
 def _config(*extra: str) -> RunConfig:
     return load_run_config(scenario_config("arena-1b2a-10"), ["limits.eval_every=5", "limits.eval_episodes=20",
                                                               "limits.checkpoint_every=5", *extra])
@@ -132,8 +145,9 @@ def _start(name: str, out: Path, *settings: str, rollout_nodes: int, at_update: 
 
 def spread_loss_join(out: Path) -> dict[str, Any]:
     """Two rollout nodes of one CPU each and three rollout workers of one CPU: two run, one waits for room. At
-    update 12 one rollout node is removed, and its worker's replacement waits too; 5-60 s later (once the
-    other worker has fed two updates) a third rollout node with two CPUs joins and takes both."""
+    update 12 one rollout node is removed: its worker dies, and so does the waiting one when Ray had queued it
+    at that node's raylet; their replacements wait. 5-60 s later (once the other worker has fed two updates) a
+    third rollout node with two CPUs joins and takes what waits."""
     head, (first, second), run = _start("spread", out, "rollout.num_workers=3", "rollout.num_cpus=1",
                                         "limits.env_steps=10240000", rollout_nodes=2, at_update=12)
     names = ActorNames("spread")
@@ -151,9 +165,7 @@ def spread_loss_join(out: Path) -> dict[str, Any]:
     joined = time.monotonic()
 
     def waiting() -> bool:
-        states = _actor_nodes(names.run)
-        return any(where["state"] != "ALIVE" for name, where in states.items()
-                   if ":rollout:" in name and name != names.rollout(lost))
+        return any(where["state"] != "ALIVE" for where in _newest_workers(_actor_nodes(names.run)).values())
 
     while waiting() and run.thread.is_alive() and time.monotonic() - joined < 120.0:
         time.sleep(0.2)
@@ -166,6 +178,7 @@ def spread_loss_join(out: Path) -> dict[str, Any]:
     run.finish()
     return {"nodes": nodes, "lost_worker": lost, "placed_before_loss": placed_before,
             "placed_while_waiting": placed_while_waiting, "placed_after_join": placed_after_join,
+            "workers_after_join": {str(k): v for k, v in _newest_workers(placed_after_join).items()},
             "placed_at_end": _actor_nodes(names.run),
             "seconds_from_join_to_all_workers_alive": all_alive,
             "updates_between_loss_and_join": run.updates_between(removed, joined),

@@ -40,11 +40,13 @@ def test_roles_spread_workers_wait_for_room_and_a_joining_node_takes_them_and_th
     assert sorted(running.values()) == sorted([nodes["first"], nodes["second"]])  # one per rollout node
     spare = next(k for k, w in before.items() if k.startswith("rollout") and w["state"] != "ALIVE")
     assert before[spare]["state"] == "PENDING_CREATION"  # rollout.num_workers=3 asks for more than fits
-    replacement = f"spread:rollout:{lost}#1"
-    assert seen["placed_while_waiting"][replacement]["state"] == "PENDING_CREATION"  # no room left: it waits
-    end = seen["placed_at_end"]
-    assert end[replacement]["node"] == end[f"spread:{spare}"]["node"] == nodes["third"]  # the joining node took both
-    assert seen["worker_restarts"] == 1 and not seen["errors"]
+    assert seen["placed_while_waiting"][f"spread:rollout:{lost}#1"]["state"] == "PENDING_CREATION"  # no room: it waits
+    after = seen["workers_after_join"]  # each worker id's newest incarnation
+    assert sorted(after) == ["0", "1", "2"] and all(w["state"] == "ALIVE" for w in after.values()), after
+    on_third = [w for w in after.values() if w["node"] == nodes["third"]]
+    assert len(on_third) == 2 and sum(w["node"] == nodes["second"] for w in after.values()) == 1  # the joiner took two
+    # the lost worker's replacement, plus the waiting one where Ray had queued it at the lost node
+    assert seen["worker_restarts"] in (1, 2) and not seen["errors"]
     assert seen["updates_between_loss_and_join"] > 0 and seen["updates_after_join"] > 0  # the run went on
     _whole(seen)
     assert seen["evals"][-1] == 1.0  # the arena learned, as on one node
