@@ -159,6 +159,7 @@ def test_one_real_cell_then_skipped(ray_cluster: object, tmp_path: Path) -> None
     assert write_tables(tmp_path)
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 def test_compare_cli_tables_only_and_latency(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from sosmarl.cli import main
     from sosmarl.commands.compare_cmd import write_latency

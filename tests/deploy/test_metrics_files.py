@@ -50,6 +50,7 @@ def test_metric_names_follow_prometheus_conventions() -> None:
         assert name in types, name
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 def test_prometheus_config_parses_and_promtool_accepts_it() -> None:
     path = ROOT / "deploy" / "prometheus" / "prometheus.yml"
     config = yaml.safe_load(path.read_text())

@@ -266,6 +266,7 @@ def test_gym_env_passes_gymnasium_checker() -> None:
     assert [str(w.message) for w in caught] == []
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 def test_importing_env_server_is_cheap() -> None:
     # Registering BoxPush-v0 imports Gymnasium's registry (its one side effect), nothing of the env itself.
     code = (
@@ -279,6 +280,7 @@ def test_importing_env_server_is_cheap() -> None:
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=60)
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 @pytest.mark.parametrize("make_id", [ENV_ID, f"env_server:{ENV_ID}"])
 def test_gymnasium_make_after_importing_the_package(make_id: str) -> None:
     # A fresh interpreter: this process's registry has the id already. "env_server:BoxPush-v0" makes

@@ -14,9 +14,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 def test_the_learner_tests_import_without_the_actors_package() -> None:
     code = (
         "import importlib, importlib.abc, pathlib, sys\n"

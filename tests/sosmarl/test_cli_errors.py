@@ -256,6 +256,7 @@ def test_numba_cache_moves_out_of_an_unwritable_source_tree(tmp_path: Path) -> N
     assert configure_numba_cache({}, source_root=ROOT) is None  # a writable checkout keeps numba's default
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 def test_config_errors_show_before_torch_and_ray_are_imported(tmp_path: Path) -> None:
     code = (
         "import sys\n"

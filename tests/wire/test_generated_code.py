@@ -8,6 +8,8 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
 from tests.project import PACKAGES
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -20,6 +22,7 @@ def _generated(root: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in (root / GENERATED).glob("*_pb2*.py*")}
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 def test_generated_code_matches_the_protos(tmp_path: Path) -> None:
     subprocess.run([sys.executable, str(ROOT / "scripts" / "gen_protos.py"), "--out", str(tmp_path)],
                    check=True, capture_output=True)
@@ -46,6 +49,7 @@ def test_only_the_conversion_modules_touch_message_types() -> None:
     assert sorted(users) == sorted(str(Path(*name.split("/"))) for name in WIRE_MODULES)
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 def test_the_wheel_carries_the_proto_files(tmp_path: Path) -> None:
     """pyproject.toml's package data puts every .proto beside its generated code in a built wheel.
 

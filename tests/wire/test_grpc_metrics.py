@@ -128,6 +128,7 @@ def test_metrics_port_errors_are_one_line(command: str, capsys: pytest.CaptureFi
     assert len(errors) == 1 and f"error: cannot serve metrics on 127.0.0.1:{port}" in errors[0], errors
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 def test_serve_env_command_serves_its_metrics_port() -> None:
     with sosmarl_process("serve-env", "--port", "0", "--metrics-port", "0") as proc:
         assert proc.stdout is not None

@@ -48,6 +48,7 @@ def test_empty_token_file_is_refused(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "is empty" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # starts a process (the fast lane starts none)
 def test_serve_policy_command_serves_a_policy_file(tmp_path: Path) -> None:
     torch.manual_seed(0)
     save_policy(Policy(ModelConfig(embed_dim=16, num_heads=2)), tmp_path / "p.safetensors", version=5)
