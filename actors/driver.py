@@ -6,7 +6,7 @@ the worker, ``on_update_done`` publishes the weights and counts, and starts a ch
 evaluation when one is due, ``on_eval_done`` logs it, ``on_labels`` passes probe labels on. Faults
 have their handlers too (docs/SERVICE.md, "Faults"): ``on_rollout_lost`` replaces the worker,
 ``on_learner_lost`` takes the restarted learner back from its checkpoint, ``on_store_lost`` ends the
-run with a final checkpoint. The actors are reached only through :class:`Links`
+run with a final checkpoint. The actors are reached only through :class:`actors.loop_ports.Links`
 (``actors.wiring.RayLinks`` in the service, plain fakes in the tests), so every handler runs without Ray.
 """
 
@@ -17,7 +17,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from ray.exceptions import ObjectLostError, RayActorError, RayTaskError
@@ -25,13 +25,11 @@ from ray.exceptions import ObjectLostError, RayActorError, RayTaskError
 from actors.capacity import CapacityWatch
 from actors.checkpoints import CheckpointSchedule
 from actors.evaluation import EVAL_SEED, EvalResult
-from actors.messages import RolloutInfo, RunCounters, UpdateReport
-from actors.metrics import RunMetrics
+from actors.loop_ports import Links, LoopOutputs, ProbeSource, StartingPoint
+from actors.messages import RolloutInfo, UpdateReport
 from actors.progress import Progress, RecentEpisodes, StepRate
 from actors.run_config import RunConfig, run_config_dict, with_run_config
-from actors.run_dir import RunDirectory
 from learner.label_batch import LabelBatch
-from runstore.recorder import RunRecorder
 
 
 class LearnerDiedError(RuntimeError):
@@ -46,81 +44,18 @@ class CapacityLostError(RuntimeError):
     """No rollout worker could run for ``cluster.capacity_wait_seconds``; the run ended with a final checkpoint."""
 
 
-class Links(Protocol):
-    """What the loop asks of the actors."""
-
-    def launch_rollout(self, worker_id: int) -> tuple[Any, Any]:
-        """Start a rollout on the worker: (batch ref, info ref)."""
-
-    def replace_rollout(self, worker_id: int) -> None:
-        """A new worker in the slot of a dead one."""
-
-    def submit_update(self, batch_ref: Any) -> tuple[Any, Any]:
-        """Start an update from the batch: (report ref, weights ref)."""
-
-    def publish(self, version: int, weights_ref: Any) -> int:
-        """Make the weights the newest in the weight store; the version it held before (raises RayActorError
-        when the store is gone)."""
-
-    def add_labels(self, labels: list[LabelBatch]) -> None: ...
-
-    def eval_weights(self, newest_ref: Any) -> Any:
-        """A ref of the weights to evaluate now: the learner's moving average (``learner.ema_decay``), or
-        ``newest_ref``, the newest published weights, without one."""
-
-    def start_eval(self, weights_ref: Any, seed: int) -> Any:
-        """Start a greedy evaluation of the weights: its ref."""
-
-    def save(self, path: Path, counters: RunCounters) -> Any:
-        """Start the learner's checkpoint write: its ref."""
-
-    def restarted_learner(self, after_version: int) -> tuple[RunCounters, int, Any] | None:
-        """Wait for the restarted learner: its checkpoint's counters, its version (after ``after_version``) and a
-        ref of its weights; None when it was only unreachable, not restarted (raises RayActorError when it
-        does not come back)."""
-
-    def final_weights(self) -> tuple[int, bytes]:
-        """The learner's version and the weights of the run's final policy (its evaluation weights)."""
-
-    def put(self, value: Any) -> Any: ...
-
-    def get(self, ref: Any) -> Any: ...
-
-    def wait(self, refs: list[Any], timeout: float) -> list[Any]:
-        """The refs of ``refs`` that are ready (at most one), after at most ``timeout`` seconds."""
-
-
-class Board(Protocol):
-    """Where the curves go besides ``metrics.jsonl`` (``actors.tensorboard_log.TensorBoardLog``)."""
-
-    def progress(self, record: dict[str, Any]) -> None: ...
-
-    def evaluation(self, record: dict[str, Any]) -> None: ...
-
-    def rewind(self, env_steps: int) -> None: ...
-
-
-class ProbeSource(Protocol):
-    """The probe pool as the loop uses it (``actors.probe_pool.ProbePool``)."""
-
-    stats: Any
-
-    def submit(self, request: Any) -> bool: ...
-
-    def poll(self) -> list[LabelBatch]: ...
-
-
 class TrainingLoop:
     """The driver's state and its handlers (module docstring)."""
 
-    def __init__(self, config: RunConfig, links: Links, run_dir: RunDirectory, metrics: RunMetrics,
-                 recorder: RunRecorder, pool: ProbeSource | None, counters: RunCounters, version: int,
-                 weights_ref: Any, on_progress: Callable[[Progress], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic, board: Board | None = None,
-                 on_eval: Callable[[dict[str, Any]], None] | None = None) -> None:
-        self.config, self.links, self.run_dir, self.metrics, self.recorder, self.pool = (
-            config, links, run_dir, metrics, recorder, pool)
-        self.on_progress, self.clock, self.board, self.on_eval = on_progress, clock, board, on_eval
+    def __init__(self, config: RunConfig, links: Links, outputs: LoopOutputs, pool: ProbeSource | None,
+                 starting: StartingPoint, on_progress: Callable[[Progress], None] | None = None,
+                 on_eval: Callable[[dict[str, Any]], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.config, self.links, self.pool = config, links, pool
+        self.run_dir, self.metrics, self.recorder, self.board = (
+            outputs.run_dir, outputs.metrics, outputs.recorder, outputs.board)
+        run_dir, counters, version = outputs.run_dir, starting.counters, starting.version
+        self.on_progress, self.clock, self.on_eval = on_progress, clock, on_eval
         self.progress = Progress(policy_version=version)
         self.progress.set_counters(counters)
         self.elapsed_before = counters.wall_seconds
@@ -137,7 +72,7 @@ class TrainingLoop:
         self.evaluated: Any = None  # ref of the weights it evaluates
         best = run_dir.best_record()
         self.best_success = -1.0 if best is None else float(best["success_rate"])  # kept across resumes
-        self.weights_ref = weights_ref  # the newest published weights
+        self.weights_ref = starting.weights_ref  # the newest published weights
         self.published = version  # their version
         self.checkpoints = CheckpointSchedule(run_dir.checkpoints, config.limits.checkpoint_every,
                                               config.limits.keep_checkpoints, links.get)

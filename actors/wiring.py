@@ -26,7 +26,8 @@ from typing import Any
 import ray
 from ray.exceptions import ActorUnavailableError
 
-from actors.driver import CapacityLostError, LearnerDiedError, TrainingLoop, WeightStoreLostError
+from actors.driver import (CapacityLostError, LearnerDiedError, LoopOutputs, StartingPoint, TrainingLoop,
+                           WeightStoreLostError)
 from actors.evaluation import evaluate_weights
 from actors.messages import RunCounters
 from actors.metrics import RunMetrics
@@ -73,7 +74,7 @@ def resolve_scenario(config: RunConfig) -> Scenario:
 
 
 class RayLinks:
-    """The actors of one run, as :class:`actors.driver.Links` (the only place the loop meets Ray)."""
+    """The actors of one run, as :class:`actors.loop_ports.Links` (the only place the loop meets Ray)."""
 
     def __init__(self, config: RunConfig, scenario: Scenario, names: ActorNames, checkpoint_dir: Path,
                  resume_from: Path | None) -> None:
@@ -223,8 +224,8 @@ def connect(config: RunConfig, run_dir: RunDirectory, resume_from: Path | None, 
         run_dir.drop_records_after(counters.updates, counters.env_steps)
     pool = probe_pool(config, scenario, names)
     board = open_board(config, run_dir, None if resume_from is None else counters.env_steps)
-    loop = TrainingLoop(config, links, run_dir, metrics, recorder, pool, counters, version, weights_ref, on_progress,
-                        board=board, on_eval=on_eval)
+    loop = TrainingLoop(config, links, LoopOutputs(run_dir, metrics, recorder, board), pool,
+                        StartingPoint(counters, version, weights_ref), on_progress, on_eval)
     return loop, links, pool
 
 

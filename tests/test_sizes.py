@@ -18,7 +18,6 @@ GENERATED = ("protos/sosmarl/v1/",)
 
 _KERNEL = ("a numba kernel: nopython code takes its arrays one by one (a record would be a jitclass or a tuple of "
            "arrays, another compiled signature for the world's hot loop, to be measured with bench_env.py)")
-_ON_MAIN = "under change on main (learning code): to be split there, not here (issue 25)"
 EXCEPTIONS: dict[str, str] = {
     "env_server/counterfactual.py::sweep_kernel": _KERNEL,
     "env_server/kernels.py::agent_phase": _KERNEL,
@@ -29,7 +28,6 @@ EXCEPTIONS: dict[str, str] = {
     "env_server/grid.py::replace_copies": _KERNEL,
     "env_server/placement.py::place_draws": _KERNEL,
     "actors/shaping.py::_agent_distances": _KERNEL,
-    "actors/driver.py::__init__": _ON_MAIN,
 }
 """``file::function`` -> why it may be longer or take more parameters than the figures allow."""
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from actors.capacity import CapacityWatch
-from actors.driver import TrainingLoop
+from actors.driver import LoopOutputs, StartingPoint, TrainingLoop
 from actors.messages import RolloutInfo, RunCounters
 from actors.metrics import RunMetrics
 from actors.run_config import load_run_config
@@ -83,8 +83,8 @@ def test_a_loop_whose_workers_never_return_ends_and_skips_the_final_evaluation(
     run_dir = RunDirectory(tmp_path / "run")
     run_dir.create(config)
     links, clock = FakeLinks(), Clock()
-    loop = TrainingLoop(config, links, run_dir, RunMetrics(), NullRecorder(), None, RunCounters(), 0, "w0",
-                        clock=clock)
+    loop = TrainingLoop(config, links, LoopOutputs(run_dir, RunMetrics(), NullRecorder()), None,
+                        StartingPoint(RunCounters(), 0, "w0"), clock=clock)
     for i in (0, 1):
         loop.launch(i)
     info_ref = next(iter(loop.rollouts))

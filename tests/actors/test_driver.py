@@ -11,7 +11,7 @@ import pytest
 from ray.exceptions import ActorDiedError
 
 from actors.checkpoints import CheckpointSchedule
-from actors.driver import LearnerDiedError, TrainingLoop
+from actors.driver import LearnerDiedError, LoopOutputs, StartingPoint, TrainingLoop
 from actors.evaluation import EvalResult
 from actors.messages import RolloutInfo, RunCounters, UpdateReport
 from actors.metrics import RunMetrics
@@ -114,7 +114,8 @@ def _loop(tmp_path: Path, *overrides: str) -> tuple[TrainingLoop, FakeLinks]:
     run_dir = RunDirectory(tmp_path / "run")
     run_dir.create(config)
     links = FakeLinks()
-    loop = TrainingLoop(config, links, run_dir, RunMetrics(), NullRecorder(), None, RunCounters(), 0, "w0")
+    loop = TrainingLoop(config, links, LoopOutputs(run_dir, RunMetrics(), NullRecorder()), None,
+                        StartingPoint(RunCounters(), 0, "w0"))
     return loop, links
 
 
@@ -194,7 +195,8 @@ def test_an_evaluation_is_logged_and_frees_the_slot(tmp_path: Path) -> None:
     assert best["policy_version"] == 5 and best["success_rate"] == 1.0
     assert load_weights(Policy(MODEL, seed=0), loop.run_dir.best_policy_path.read_bytes()) == 5
     # a resumed loop starts from the stored best, not below it
-    again = TrainingLoop(loop.config, links, loop.run_dir, RunMetrics(), NullRecorder(), None, RunCounters(), 5, "w5")
+    again = TrainingLoop(loop.config, links, LoopOutputs(loop.run_dir, RunMetrics(), NullRecorder()), None,
+                         StartingPoint(RunCounters(), 5, "w5"))
     assert again.best_success == 1.0
 
 
