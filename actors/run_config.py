@@ -168,12 +168,15 @@ class PlacementConfig(ConfigModel):
 
     @model_validator(mode="after")
     def _custom_resources(self) -> PlacementConfig:
-        for role in ("learner", "rollout", "probe", "evaluation"):
-            name = getattr(self, role)
+        for role, name in self.named().items():
             require(name == name.strip() and name not in RAY_OWN_RESOURCES,
                     f"placement.{role} must name a custom resource of the nodes (not one of Ray's own "
                     f"{', '.join(sorted(RAY_OWN_RESOURCES))}, no spaces around it), got {name!r}")
         return self
+
+    def named(self) -> dict[str, str]:
+        """Role -> the resource it is placed by, for the roles that name one (every field is a role)."""
+        return {role: getattr(self, role) for role in type(self).model_fields if getattr(self, role)}
 
     def request(self, role: str) -> dict[str, float]:
         """The custom resources an actor or task of ``role`` requests (``ray.remote(resources=...)``)."""
@@ -182,7 +185,7 @@ class PlacementConfig(ConfigModel):
 
     @property
     def is_set(self) -> bool:
-        return any((self.learner, self.rollout, self.probe, self.evaluation))
+        return bool(self.named())
 
 
 RAY_OWN_RESOURCES = frozenset({"CPU", "GPU", "memory", "object_store_memory"})

@@ -12,7 +12,6 @@ spelling is refused with the new key's name (``'probe.labels.window' is now 'pro
 
 from __future__ import annotations
 
-import enum
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -136,19 +135,9 @@ def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
         raise ConfigError(error_message(err, cls, prefix)) from None
 
 
-def to_dict(config: Any) -> dict[str, Any]:
+def to_dict(config: BaseModel) -> dict[str, Any]:
     """Plain nested dict of a config (enums as their values, tuples as lists): YAML/JSON ready."""
-
-    def plain(value: Any) -> Any:
-        if isinstance(value, BaseModel):
-            return {name: plain(getattr(value, name)) for name in type(value).model_fields}
-        if isinstance(value, enum.Enum):
-            return value.value
-        if isinstance(value, tuple):
-            return [plain(v) for v in value]
-        return value
-
-    return plain(config)
+    return config.model_dump(mode="json")
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:

@@ -88,9 +88,8 @@ def check_cluster_resources(available: dict[str, float], requests: dict[str, flo
 def check_placement(available: dict[str, float], placement: PlacementConfig, address: str) -> None:
     """Every custom resource ``placement`` names is offered by some node of the cluster (a typo, or nodes
     started without ``--resources``, would leave that role's actors waiting for ever)."""
-    for role in ("learner", "rollout", "probe", "evaluation"):
-        name = getattr(placement, role)
-        if name and available.get(name, 0.0) <= 0:
+    for role, name in placement.named().items():
+        if available.get(name, 0.0) <= 0:
             custom = sorted(k for k in available if k not in RAY_OWN_RESOURCES and not k.startswith("node:"))
             raise UserError(
                 f"placement.{role}={name!r}: no node of the Ray cluster at {address} offers the resource {name!r} "
