@@ -8,18 +8,23 @@ training harness's curriculum or shaping. Its episode seeds are the caller's; th
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import torch
 
 from actors.eval_seed import EVAL_SEED
+from actors.group_report import GroupReport, pair_index, pair_position
+from actors.probe import ProbeWorker
+from actors.probe_types import ProbeConfig
 from env_server.core import BoxPushCore
 from env_server.scenarios import Scenario, build_layout
-from learner.policy import Policy
+from learner.policy import Policy, PolicyOutput
 from learner.weights_io import policy_from_bytes
 
-__all__ = ["EVAL_SEED", "EvalResult", "evaluate_policy", "evaluate_weights", "mean_interval", "wilson_interval"]
+__all__ = ["EVAL_SEED", "EvalResult", "Episodes", "coupled_pairs", "evaluate_policy", "play_episodes", "evaluate_weights", "mean_interval", "wilson_interval"]
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -66,6 +71,8 @@ class EvalResult:
     """float32 [episodes]: per-episode fraction of boxes delivered."""
     length: np.ndarray | None = None
     """int32 [episodes]: per-episode steps."""
+    groups: dict[str, object] | None = None
+    """The grouping report against the counterfactual truth (``actors.group_report``), when asked for."""
 
     def summary(self) -> dict[str, object]:
         """Rates, means and 95% intervals as plain data (``sosmarl eval --json``)."""
@@ -80,37 +87,99 @@ class EvalResult:
             out["mean_steps_to_finish"] = float(finished.mean()) if finished.size else None
             ci = mean_interval(finished)
             out["steps_to_finish_ci95"] = None if not finished.size else list(ci)
+        if self.groups is not None:
+            out.update(self.groups)
         return out
 
 
 def evaluate_policy(
-    policy: Policy, version: int, scenario: Scenario, map_seed: int, episodes: int, seed: int, greedy: bool = True
+    policy: Policy, version: int, scenario: Scenario, map_seed: int, episodes: int, seed: int, greedy: bool = True,
+    *, group_report: bool = False,
 ) -> EvalResult:
-    """Play ``episodes`` episodes at once (one copy each) until every copy has finished once."""
+    """Play ``episodes`` episodes at once (one copy each) until every copy has finished once; with
+    ``group_report`` also label every live step with the probe's truth and report how the policy's groups
+    match it (``actors.group_report``: one counterfactual sweep per copy and step, so off in training)."""
     layout = build_layout(scenario, map_seed)
     core = BoxPushCore(layout, n_envs=episodes, mode=scenario.mode, max_steps=scenario.max_steps,
                        obs_boxes=policy.model_config.obs_boxes, seed=seed, auto_reset=False)
-    hidden = policy.initial_hidden(episodes, layout.n_agents)
-    done = np.zeros(episodes, bool)
-    returns = np.zeros(episodes, np.float32)
-    success = np.zeros(episodes, bool)
-    reach = np.zeros(episodes, np.float32)
-    length = np.zeros(episodes, np.int32)
+    report = GroupReport(episodes, layout.n_agents, policy.grouping_config.mode.value) if group_report else None
+    hook = None
+    if report is not None:
+        truth = ProbeWorker(layout, ProbeConfig(neighbour_distance=policy.grouping_config.neighbour_distance),
+                            mode=scenario.mode, obs_boxes=policy.model_config.obs_boxes)
+        hook = partial(_record_groups, report, core, truth)
+    played = play_episodes(core, policy, greedy, before_step=hook)
+    return EvalResult(version, episodes, float(played.success.mean()), float(played.reach.mean()),
+                      float(played.returns.mean()), float(played.length.mean()), played.success, played.reach,
+                      played.length, None if report is None else report.summary())
+
+
+def _record_groups(report: GroupReport, core: BoxPushCore, truth: ProbeWorker, out: PolicyOutput,
+                   live: np.ndarray) -> None:
+    report.record(out.groups.group_id, coupled_pairs(core, truth, out.actions, live), live)
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """One episode per copy of a core, played to its end."""
+
+    success: np.ndarray
+    """bool [E]: every box delivered."""
+    reach: np.ndarray
+    """float32 [E]: fraction of boxes delivered."""
+    length: np.ndarray
+    """int32 [E]: steps."""
+    returns: np.ndarray
+    """float32 [E]: undiscounted env return."""
+    discounted: np.ndarray
+    """float64 [E]: env return discounted by the ``gamma`` of ``play_episodes``."""
+
+
+def play_episodes(
+    core: BoxPushCore, policy: Policy, greedy: bool, *, gamma: float = 1.0,
+    before_step: Callable[[PolicyOutput, np.ndarray], None] | None = None,
+) -> Episodes:
+    """Play one episode in every copy of ``core`` (built with ``auto_reset=False``, its copies at their starts)
+    until all have ended; ``before_step(decision, live bool [E])`` sees each decision before it is stepped."""
+    n = core.n_envs
+    hidden = policy.initial_hidden(n, core.layout.n_agents)
+    done = np.zeros(n, bool)
+    returns = np.zeros(n, np.float32)
+    discounted = np.zeros(n)
+    discount = np.ones(n)
+    success = np.zeros(n, bool)
+    reach = np.zeros(n, np.float32)
+    length = np.zeros(n, np.int32)
     policy.eval()
     with torch.no_grad():
         while not done.all():
             obs = core.observe()
             out = policy.act(obs.grid, obs.box_mask, core.state().agent_pos, hidden, greedy=greedy, with_values=False)
+            if before_step is not None:
+                before_step(out, ~done)
             # Finished copies keep stepping (their results are ignored): one batched call for all.
             res = core.step(out.actions)
             hidden = out.hidden
             live = ~done
             returns[live] += res.reward[live]
+            discounted[live] += discount[live] * res.reward[live]
+            discount[live] *= gamma
             ended = live & (res.terminated | res.truncated)
             success[ended], reach[ended], length[ended] = res.success[ended], res.reach_rate[ended], res.steps[ended]
             done |= ended
-    return EvalResult(version, episodes, float(success.mean()), float(reach.mean()), float(returns.mean()),
-                      float(length.mean()), success, reach, length)
+    return Episodes(success, reach, length, returns, discounted)
+
+
+def coupled_pairs(core: BoxPushCore, truth: ProbeWorker, actions: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """bool [E, P]: the pairs of ``pair_index(N)`` that the probe finds coupled (related > 0) in each live copy's
+    current state under the joint action int [E, N] about to be taken (False in finished copies)."""
+    n_agents = actions.shape[1]
+    coupled = np.zeros((core.n_envs, len(pair_index(n_agents))), bool)
+    for e in np.flatnonzero(live):
+        labels = truth.step_labels(core.snapshot(int(e)), actions[e])
+        hit = labels.pairs[labels.related > 0]  # [K, 2] local agent ids (one copy: e = 0 in the flat ids)
+        coupled[e, pair_position(hit, n_agents)] = True
+    return coupled
 
 
 def evaluate_weights(

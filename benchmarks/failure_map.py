@@ -29,9 +29,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from actors.eval_seed import EVAL_SEED  # noqa: E402
+from actors.evaluation import play_episodes  # noqa: E402
 from env_server.core import BoxPushCore  # noqa: E402
 from env_server.scenarios import build_layout, get_scenario  # noqa: E402
-from learner.weights_io import load_policy  # noqa: E402
+from sosmarl.policy_files import load_policy  # noqa: E402  (a policy file, a run directory or a checkpoint)
 
 FROZEN_STEPS = 10
 """A failed episode whose agents did not move in its last FROZEN_STEPS steps counts as frozen."""
@@ -39,7 +40,7 @@ FROZEN_STEPS = 10
 
 def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, greedy: bool) -> dict[str, np.ndarray]:
     """Play the episodes; per-episode records (box start anchors, delivered flags, lengths, box moves, frozen)."""
-    policy, _ = load_policy(checkpoint)
+    policy = load_policy(checkpoint)
     policy.eval()
     scenario = get_scenario(scenario_name)
     layout = build_layout(scenario, map_seed)
@@ -82,7 +83,7 @@ def from_pushers_in_place(checkpoint: Path, scenario_name: str, map_seed: int, c
     from actors.shaping import push_cells
     from env_server.state import EnvState
 
-    policy, _ = load_policy(checkpoint)
+    policy = load_policy(checkpoint)
     policy.eval()
     scenario = get_scenario(scenario_name)
     layout = build_layout(scenario, map_seed)
@@ -103,17 +104,7 @@ def from_pushers_in_place(checkpoint: Path, scenario_name: str, map_seed: int, c
             agents = cells if k % 2 == 0 else cells[::-1]
             core.restore(a * copies + k, EnvState(np.array(agents, np.int16), np.array([anchor], np.int16),
                                                   np.zeros(1, bool), np.zeros(2, np.int8), 0))
-    hidden = policy.initial_hidden(core.n_envs, 2)
-    done = np.zeros(core.n_envs, bool)
-    success = np.zeros(core.n_envs, bool)
-    with torch.no_grad():
-        while not done.all():
-            obs, state = core.observe(), core.state()
-            out = policy.act(obs.grid, obs.box_mask, state.agent_pos, hidden, greedy=greedy, with_values=False)
-            result = core.step(out.actions)
-            hidden = out.hidden
-            success |= result.success & ~done
-            done |= result.terminated | result.truncated
+    success = play_episodes(core, policy, greedy).success
     rate = np.full(layout.walls.shape, np.nan)
     for a, (anchor, _) in enumerate(starts):
         rate[anchor] = success[a * copies : (a + 1) * copies].mean()
@@ -132,7 +123,8 @@ def anchor_table(box0: np.ndarray, delivered: np.ndarray, height: int, width: in
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", type=Path, required=True, help="a policy .safetensors file")
+    parser.add_argument("--checkpoint", type=Path, required=True,
+                        help="a policy .safetensors file, a run directory or a learner checkpoint ckpt_*.pt")
     parser.add_argument("--scenario", default="close-1b2a-10")
     parser.add_argument("--map-seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=500)
@@ -142,8 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--copies", type=int, default=100, help="episodes per anchor with --pushers-in-place")
     parser.add_argument("--json", type=Path, help="write the tables and counts here")
     args = parser.parse_args(argv)
-    if not args.checkpoint.is_file():
-        print(f"error: no checkpoint file at {args.checkpoint}", file=sys.stderr)
+    if not args.checkpoint.exists():
+        print(f"error: no policy at {args.checkpoint}", file=sys.stderr)
         return 2
     torch.set_num_threads(1)
     if args.pushers_in_place:

@@ -12,3 +12,21 @@ TINY_MODEL_SETS = [
     "model.state_dim=16", "model.mixer_hidden=8", "model.scoring_hidden=8",
 ]
 """The same tiny model as ``--set`` overrides of a run config (the service, rollout and sweep tests)."""
+
+
+def always_up_policy(mode: str = "single"):  # -> learner.policy.Policy (imported lazily: torch)
+    """A tiny policy whose actor always picks "up" (its head's bias; "index" order): its play is known by hand."""
+    import torch
+
+    from env_server.constants import NUM_ACTIONS
+    from learner.config import GroupingConfig, GroupingMode
+    from learner.policy import Policy
+
+    torch.manual_seed(0)
+    policy = Policy(TINY_MODEL, GroupingConfig(mode=GroupingMode(mode), order="index"), seed=0)
+    with torch.no_grad():
+        policy.actor.head.weight.zero_()
+        bias = torch.full((NUM_ACTIONS,), -50.0)
+        bias[1] = 50.0  # action 1: up
+        policy.actor.head.bias.copy_(bias)
+    return policy

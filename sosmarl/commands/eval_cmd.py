@@ -46,6 +46,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> str:
                         help="override a scenario field, e.g. --set max_steps=500 (repeatable)")
     parser.add_argument("--sample", action="store_true", help="sample actions from the policy instead of greedy play")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    parser.add_argument("--no-groups", action="store_true",
+                        help="skip the grouping report (how the policy's groups match the counterfactual probe's "
+                        "coupled pairs: one probe sweep per episode step)")
     return NAME
 
 
@@ -71,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     if args.map_seed is None:
         args.map_seed = trained_map_seed(args.checkpoint)
     torch.set_num_threads(1)
-    result = evaluate_policy(policy, -1, scenario, args.map_seed, args.episodes, seed=args.seed, greedy=not args.sample)
+    result = evaluate_policy(policy, -1, scenario, args.map_seed, args.episodes, seed=args.seed, greedy=not args.sample,
+                             group_report=not args.no_groups)
     summary = {"checkpoint": str(args.checkpoint), "scenario": scenario.name, "greedy": not args.sample,
                "seed": args.seed, "map_seed": args.map_seed, **result.summary()}
     summary.pop("version", None)
@@ -91,4 +95,22 @@ def run(args: argparse.Namespace) -> int:
         slo, shi = summary["steps_to_finish_ci95"]
         print(f"  steps to finish {steps:6.1f}   95% CI [{slo:.1f}, {shi:.1f}] over the finished episodes")
     print(f"  mean return    {result.mean_return:6.2f}")
+    if result.groups is not None:
+        print(format_groups(result.groups))
     return 0
+
+
+def format_groups(groups: dict) -> str:
+    """The grouping report as text lines (``actors.group_report``; a rate with nothing to count prints as -)."""
+    def rate(value: float | None) -> str:
+        return "     -" if value is None else f"{value:6.1%}"
+
+    horizons = groups["group_horizons"]
+    lines = [f"  grouping       {groups['grouping']}: {groups['grouped_fraction']:.1%} of agent-steps in groups of 2+",
+             f"  group recall   {rate(groups['group_recall'])}   of {groups['coupled_pair_steps']} coupled pair-steps, "
+             "grouped at that step",
+             f"  group precision{rate(groups['group_precision'])}   of {groups['grouped_pair_steps']} grouped pair-steps, "
+             "coupled within the next 10 steps",
+             "  by horizon     " + "   ".join(f"h={h}: recall {rate(v['recall']).strip()} precision "
+                                             f"{rate(v['precision']).strip()}" for h, v in horizons.items())]
+    return "\n".join(lines)

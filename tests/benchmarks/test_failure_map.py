@@ -2,25 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from env_server.constants import NUM_ACTIONS
-from learner.config import GroupingConfig, GroupingMode, ModelConfig
-from learner.policy import Policy
 from learner.weights_io import save_policy
+from tests.benchmarks.scripts import load_script
+from tests.tiny import always_up_policy
 
-ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("failure_map", ROOT / "benchmarks" / "failure_map.py")
-assert _spec is not None and _spec.loader is not None
-failure_map = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(failure_map)
-
-TINY = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8,
-                   state_dim=16, scoring_hidden=8)
+failure_map = load_script("failure_map")
 
 
 def test_anchor_table_counts_each_box_at_its_start_anchor() -> None:
@@ -35,13 +25,7 @@ def test_anchor_table_counts_each_box_at_its_start_anchor() -> None:
 def test_pushers_in_place_finds_where_always_pushing_up_delivers(tmp_path: Path) -> None:
     # A policy whose actor always picks "up" (its head's bias): pushing up all the way delivers the box from
     # the anchors whose best push is up and that lie below the goal (columns 3 and 4), from no other.
-    torch.manual_seed(0)
-    policy = Policy(TINY, GroupingConfig(mode=GroupingMode.SINGLE), seed=0)
-    with torch.no_grad():
-        policy.actor.head.weight.zero_()
-        bias = torch.full((NUM_ACTIONS,), -50.0)
-        bias[1] = 50.0  # action 1: up
-        policy.actor.head.bias.copy_(bias)
+    policy = always_up_policy()
     path = tmp_path / "up.safetensors"
     save_policy(policy, path, version=1)
     rate = failure_map.from_pushers_in_place(path, "close-1b2a-10", 0, copies=2, greedy=True)

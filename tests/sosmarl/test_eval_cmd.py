@@ -30,6 +30,14 @@ def test_eval_json_has_rates_and_intervals(weights: Path, capsys: pytest.Capture
     lo, hi = out["success_ci95"]
     assert 0.0 <= lo <= out["success_rate"] <= hi <= 1.0
     assert out["greedy"] is True and out["scenario"] == "arena-1b2a-10"
+    assert out["grouping"] == "single" and out["grouped_fraction"] == 1.0  # the grouping report (issue 23)
+    assert set(out["group_horizons"]) == {"0", "5", "20"} and "group_recall" in out and "group_precision" in out
+
+
+def test_eval_without_the_grouping_report(weights: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["eval", "--checkpoint", str(weights), "--scenario", "arena-1b2a-10", "--episodes", "2",
+                 "--json", "--no-groups"]) == 0
+    assert "grouping" not in json.loads(capsys.readouterr().out)
 
 
 def test_eval_table_and_sampling(weights: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -37,6 +45,7 @@ def test_eval_table_and_sampling(weights: Path, capsys: pytest.CaptureFixture[st
                  "--sample", "--seed", "5"]) == 0
     text = capsys.readouterr().out
     assert "success rate" in text and "95% CI" in text and "sampled" in text
+    assert "grouping       single: 100.0% of agent-steps" in text and "group recall" in text and "h=20" in text
 
 
 @pytest.mark.parametrize(
