@@ -234,6 +234,12 @@ class LossConfig(ConfigModel):
     """With ``advantage: sequential``: rescale the leaders' critic advantages in each minibatch to the spread of
     the last deciders' GAE advantages (``learner.advantages.match_leader_scale``), so that a group's leader
     does not learn several times slower than its last decider."""
+    leader_gae_weight: float = Field(0.0, ge=0, le=1)
+    """beta: with ``advantage: sequential``, a group's leaders take beta A_GAE + (1 - beta) (Q^m - V^m) (0: the
+    critic's alone). The critic's Q^m of an action the leader rarely takes stays where it started, and the leader,
+    which follows it, goes on not taking it (measured: a leader whose first step from beside a push cell walks
+    away 81% of the time, its critic valuing the step into the push cell at 0.3 against 10.5 after it;
+    docs/LEARNING.md); the GAE share grounds the leader in the returns its sampled actions actually got."""
     gae_lambda: float = Field(0.95, ge=0, le=1)
     """lambda of the GAE advantage (MAPPO's and MAT's default)."""
     value_coef: float = Field(0.5, ge=0)

@@ -358,6 +358,8 @@ def _actor_advantage(cfg: LossConfig, critic: torch.Tensor, returns: torch.Tenso
     last &= mask
     if cfg.match_leader_scale:
         critic = match_leader_scale(critic, returns, mask & ~last, last)
+    if cfg.leader_gae_weight > 0:
+        critic = cfg.leader_gae_weight * returns + (1.0 - cfg.leader_gae_weight) * critic
     return torch.where(last, returns, critic)
 
 

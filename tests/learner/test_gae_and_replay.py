@@ -197,3 +197,20 @@ def test_the_leaders_critic_advantages_take_the_spread_of_the_last_deciders_gae(
     assert torch.equal(match_leader_scale(critic, gae_adv, one, last), critic)
     flat = torch.full_like(critic, 0.3)
     assert torch.equal(match_leader_scale(flat, gae_adv, leaders, last), flat)
+
+
+def test_leader_gae_weight_blends_the_leaders_advantage_only() -> None:
+    gen = torch.Generator().manual_seed(4)
+    critic, gae_adv = torch.randn(5, 3, generator=gen), torch.randn(5, 3, generator=gen)
+    mask = torch.tensor([[1, 1, 1], [1, 1, 0], [1, 0, 0], [1, 1, 0], [1, 1, 1]], dtype=torch.bool)
+    chosen = _actor_advantage(LossConfig(advantage=AdvantageForm.SEQUENTIAL, leader_gae_weight=0.25), critic, gae_adv,
+                              mask)
+    for g in range(5):
+        k = int(mask[g].sum())
+        for m in range(k):  # leaders m < k - 1 blend; the last decider (and a lone agent) takes GAE
+            want = gae_adv[g, m] if m == k - 1 else 0.25 * gae_adv[g, m] + 0.75 * critic[g, m]
+            assert torch.isclose(chosen[g, m], want)
+    plain = _actor_advantage(LossConfig(advantage=AdvantageForm.SEQUENTIAL), critic, gae_adv, mask)
+    last = torch.zeros_like(mask)
+    last.scatter_(1, mask.long().sum(1, keepdim=True) - 1, True)
+    assert torch.equal(plain[mask & ~last], critic[mask & ~last])
