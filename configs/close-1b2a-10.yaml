@@ -10,6 +10,8 @@ rollout:
   num_workers: 1      # one worker outruns the learner ~6x on 2 cores (docs/LEARNING.md)
 learner:
   ema_decay: 0.98     # evaluate and ship a moving average of the weights (late drops of the newest: docs/LEARNING.md)
+loss:
+  leader_gae_weight: 0.5  # the leader learns from half GAE, half the critic's advantage (docs/LEARNING.md, sixth session)
 limits:
   eval_every: 20
   eval_episodes: 100
