@@ -12,6 +12,7 @@ early stopping (docs/OPERATIONS.md, "Sweeps"):
       learner.lr: {loguniform: [1.0e-4, 3.0e-3]}
       loss.entropy_coef: {uniform: [0.0, 0.05]}
       grouping.mode: {choice: [single, random]}
+      seed: {grid: [1, 2, 3]}          # every sampled config on three training seeds: ranked by their mean too
     trials: 8
     budget_steps: 100000
     metric: success_rate               # of the periodic greedy evaluations (eval.jsonl)
@@ -42,6 +43,9 @@ METRICS: dict[str, str] = {"success_rate": "max", "reach_rate": "max", "mean_ret
 
 MANAGED_KEYS = ("scenario", "limits.env_steps", "limits.minutes", "cluster.address", "cluster.metrics_port")
 """Run-config keys the sweep sets itself (the scenario, the budget, the cluster), never searched over."""
+
+SEED_KEY = "seed"
+"""The run config's training seed: a sweep dimension over it repeats configs on several seeds."""
 
 SWEEP_KEYS = ("scenario", "base", "set", "space", "trials", "budget_steps", "metric", "mode", "asha", "seed")
 
@@ -81,7 +85,23 @@ class Uniform:
         return {"loguniform" if self.log else "uniform": [self.low, self.high]}
 
 
-Dimension = Choice | Uniform
+@dataclass(frozen=True)
+class Grid:
+    """Every listed value (``tune.grid_search``): each sample of the other dimensions is trained at every value,
+    so ``trials`` x (the product of the grids' sizes) trials in all. A grid over ``seed`` repeats each sampled
+    config on several training seeds; the results then also rank the configs by their mean over the seeds
+    (``actors.sweep_results.config_rows``)."""
+
+    values: tuple[Any, ...]
+
+    def candidates(self) -> tuple[Any, ...]:
+        return self.values
+
+    def as_data(self) -> dict[str, Any]:
+        return {"grid": _plain(self.values)}
+
+
+Dimension = Choice | Uniform | Grid
 
 
 @dataclass(frozen=True)
@@ -115,6 +135,20 @@ class SweepSpec:
     @property
     def keys(self) -> tuple[str, ...]:
         return tuple(key for key, _ in self.space)
+
+    @property
+    def total_trials(self) -> int:
+        """The trials the sweep trains: ``trials`` samples, each at every point of the grid dimensions."""
+        total = self.trials
+        for _, dim in self.space:
+            if isinstance(dim, Grid):
+                total *= len(dim.values)
+        return total
+
+    @property
+    def seeded(self) -> bool:
+        """Whether the space repeats configs over training seeds (a ``seed`` dimension)."""
+        return SEED_KEY in self.keys
 
     def as_data(self) -> dict[str, Any]:
         """A self-contained sweep file of this spec (the base inline): what ``--resume`` reads back."""
@@ -195,20 +229,23 @@ def _base(value: Any, folder: Path, recipe: Path | None) -> Mapping[str, Any]:
 
 def _space(value: Any) -> tuple[tuple[str, Dimension], ...]:
     if not isinstance(value, Mapping) or not value:
-        raise SweepError("space must map at least one run-config key to {choice: [...]}, {uniform: [low, high]} "
-                         "or {loguniform: [low, high]}")
+        raise SweepError("space must map at least one run-config key to {choice: [...]}, {grid: [...]}, "
+                         "{uniform: [low, high]} or {loguniform: [low, high]}")
     return tuple((str(key), _dimension(str(key), spec)) for key, spec in value.items())
 
 
 def _dimension(key: str, spec: Any) -> Dimension:
     if not isinstance(spec, Mapping) or len(spec) != 1:
-        raise SweepError(f"space {key!r}: give one of choice, uniform, loguniform, e.g. {{uniform: [0.0, 0.1]}}; "
-                         f"got {spec!r}")
+        raise SweepError(f"space {key!r}: give one of choice, grid, uniform, loguniform, e.g. "
+                         f"{{uniform: [0.0, 0.1]}}; got {spec!r}")
     (kind, args), = spec.items()
-    if kind == "choice":
+    if kind in ("choice", "grid"):
         if not isinstance(args, list) or not args:
-            raise SweepError(f"space {key!r}: choice needs a non-empty list of values, got {args!r}")
-        return Choice(tuple(tuple(v) if isinstance(v, list) else v for v in args))
+            raise SweepError(f"space {key!r}: {kind} needs a non-empty list of values, got {args!r}")
+        values = tuple(tuple(v) if isinstance(v, list) else v for v in args)
+        if kind == "grid" and len(set(map(repr, values))) < len(values):
+            raise SweepError(f"space {key!r}: grid lists a value twice: {args!r}")
+        return Choice(values) if kind == "choice" else Grid(values)
     if kind in ("uniform", "loguniform"):
         if (not isinstance(args, list) or len(args) != 2
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in args)):
@@ -219,7 +256,7 @@ def _dimension(key: str, spec: Any) -> Dimension:
         if kind == "loguniform" and low <= 0:
             raise SweepError(f"space {key!r}: loguniform needs low > 0, got {args[0]}")
         return Uniform(low, high, log=kind == "loguniform")
-    raise SweepError(f"space {key!r}: unknown kind {kind!r}; valid: choice, uniform, loguniform")
+    raise SweepError(f"space {key!r}: unknown kind {kind!r}; valid: choice, grid, uniform, loguniform")
 
 
 def _asha(value: Any, budget: int) -> Asha | None:
@@ -300,6 +337,9 @@ def check_sweep(spec: SweepSpec, address: str = "") -> RunConfig:
         raise SweepError("placement.*: a trial's actors share one placement-group bundle, so one node "
                          "(actors.sweep_trial.trial_bundles); leave the placement to Ray in a sweep")
     per_update = config.rollout.env_steps_per_batch
+    if spec.asha is not None and spec.seeded:
+        raise SweepError("asha with a seed dimension would stop a config's unlucky seeds, not its worse configs; "
+                         "set asha: off (the configs are ranked by their mean over the seeds)")
     if spec.asha is not None:
         if not config.limits.eval_every:
             raise SweepError("ASHA stops on the periodic evaluations, but limits.eval_every is 0 in the trial config; "

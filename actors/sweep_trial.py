@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from actors.run_config import RunConfig
-from actors.sweep import SweepSpec, Uniform, trial_config
+from actors.sweep import Grid, SweepSpec, Uniform, trial_config
 
 STOP_GRACE_SECONDS = 300.0
 """How long a stopped trial may take for its final checkpoint, policy and evaluation before Tune ends it (Tune
@@ -139,6 +139,8 @@ def param_space(spec: SweepSpec) -> dict[str, Any]:
     for key, dim in spec.space:
         if isinstance(dim, Uniform):
             space[key] = (tune.loguniform if dim.log else tune.uniform)(dim.low, dim.high)
+        elif isinstance(dim, Grid):
+            space[key] = tune.grid_search([list(v) if isinstance(v, tuple) else v for v in dim.values])
         else:
             space[key] = tune.choice([list(v) if isinstance(v, tuple) else v for v in dim.values])
     return space

@@ -143,12 +143,13 @@ def run(args: argparse.Namespace) -> int:
     if not args.resume:
         (out / SPEC_NAME).write_text(yaml.safe_dump(spec.as_data(), sort_keys=False))
     at_once = "as many at once as it started with" if args.resume else f"{args.parallel} at a time"
-    print(f"{'resuming the ' if args.resume else ''}sweep: {spec.trials} trials of {spec.budget_steps:,} env steps on "
+    print(f"{'resuming the ' if args.resume else ''}sweep: {spec.total_trials} trials of {spec.budget_steps:,} env steps on "
           f"{spec.scenario}, {at_once}, ASHA on {spec.metric} ({spec.mode})" + ("" if spec.asha else " off")
           + f", into {out}", file=sys.stderr)
 
     from actors.cluster import start_ray, stop_ray
-    from actors.sweep_results import rows_from_grid, table_lines, write_best_config, write_results
+    from actors.sweep_results import (config_rows, config_table_lines, rows_from_grid, table_lines, write_best_config,
+                                      write_results)
 
     try:
         start_ray(config.cluster)
@@ -157,6 +158,9 @@ def run(args: argparse.Namespace) -> int:
         stop_ray()
     rows = rows_from_grid(grid, spec)
     print("\n".join(table_lines(rows, spec)))
+    if spec.seeded:
+        print("\nby config, mean over the seeds:")
+        print("\n".join(config_table_lines(config_rows(rows, spec), spec)))
     for path in write_results(out, rows, spec):
         print(f"wrote {path}", file=sys.stderr)
     best = write_best_config(out, rows, spec)

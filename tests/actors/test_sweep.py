@@ -13,8 +13,9 @@ import yaml
 
 from actors.run_config import load_run_config, run_config_dict
 from actors.run_dir import RunDirectory
-from actors.sweep import Choice, SweepError, Uniform, check_sweep, load_sweep, parse_sweep, trial_config
-from actors.sweep_results import Row, rows_from_grid, sort_rows, table_lines, write_best_config, write_results
+from actors.sweep import Choice, Grid, SweepError, Uniform, check_sweep, load_sweep, parse_sweep, trial_config
+from actors.sweep_results import (Row, config_rows, config_table_lines, rows_from_grid, sort_rows, table_lines,
+                                  write_best_config, write_results)
 from actors.sweep_trial import param_space, trial_bundles
 from common.input_error import InputError
 from actors.run_config import scenario_config
@@ -40,6 +41,17 @@ def test_the_example_sweep_file_parses_and_checks() -> None:
     assert spec.asha is not None and spec.asha.grace_steps < spec.budget_steps
     assert dict(spec.space)["loss.entropy_coef"] == Uniform(0.005, 0.1, log=True)
     assert spec.base["grouping"]["mode"] == "single"  # the base file, read relative to the sweep file
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "configs" / "sweeps").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_sweep_file_checks(path: Path) -> None:
+    check_sweep(load_sweep(path, scenario_config))
+
+
+def test_the_leader_sweep_repeats_each_value_on_four_seeds() -> None:
+    spec = load_sweep(ROOT / "configs" / "sweeps" / "close-1b2a-10-leader.yaml", scenario_config)
+    assert spec.seeded and spec.asha is None and spec.total_trials == 8
+    assert dict(spec.space)["seed"] == Grid((1, 2, 3, 4))
 
 
 def test_a_trial_config_is_the_base_the_fixed_settings_the_sample_and_the_budget(tmp_path: Path) -> None:
@@ -87,7 +99,10 @@ def test_the_stored_form_of_a_spec_parses_back_to_the_same_spec(tmp_path: Path) 
         ({"space": {"learner.lr": {"loguniform": [0.0, 0.2]}}}, "loguniform needs low > 0"),
         ({"space": {"learner.lr": {"loguniform": [-1.0, 0.2]}}}, "loguniform needs low > 0"),
         ({"space": {"learner.lr": {"normal": [0.0, 1.0]}}}, "unknown kind 'normal'"),
-        ({"space": {"learner.lr": 0.1}}, "give one of choice, uniform, loguniform"),
+        ({"space": {"learner.lr": 0.1}}, "give one of choice, grid, uniform, loguniform"),
+        ({"space": {"seed": {"grid": []}}}, "grid needs a non-empty list"),
+        ({"space": {"seed": {"grid": [1, 2, 1]}}}, "grid lists a value twice"),
+        ({"space": {"seed": {"grid": [1, 2]}}}, "asha with a seed dimension would stop a config's unlucky seeds"),
         ({"space": {}}, "space must map at least one run-config key"),
         ({"space": None}, "space must map at least one run-config key"),
         ({"space": {"learner.epochs": {"uniform": [1, 4]}}}, "an int key; give it a choice"),
@@ -149,6 +164,51 @@ def test_the_search_space_goes_to_tune_as_its_samplers(tmp_path: Path) -> None:
     assert space["model.env_cnn_channels"].categories == [[4, 8]]
     samples = [space["learner.lr"].sample() for _ in range(200)]
     assert all(1e-4 <= s <= 1e-2 for s in samples) and sum(s < 1e-3 for s in samples) > 60  # log-uniform: half below
+
+
+def test_a_grid_runs_every_sample_at_every_value_and_a_seed_grid_makes_a_seeded_sweep(tmp_path: Path) -> None:
+    space = {"loss.entropy_coef": {"uniform": [0.0, 0.05]}, "learner.epochs": {"grid": [1, 2]},
+             "seed": {"grid": [1, 2, 3]}}
+    spec = _spec(tmp_path, space=space, trials=2, asha=False)
+    check_sweep(spec)
+    assert dict(spec.space)["seed"] == Grid((1, 2, 3)) and spec.seeded and spec.total_trials == 2 * 2 * 3
+    assert not _spec(tmp_path).seeded and _spec(tmp_path).total_trials == 3
+    again = parse_sweep(yaml.safe_load(yaml.safe_dump(spec.as_data(), sort_keys=False)), Path("/nowhere"))
+    assert again == spec
+    assert trial_config(spec, {"seed": 2, "learner.epochs": 1}).seed == 2
+    tune_space = param_space(spec)
+    assert tune_space["seed"] == {"grid_search": [1, 2, 3]} and tune_space["learner.epochs"] == {"grid_search": [1, 2]}
+
+
+def _seeded_row(trial: str, lr: float, seed: int, final: float | None, run_dir: str = "") -> Row:
+    return Row(trial, "finished" if final is not None else "error", 20_000, final, final,
+               {"learner.lr": lr, "seed": seed}, {} if final is None else {"success_rate": final}, run_dir)
+
+
+def test_a_seeded_sweep_ranks_configs_by_their_mean_over_the_seeds(tmp_path: Path) -> None:
+    spec = _spec(tmp_path, space={"learner.lr": {"choice": [1e-3, 2e-3]}, "seed": {"grid": [1, 2, 3]}}, asha=False)
+    run_dir = RunDirectory(tmp_path / "runs" / "b2")
+    run_dir.create(trial_config(spec, {"learner.lr": 2e-3, "seed": 2}))
+    # lr 1e-3 has the single best trial (0.9) but the worse mean; lr 2e-3 one failed seed, the better mean
+    rows = sort_rows([_seeded_row("a1", 1e-3, 1, 0.9), _seeded_row("a2", 1e-3, 2, 0.1), _seeded_row("a3", 1e-3, 3, 0.2),
+                      _seeded_row("b1", 2e-3, 1, 0.5), _seeded_row("b2", 2e-3, 2, 0.7, str(run_dir.root)),
+                      _seeded_row("b3", 2e-3, 3, None)], "max")
+    configs = config_rows(rows, spec)
+    assert [c.params for c in configs] == [{"learner.lr": 2e-3}, {"learner.lr": 1e-3}]
+    assert configs[0].mean == pytest.approx(0.6) and configs[0].finals == {1: 0.5, 2: 0.7, 3: None}
+    assert configs[1].mean == pytest.approx(0.4) and len(configs[1].reported) == 3
+    lines = config_table_lines(configs, spec)
+    assert lines[0].split()[:5] == ["rank", "mean_success_rate", "min", "max", "seeds"]
+    assert lines[1].split()[:6] == ["1", "0.6", "0.5", "0.7", "2/3", "0.002"]
+    paths = write_results(tmp_path, rows, spec)
+    assert tmp_path / "by_config.csv" in paths
+    table = list(csv.DictReader((tmp_path / "by_config.csv").open()))
+    assert [(r["rank"], r["seeds_reported"]) for r in table] == [("1", "2"), ("2", "3")]
+    assert [float(r["mean_success_rate"]) for r in table] == pytest.approx([0.6, 0.4])
+    assert json.loads((tmp_path / "results.json").read_text())["configs"][0]["finals"] == {"1": 0.5, "2": 0.7,
+                                                                                           "3": None}
+    best = write_best_config(tmp_path, rows, spec)  # the best mean's config (at its best seed), not the best trial
+    assert best is not None and load_run_config(best).learner.lr == 2e-3 and load_run_config(best).seed == 2
 
 
 def _row(trial: str, final: float | None, best: float | None, steps: int = 20_000, status: str = "finished",

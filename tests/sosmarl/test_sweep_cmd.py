@@ -207,3 +207,32 @@ def test_a_trial_that_tune_stops_ends_its_service_with_a_final_checkpoint(ray_cl
             break
         time.sleep(0.5)
     assert not left, f"actors of the stopped trial still alive: {left}"
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+@pytest.mark.timeout(600)
+def test_a_seed_grid_trains_every_config_on_every_seed_and_ranks_the_configs_by_their_mean(tmp_path: Path) -> None:
+    from actors.run_config import load_run_config
+    from actors.run_dir import RunDirectory
+
+    out = tmp_path / "out"
+    sweep = _sweep_file(tmp_path, trials=1, asha=None,
+                        space={"loss.entropy_coef": {"grid": [0.0, 0.05]}, "seed": {"grid": [1, 2]}})
+    done = _sweep("--config", str(sweep), "--out", str(out), "--parallel", "2")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "sweep: 4 trials" in done.stderr
+    table = list(csv.DictReader((out / "results.csv").open()))
+    trained = sorted((RunDirectory(Path(r["run_dir"])).load_config().loss.entropy_coef,
+                      RunDirectory(Path(r["run_dir"])).load_config().seed) for r in table)
+    assert trained == [(0.0, 1), (0.0, 2), (0.05, 1), (0.05, 2)]  # every grid point once, with its own seed
+    by_config = list(csv.DictReader((out / "by_config.csv").open()))
+    assert sorted(json.loads(r["loss.entropy_coef"]) for r in by_config) == [0.0, 0.05]
+    finals = {(json.loads(r["loss.entropy_coef"]), json.loads(r["seed"])): float(r["success_rate"]) for r in table}
+    for row in by_config:
+        coef = json.loads(row["loss.entropy_coef"])
+        assert float(row["mean_success_rate"]) == pytest.approx((finals[(coef, 1)] + finals[(coef, 2)]) / 2)
+    means = [float(r["mean_success_rate"]) for r in by_config]
+    assert means == sorted(means, reverse=True) and "by config, mean over the seeds:" in done.stdout
+    best = load_run_config(out / "best_config.yaml")
+    assert best.loss.entropy_coef == json.loads(by_config[0]["loss.entropy_coef"])
