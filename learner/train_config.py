@@ -54,6 +54,11 @@ class LearnerConfig(ConfigModel):
     which a wall-clock budget does not know in advance)."""
     lr_final_fraction: float = Field(0.1, gt=0, le=1)
     """Fraction of ``lr`` reached after ``lr_decay_updates`` updates."""
+    lr_decay_after_curriculum: bool = False
+    """Count the decay's updates on the entropy clock (``loss.entropy_decay_after_curriculum``: from the first
+    batch of the scenario's own starts) instead of from the first update, so that the learning rate falls once
+    the start curriculum is done, not while it runs (a decay from the start slowed the curriculum: docs/LEARNING.md,
+    the ablation table; the late collapses come after it: docs/LEARNING.md, sixth session)."""
     ema_decay: float = Field(0.0, ge=0, lt=1)
     """Decay of the moving average of the policy's weights that evaluation, the best policy and the final
     policy file use (``learner.policy_average``; rollouts act with the newest weights). 0 = off: they use the

@@ -153,8 +153,9 @@ class Learner:
             clock.lap("targets")
             targets, q_tot_now = self._pre_pass(batch, data, actions_flat, behaviour, next_q)
             clock.lap("pre_pass")
+        clock_updates = self.schedule_updates if self.config.lr_decay_after_curriculum else self.updates
         for group in self.optimizer.param_groups:
-            group["lr"] = self.config.lr_at(self.updates)
+            group["lr"] = self.config.lr_at(clock_updates)
 
         totals: dict[str, float] = {}
         count = 0

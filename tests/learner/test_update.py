@@ -225,6 +225,17 @@ def test_learning_rate_decays_linearly_to_its_floor_and_resumes() -> None:
     assert fresh.update(world.next_batch()).losses["lr"] == pytest.approx(5e-4)
 
 
+def test_learning_rate_decay_after_the_curriculum_waits_for_the_scenarios_own_starts() -> None:
+    learner = _learner(lr=1e-3, lr_decay_updates=2, lr_final_fraction=0.5, lr_decay_after_curriculum=True)
+    world = _world()
+    used = []
+    for scenario_starts in (False, False, True, False, True):  # the clock starts at the first scenario batch
+        world.set_weights(learner.weights())
+        batch = dataclasses.replace(world.next_batch(), scenario_starts=scenario_starts)
+        used.append(learner.update(batch).losses["lr"])
+    assert used == pytest.approx([1e-3, 1e-3, 1e-3, 7.5e-4, 5e-4])
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (cluster.learner_num_gpus: 1)")
 def test_update_runs_on_the_learners_device() -> None:
     torch.manual_seed(0)
