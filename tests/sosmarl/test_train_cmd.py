@@ -144,7 +144,14 @@ def kill_session(proc: subprocess.Popen[str], timeout: float = 30.0) -> list[int
         pass
     proc.wait(timeout=timeout)
     deadline = time.monotonic() + timeout
-    while session_processes(proc.pid) and time.monotonic() < deadline:
+    while (left := session_processes(proc.pid)) and time.monotonic() < deadline:
+        # A process of the session outside the driver's process group (a worker a raylet forked and moved into a
+        # group of its own just as the group was killed) is not reached by killpg: kill what is left one by one.
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
         time.sleep(0.2)
     return session_processes(proc.pid)
 
