@@ -24,7 +24,8 @@ from env_server.scenarios import Scenario, build_layout
 from learner.policy import Policy, PolicyOutput
 from learner.weights_io import policy_from_bytes
 
-__all__ = ["EVAL_SEED", "EvalResult", "Episodes", "coupled_pairs", "evaluate_policy", "play_episodes", "evaluate_weights", "mean_interval", "wilson_interval"]
+__all__ = ["EVAL_SEED", "EvalResult", "Episodes", "coupled_pairs", "evaluate_policy", "evaluate_weights",
+           "mean_interval", "play_episodes", "wilson_interval"]
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:

@@ -11,7 +11,7 @@ rollout:
 learner:
   ema_decay: 0.98     # evaluate and ship a moving average of the weights (late drops of the newest: docs/LEARNING.md)
 loss:
-  leader_gae_weight: 0.5  # the leader learns from half GAE, half the critic's advantage (docs/LEARNING.md, sixth session)
+  leader_gae_weight: 0.5  # leaders learn from half GAE, half the critic's advantage (docs/LEARNING.md)
 limits:
   eval_every: 20
   eval_episodes: 100

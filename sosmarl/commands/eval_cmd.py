@@ -109,8 +109,8 @@ def format_groups(groups: dict) -> str:
     lines = [f"  grouping       {groups['grouping']}: {groups['grouped_fraction']:.1%} of agent-steps in groups of 2+",
              f"  group recall   {rate(groups['group_recall'])}   of {groups['coupled_pair_steps']} coupled pair-steps, "
              "grouped at that step",
-             f"  group precision{rate(groups['group_precision'])}   of {groups['grouped_pair_steps']} grouped pair-steps, "
-             "coupled within the next 10 steps",
+             f"  group precision{rate(groups['group_precision'])}   of {groups['grouped_pair_steps']} grouped "
+             "pair-steps, coupled within the next 10 steps",
              "  by horizon     " + "   ".join(f"h={h}: recall {rate(v['recall']).strip()} precision "
                                              f"{rate(v['precision']).strip()}" for h, v in horizons.items())]
     return "\n".join(lines)
