@@ -103,7 +103,7 @@ def evaluate_policy(
     layout = build_layout(scenario, map_seed)
     core = BoxPushCore(layout, n_envs=episodes, mode=scenario.mode, max_steps=scenario.max_steps,
                        obs_boxes=policy.model_config.obs_boxes, seed=seed, auto_reset=False)
-    report = GroupReport(episodes, layout.n_agents, policy.grouping_config.mode.value) if group_report else None
+    report = GroupReport(policy.grouping_config.mode.value) if group_report else None
     hook = None
     if report is not None:
         truth = ProbeWorker(layout, ProbeConfig(neighbour_distance=policy.grouping_config.neighbour_distance),

@@ -79,20 +79,17 @@ def group_rates(coupled: np.ndarray, grouped: np.ndarray, live: np.ndarray, hori
 class GroupReport:
     """Collects the groups and the truth of every step of E episodes (one per copy), then reports."""
 
-    def __init__(self, n_envs: int, n_agents: int, mode: str) -> None:
+    def __init__(self, mode: str) -> None:
         self.mode = mode
-        self.pairs = pair_index(n_agents)  # [P, 2]
         self._grouped: list[np.ndarray] = []  # per step: bool [E, P]
         self._coupled: list[np.ndarray] = []  # per step: bool [E, P]
         self._live: list[np.ndarray] = []  # per step: bool [E]
         self._agents_grouped = 0
         self._agent_steps = 0
-        self._n_envs = n_envs
 
     def record(self, group_id: np.ndarray, coupled: np.ndarray, live: np.ndarray) -> None:
         """One step: group_id int [E, N], coupled bool [E, P] (the truth of each pair), live bool [E]."""
-        sizes = np.stack([np.bincount(row, minlength=row.size) for row in group_id])  # [E, N] agents per group id
-        in_group = np.take_along_axis(sizes, group_id, axis=1) >= 2  # [E, N]
+        in_group = (group_id[:, :, None] == group_id[:, None, :]).sum(axis=2) >= 2  # [E, N]: own group's size
         self._agents_grouped += int(in_group[live].sum())
         self._agent_steps += int(live.sum()) * group_id.shape[1]
         self._grouped.append(grouped_pairs(group_id))

@@ -134,8 +134,7 @@ def config_table_lines(configs: Sequence[ConfigRow], spec: SweepSpec) -> list[st
         body.append([str(i + 1), _cell(c.mean), _cell(min(values, default=None)), _cell(max(values, default=None)),
                      f"{len(values)}/{len(c.finals)}", *(_cell(c.params.get(k)) for k in others),
                      *(_cell(c.finals.get(s)) for s in seeds)])
-    widths = [max(len(line[col]) for line in [header, *body]) for col in range(len(header))]
-    return ["  ".join(text.ljust(w) for text, w in zip(line, widths)).rstrip() for line in [header, *body]]
+    return _aligned(header, body)
 
 
 def _cell(value: Any) -> str:
@@ -151,6 +150,11 @@ def table_lines(rows: Sequence[Row], spec: SweepSpec) -> list[str]:
     header = ["rank", "trial", "status", "env_steps", spec.metric, f"best_{spec.metric}", *spec.keys]
     body = [[str(i + 1), r.trial, r.status, str(r.env_steps), _cell(r.final), _cell(r.best),
              *(_cell(r.params.get(k)) for k in spec.keys)] for i, r in enumerate(rows)]
+    return _aligned(header, body)
+
+
+def _aligned(header: list[str], body: list[list[str]]) -> list[str]:
+    """Text columns, each as wide as its widest cell, two spaces apart."""
     widths = [max(len(line[c]) for line in [header, *body]) for c in range(len(header))]
     return ["  ".join(text.ljust(w) for text, w in zip(line, widths)).rstrip() for line in [header, *body]]
 

@@ -91,7 +91,7 @@ def test_precision_looks_ahead_and_recall_behind() -> None:
 
 
 def test_the_report_counts_agent_steps_in_groups_of_two_or_more() -> None:
-    report = GroupReport(n_envs=2, n_agents=3, mode="auto")
+    report = GroupReport(mode="auto")
     coupled = np.zeros((2, 3), bool)
     coupled[0, 0] = True  # copy 0: pair (0, 1) coupled
     report.record(np.array([[0, 0, 1], [0, 1, 2]]), coupled, np.array([True, True]))
