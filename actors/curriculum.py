@@ -70,6 +70,12 @@ class ExplorationConfig(ConfigModel):
     """Rate of the per-anchor moving average s (about the last 1 / rate boxes started at an anchor)."""
     priority_floor: float = Field(0.1, gt=0)
     """Weight an anchor keeps when every box from it is delivered (> 0: solved starts stay in the mix)."""
+    hard_start_fraction: float = Field(0.0, ge=0, lt=1)
+    """Once the curriculum has ended (its full radius reached), the share of training episodes that still start
+    as full-radius curriculum starts whose box anchors are drawn by priority (``priority_floor`` + (1 - s), where
+    the team fails most: Prioritized Level Replay after the curriculum); the priorities learn from every episode
+    from the first update on. 0: every episode after the curriculum starts as the scenario's own. Independent
+    of ``prioritise_starts`` (which draws by priority during the curriculum)."""
     priority_fraction: float = Field(0.5, ge=0, lt=1)  # 1 would leave no start to promote on
     """Share of the curriculum starts whose boxes are drawn by priority; the others are drawn uniformly, and
     only they count towards a promotion, so that the radius grows with the typical start's success and is
@@ -185,57 +191,77 @@ class StartCurriculum:
         self._outcomes: deque[bool] = deque(maxlen=config.promote_window)
         layout = core.layout
         self.priorities = (StartPriorities(layout.height, layout.width, config.priority_rate, config.priority_floor)
-                           if config.prioritise_starts else None)
+                           if config.prioritise_starts or config.hard_start_fraction > 0 else None)
         self.start_anchors = core.state().box_pos.copy()  # int16 [E, M, 2]: where each copy's boxes started
 
     @property
     def needs_delivered(self) -> bool:
         """Whether :meth:`record` needs each box's delivered flag (the start priorities learn from it)."""
-        return self.priorities is not None and self.active
+        return self.priorities is not None and (self.active or self.replaying)
 
     @property
     def active(self) -> bool:
+        """Whether the radius still grows (the starts are not yet the scenario's own)."""
         # A map with fixed agent starts (ASCII arenas) has a one-point start distribution: nothing to widen.
         return self.config.curriculum and self.core.layout.agents is None and self.radius < self.max_radius
+
+    @property
+    def replaying(self) -> bool:
+        """Whether the curriculum has ended and a share of the starts still go where the team fails."""
+        return (self.config.curriculum and self.core.layout.agents is None and self.radius >= self.max_radius
+                and self.config.hard_start_fraction > 0)
 
     def restart(self, env_ids: np.ndarray) -> None:
         """Re-place the agents of the copies ``env_ids``, just reset by the core, for curriculum starts."""
         self.from_curriculum[env_ids] = False
         self.prioritised[env_ids] = False
-        if not self.active:
+        if self.active:
+            scenario_share, prioritised_share = self.config.scenario_fraction, (
+                self.config.priority_fraction if self.config.prioritise_starts else 0.0)
+        elif self.replaying:
+            scenario_share, prioritised_share = 1.0 - self.config.hard_start_fraction, 1.0
+        else:
             return
-        walls, best_dir = self.core.layout.walls, self.core.best_push_dir
         for e in env_ids:
-            if self.rng.random() < self.config.scenario_fraction:
+            if self.rng.random() < scenario_share:
                 if self.priorities is not None:
                     self.start_anchors[e] = self.core.snapshot(int(e)).box_pos
                 continue
-            state = self.core.snapshot(int(e))
-            if self.config.move_boxes:
-                weights = None
-                if self.priorities is not None and self.rng.random() < self.config.priority_fraction:
-                    weights = self.priorities.weights()
-                    self.prioritised[e] = True
-                boxes = place_boxes_near_goals(state, walls, self.core.potential, best_dir, self.radius + 1, self.rng,
-                                               weights)
-                state = EnvState(state.agent_pos, boxes, state.delivered, state.last_action, state.t)
-            # A radius drawn up to the current one: the easy starts stay in the mix while harder ones come in.
-            radius = int(self.rng.integers(0, self.radius + 1))
-            agents = place_near_boxes(state, walls, best_dir, radius, self.rng)
-            self.core.restore(int(e), EnvState(agents, state.box_pos, state.delivered, state.last_action, state.t))
-            self.start_anchors[e] = state.box_pos
-            self.from_curriculum[e] = True
+            prioritised = (self.config.move_boxes and prioritised_share > 0
+                           and (prioritised_share >= 1 or self.rng.random() < prioritised_share))
+            self._curriculum_start(int(e), prioritised)
+
+    def _curriculum_start(self, e: int, prioritised: bool) -> None:
+        """Re-place copy ``e``'s boxes (by priority if ``prioritised``) and agents for a start at the radius."""
+        walls, best_dir = self.core.layout.walls, self.core.best_push_dir
+        state = self.core.snapshot(e)
+        if self.config.move_boxes:
+            weights = None
+            if prioritised and self.priorities is not None:
+                weights = self.priorities.weights()
+                self.prioritised[e] = True
+            boxes = place_boxes_near_goals(state, walls, self.core.potential, best_dir, self.radius + 1, self.rng,
+                                           weights)
+            state = EnvState(state.agent_pos, boxes, state.delivered, state.last_action, state.t)
+        # A radius drawn up to the current one: the easy starts stay in the mix while harder ones come in.
+        radius = int(self.rng.integers(0, self.radius + 1))
+        agents = place_near_boxes(state, walls, best_dir, radius, self.rng)
+        self.core.restore(e, EnvState(agents, state.box_pos, state.delivered, state.last_action, state.t))
+        self.start_anchors[e] = state.box_pos
+        self.from_curriculum[e] = True
 
     def record(self, env_ids: np.ndarray, success: np.ndarray, delivered: np.ndarray | None = None) -> None:
         """Outcomes of episodes that just ended in ``env_ids`` (success bool [K], and each box's delivered
         flag bool [K, M] at the end, which the start priorities need); widens the radius when the team
         succeeds."""
-        if not self.active:
+        if not (self.active or self.replaying):
             return
         if self.priorities is not None:
             if delivered is None:
                 raise ValueError("prioritised starts need each box's delivered flag at the episode's end")
             self.priorities.record(self.start_anchors[env_ids].reshape(-1, 2), np.asarray(delivered).reshape(-1))
+        if not self.active:
+            return  # replaying: the radius is full, nothing to promote
         for e, ok in zip(env_ids, success, strict=True):
             if self.from_curriculum[e] and not self.prioritised[e]:
                 self._outcomes.append(bool(ok))

@@ -81,16 +81,20 @@ class QmixConfig(ConfigModel):
     """Capacity of the learner's replay in transitions (env steps); the oldest segments go first. pymarl keeps
     5000 episodes (``buffer_size``); at 30x30 with 4 agents and 300-step episodes that is up to 6.6 GB of
     observations, so the default here is smaller and memory is bounded by this number (docs/BASELINES.md)."""
-    batch_rows: int = Field(256, ge=1)
-    """Transitions per gradient step (pymarl: 32 episodes, ``batch_size``; here a count of transitions)."""
+    batch_rows: int = Field(1_024, ge=1)
+    """Transitions per gradient step (pymarl: 32 episodes, ``batch_size``; here a count of transitions: 20 room
+    episodes of 50 steps, 3-4 at 30x30)."""
     segments_per_step: int = Field(4, ge=1)
     """Stored segments a gradient step draws its transitions from (uniformly, then rows uniformly in each)."""
-    steps_per_batch: int = Field(4, ge=0)
-    """Gradient steps per trajectory batch received (the replay ratio; pymarl takes one per episode run)."""
+    replay_ratio: float = Field(32.0, gt=0)
+    """Transitions sampled for gradient steps per transition received: each batch of B env steps earns
+    ``replay_ratio * B / batch_rows`` gradient steps (fractions carry over). pymarl takes one step of 32 episodes
+    per episode run: 32."""
     warmup_transitions: int = Field(1_000, ge=0)
     """No gradient step until the replay holds this many transitions (pymarl: until it can sample a batch)."""
-    target_update_interval: int = Field(200, ge=1)
-    """Gradient steps between hard target updates (pymarl: every 200 episodes, one gradient step each)."""
+    target_update_episodes: int = Field(200, ge=1)
+    """Episodes run (ends of episodes in the batches received, all copies) between hard target updates (pymarl
+    ``target_update_interval: 200`` episodes; 10k env steps in a 50-step room)."""
     vdn: bool = False
     """Mix by a plain sum (VDN) instead of the monotonic hypernetwork mixer (``--algo vdn`` sets it)."""
 

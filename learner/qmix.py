@@ -6,8 +6,9 @@ actions' Q_i with the existing monotonic mixer (``learner.networks.mixer``: hype
 entity-set global-state code, here also on each agent's encoding, weights >= 0) or, for VDN, their sum.
 
 The data path differs from the on-policy learners': each trajectory batch goes into the learner's
-replay (``learner.episode_replay``, bounded in transitions), and an update takes ``steps_per_batch``
-gradient steps on transitions sampled from it, once it holds ``warmup_transitions``:
+replay (``learner.episode_replay``, bounded in transitions), and an update takes the gradient steps the batch
+earns at ``replay_ratio`` (sampled transitions per received one, pymarl's 32) on ``batch_rows`` transitions
+each, once the replay holds ``warmup_transitions``:
 
     y = r + gamma (1 - terminated) Q̄_tot(s', a'),   a'_i = argmax_a Q_i(o'_i, a) (online, double-Q)
                                                        or argmax of the target's Q_i (plain max)
@@ -15,7 +16,7 @@ gradient steps on transitions sampled from it, once it holds ``warmup_transition
 
 over the available actions only. A truncated transition's s' is the state its episode ended in
 (``TrajectoryBatch.final``: the worker resets the copy, so the next row is a new episode's). The target
-networks are a hard copy every ``target_update_interval`` gradient steps. Exploration: the weights it
+networks are a hard copy every ``target_update_episodes`` episodes run (pymarl's 200). Exploration: the weights it
 publishes carry epsilon of a linear schedule in the env steps the learner has consumed
 (``learner.q_acting``), so every rollout worker explores at the rate of the run, also after a resume.
 """
@@ -64,6 +65,14 @@ def next_agent_values(
     return q_target_next.gather(-1, pick[:, None])[:, 0]
 
 
+def gradient_steps_earned(credit: float, env_steps: int, replay_ratio: float, batch_rows: int) -> tuple[int, float]:
+    """(steps to take now, credit left): a batch of ``env_steps`` transitions earns ``replay_ratio * env_steps /
+    batch_rows`` gradient steps of ``batch_rows`` transitions; the fraction carries to the next batch."""
+    credit += replay_ratio * env_steps / batch_rows
+    steps = int(credit + 1e-9)
+    return steps, credit - steps
+
+
 def q_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_tot: torch.Tensor, gamma: float) -> torch.Tensor:
     """One-step targets y = r + gamma (1 - terminated) Q̄_tot(s') [R], detached."""
     return (reward.float() + gamma * (~terminated.bool()).float() * next_q_tot.float()).detach()
@@ -88,6 +97,9 @@ class QmixLearner:
         self.updates = 0
         self.grad_steps = 0
         self.env_steps = 0
+        self.episodes = 0  # episode ends in the batches received (all copies), pymarl's episode count
+        self.step_credit = 0.0  # gradient steps earned by the replay ratio and not yet taken
+        self.target_episodes = 0  # self.episodes at the last target update
         self.rng = np.random.default_rng(seed)
         self._set_epsilon()
 
@@ -143,8 +155,6 @@ class QmixLearner:
         torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], cfg.max_grad_norm)
         self.optimizer.step()
         self.grad_steps += 1
-        if self.grad_steps % cfg.target_update_interval == 0:
-            update_target(self.target, self.policy, 1.0)
         return {"td": float(loss.detach()), "q_tot_mean": float(q_tot.detach().mean()),
                 "return_target_mean": float(target.mean())}
 
@@ -155,11 +165,18 @@ class QmixLearner:
         lag = self.version - batch.policy_version
         self.replay.add(batch)
         self.env_steps += batch.env_steps
+        self.episodes += int(np.count_nonzero(batch.terminated | batch.truncated))
         totals: dict[str, float] = {}
-        steps = self.config.steps_per_batch if self.replay.transitions >= self.config.warmup_transitions else 0
+        steps = 0
+        if self.replay.transitions >= self.config.warmup_transitions:
+            steps, self.step_credit = gradient_steps_earned(
+                self.step_credit, batch.env_steps, self.config.replay_ratio, self.config.batch_rows)
         for _ in range(steps):
             for name, value in self._gradient_step().items():
                 totals[name] = totals.get(name, 0.0) + value / steps
+        if self.episodes - self.target_episodes >= self.config.target_update_episodes:
+            update_target(self.target, self.policy, 1.0)
+            self.target_episodes = self.episodes
         self.version += 1
         self.updates += 1
         self._set_epsilon()
@@ -180,6 +197,8 @@ class QmixLearner:
             "target": self.target.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             **counters_state(self, _COUNTERS),
+            "schedule": {"episodes": self.episodes, "target_episodes": self.target_episodes,
+                         "step_credit": self.step_credit},
         }
 
     def load_state_dict(self, state: dict[str, object]) -> None:
@@ -187,4 +206,8 @@ class QmixLearner:
         self.target.load_state_dict(state["target"])  # type: ignore[arg-type]
         self.optimizer.load_state_dict(state["optimizer"])  # type: ignore[arg-type]
         load_counters(self, state, _COUNTERS)
+        schedule = state.get("schedule", {})  # absent from checkpoints written before the replay ratio
+        self.episodes = int(schedule.get("episodes", 0))  # type: ignore[union-attr]
+        self.target_episodes = int(schedule.get("target_episodes", 0))  # type: ignore[union-attr]
+        self.step_credit = float(schedule.get("step_credit", 0.0))  # type: ignore[union-attr]
         self._set_epsilon()

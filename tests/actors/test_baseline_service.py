@@ -16,8 +16,8 @@ from tests.actors.tiny_run import TINY
 
 BASELINE = ["grouping.mode=none", "probe.num_workers=0", "baselines.mappo.ppo_epochs=2",
             "baselines.qmix.replay_transitions=200", "baselines.qmix.warmup_transitions=64",
-            "baselines.qmix.batch_rows=32", "baselines.qmix.steps_per_batch=1",
-            "baselines.qmix.epsilon_anneal_steps=1000", "baselines.qmix.target_update_interval=3"]
+            "baselines.qmix.batch_rows=32", "baselines.qmix.replay_ratio=1.0",
+            "baselines.qmix.epsilon_anneal_steps=1000", "baselines.qmix.target_update_episodes=3"]
 
 
 @pytest.mark.parametrize("algo", ["mappo", "qmix"])

@@ -98,6 +98,37 @@ def test_only_the_uniform_starts_decide_a_promotion() -> None:
     assert curriculum.radius == 1
 
 
+def test_after_the_curriculum_a_share_of_starts_goes_where_the_team_fails() -> None:
+    scenario = get_scenario("close-1b2a-10")
+    n = 200
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=n, mode="close", max_steps=scenario.max_steps)
+    config = ExplorationConfig(hard_start_fraction=0.4, priority_rate=0.5, priority_floor=0.05)
+    curriculum = StartCurriculum(config, core, seed=3)
+    ids = np.arange(n)
+    assert curriculum.active and not curriculum.replaying and curriculum.needs_delivered
+    curriculum.radius = curriculum.max_radius  # the curriculum has ended
+    assert not curriculum.active and curriculum.replaying and curriculum.needs_delivered
+    for _ in range(10):  # every box delivered but those that start in column 2 (a push to the right)
+        core.reset(env_ids=ids)
+        curriculum.restart(ids)
+        anchors = core.state().box_pos[:, 0]
+        np.testing.assert_array_equal(curriculum.start_anchors[:, 0], anchors)
+        delivered = anchors[:, 1:2] != 2
+        curriculum.record(ids, delivered[:, 0], delivered)
+    assert curriculum.radius == curriculum.max_radius  # nothing to promote once replaying
+    core.reset(env_ids=ids)
+    curriculum.restart(ids)
+    hard = curriculum.from_curriculum
+    assert 0.3 < hard.mean() < 0.5 and (curriculum.prioritised == hard).all()
+    column_2 = core.state().box_pos[:, 0, 1] == 2
+    assert column_2[hard].mean() > 0.6 > column_2[~hard].mean()  # the scenario's own starts: about a quarter
+    plain = StartCurriculum(ExplorationConfig(), core, seed=3)
+    plain.radius = plain.max_radius
+    assert not plain.replaying and not plain.needs_delivered
+    plain.restart(ids)
+    assert not plain.from_curriculum.any()
+
+
 def test_priority_settings_are_validated() -> None:
     with pytest.raises(ConfigError, match="priority_rate"):
         ExplorationConfig(priority_rate=0.0)

@@ -16,7 +16,7 @@ from learner.episode_replay import EpisodeReplay
 from learner.mappo import MappoLearner, ValueNorm, clipped_value_loss, huber
 from learner.policy import Policy
 from learner.q_acting import epsilon_greedy
-from learner.qmix import QmixLearner, epsilon_schedule, next_agent_values, q_targets
+from learner.qmix import QmixLearner, epsilon_schedule, gradient_steps_earned, next_agent_values, q_targets
 from learner.train_config import LearnerConfig
 from learner.weights_io import policy_from_bytes
 from tests.learner.world_batches import WorldRollout
@@ -164,8 +164,8 @@ def test_mappo_update_learns_and_round_trips(centralised: bool) -> None:
 @pytest.mark.parametrize("vdn", [False, True])
 def test_qmix_update_uses_the_replay_and_publishes_epsilon(vdn: bool) -> None:
     torch.manual_seed(0)
-    config = QmixConfig(replay_transitions=60, batch_rows=16, segments_per_step=2, steps_per_batch=2,
-                        warmup_transitions=30, target_update_interval=2, epsilon_anneal_steps=100, vdn=vdn)
+    config = QmixConfig(replay_transitions=60, batch_rows=9, segments_per_step=2, replay_ratio=1.0,
+                        warmup_transitions=30, target_update_episodes=2, epsilon_anneal_steps=100, vdn=vdn)
     learner = QmixLearner(Policy(MODEL, NONE, seed=0), config, seed=1)
     world = _world()
     world.set_weights(learner.weights())
@@ -173,13 +173,20 @@ def test_qmix_update_uses_the_replay_and_publishes_epsilon(vdn: bool) -> None:
     first = learner.update(world.next_batch())
     assert "td" not in first.losses  # 18 transitions < warmup
     before = [p.detach().clone() for p in learner.policy.critic.parameters()]
-    stats = learner.update(world.next_batch())
-    assert np.isfinite(stats.losses["td"]) and learner.grad_steps == 2
+    second = world.next_batch()
+    terminated = np.zeros_like(second.terminated)
+    terminated[1, 0] = terminated[4, 2] = True  # two episodes end in this batch: the target period (2) is reached
+    stats = learner.update(dataclasses.replace(second, terminated=terminated))
+    assert np.isfinite(stats.losses["td"]) and learner.grad_steps == 2  # 18 transitions x ratio 1 / 9 rows
+    assert learner.episodes == 2
     assert any(not torch.equal(a, b) for a, b in zip(before, learner.policy.critic.parameters()))
-    # a hard target update every 2 gradient steps: the target equals the online networks now
+    # a hard target update once 2 episodes have run: the target equals the online networks now
     assert all(torch.equal(a, b) for a, b in zip(learner.target.critic.parameters(), learner.policy.critic.parameters()))
+    learner.update(world.next_batch())  # no episode ends: the target stays behind the updated online networks
+    assert any(not torch.equal(a, b) for a, b in zip(learner.target.critic.parameters(),
+                                                     learner.policy.critic.parameters()))
     assert stats.losses["epsilon"] == pytest.approx(epsilon_schedule(36, 1.0, 0.05, 100))
-    for _ in range(3):
+    for _ in range(2):
         learner.update(world.next_batch())
     assert learner.replay.transitions <= 60
     world.set_weights(learner.weights())
@@ -197,6 +204,15 @@ def test_qmix_update_uses_the_replay_and_publishes_epsilon(vdn: bool) -> None:
     other = QmixLearner(Policy(MODEL, NONE, seed=4), config, seed=2)
     other.load_state_dict(torch.load(buffer, weights_only=True))
     assert other.env_steps == learner.env_steps and other.policy.q_epsilon == learner.policy.q_epsilon
+    assert (other.episodes, other.target_episodes, other.step_credit) == (2, 2, learner.step_credit)
+
+
+def test_gradient_steps_earned_carries_the_fraction() -> None:
+    credit, taken = 0.0, []
+    for _ in range(8):
+        steps, credit = gradient_steps_earned(credit, 100, 32.0, 1_024)  # 3.125 steps per batch
+        taken.append(steps)
+    assert taken == [3, 3, 3, 3, 3, 3, 3, 4] and credit == pytest.approx(0.0, abs=1e-9)  # 8 x 3.125 = 25 in all
 
 
 def test_the_learners_actor_is_the_one_the_workers_sampled_from() -> None:
