@@ -10,9 +10,14 @@ rollout:
   num_workers: 1      # one worker outruns the learner ~6x on 2 cores (docs/LEARNING.md)
 learner:
   ema_decay: 0.98     # evaluate and ship a moving average of the weights (late drops of the newest: docs/LEARNING.md)
+  lr_decay_updates: 400            # 5e-4 -> 5e-5 over the 400 updates after the curriculum's end, then held:
+  lr_decay_after_curriculum: true  # the late collapse of longer runs (docs/LEARNING.md, "The stall read state by state")
+explore:
+  hard_start_fraction: 0.5  # after the curriculum, half the starts go where the team fails (a push direction abandoned)
 loss:
   leader_gae_weight: 0.5  # leaders learn from half GAE, half the critic's advantage (docs/LEARNING.md)
 limits:
+  env_steps: 1536000  # the budget every measured seed got (about 10-13 min beside a second run on 2 cores)
   eval_every: 20
   eval_episodes: 100
   checkpoint_every: 20
