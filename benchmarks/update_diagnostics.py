@@ -46,8 +46,9 @@ def main() -> None:
 
     actor_advantage = update_module._actor_advantage
 
-    def recorded_advantage(cfg, critic: torch.Tensor, gae_adv: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        used = actor_advantage(cfg, critic, gae_adv, mask)
+    def recorded_advantage(cfg, critic: torch.Tensor, gae_adv: torch.Tensor, mask: torch.Tensor,
+                           leader_weight: float | None = None) -> torch.Tensor:
+        used = actor_advantage(cfg, critic, gae_adv, mask, leader_weight)
         if reporting[0]:
             for m in range(mask.shape[1]):
                 valid = mask[:, m]

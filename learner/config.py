@@ -240,6 +240,15 @@ class LossConfig(ConfigModel):
     which follows it, goes on not taking it (measured: a leader whose first step from beside a push cell walks
     away 81% of the time, its critic valuing the step into the push cell at 0.3 against 10.5 after it;
     docs/LEARNING.md); the GAE share grounds the leader in the returns its sampled actions actually got."""
+    leader_gae_weight_final: float | None = Field(None, ge=0, le=1)
+    """beta after the schedule: beta moves linearly from ``leader_gae_weight`` to this over
+    ``leader_gae_weight_updates`` updates of the entropy clock (from the curriculum's end with
+    ``entropy_decay_after_curriculum``), then stays; None: beta stays ``leader_gae_weight``. Why 1: the
+    greedy-target critic values every action by its best continuation, so once the team succeeds its Q^m - V^m
+    no longer tells the leader that a failing action fails; a seed at 100% sampled success collapsed to 0 within 20
+    updates on it at lr 5e-5, and from the same checkpoint beta = 1 held 100% (docs/LEARNING.md)."""
+    leader_gae_weight_updates: int = Field(200, ge=0)
+    """Updates of the entropy clock over which beta moves to ``leader_gae_weight_final`` (0: at once)."""
     gae_lambda: float = Field(0.95, ge=0, le=1)
     """lambda of the GAE advantage (MAPPO's and MAT's default)."""
     value_coef: float = Field(0.5, ge=0)
@@ -247,6 +256,16 @@ class LossConfig(ConfigModel):
     anchor_coef: float = Field(1.0, ge=0)
     """Weight of the VDN-style anchor (sum of a state's Q_g -> the TD target of Q_tot), which keeps the group
     values, and so the critic's advantage, sensitive to the joint action (docs/LEARNING.md)."""
+
+    def leader_weight(self, updates: int) -> float:
+        """beta at update number ``updates`` of the entropy clock (``leader_gae_weight_final``'s schedule)."""
+        final = self.leader_gae_weight_final
+        if final is None:
+            return self.leader_gae_weight
+        if self.leader_gae_weight_updates == 0:
+            return final
+        frac = min(1.0, updates / self.leader_gae_weight_updates)
+        return self.leader_gae_weight + frac * (final - self.leader_gae_weight)
 
     def entropy_weight(self, updates: int) -> float:
         """The entropy weight at update number ``updates`` (the schedule above)."""

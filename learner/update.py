@@ -292,7 +292,7 @@ class Learner:
         adv_critic, adv_gae = t.advantages[global_ids], t.gae_adv[global_ids]
         if cfg.normalise_advantages:
             adv_critic, adv_gae = normalise_advantages(adv_critic, mask), normalise_advantages(adv_gae, mask)
-        adv = _actor_advantage(cfg, adv_critic, adv_gae, mask)
+        adv = _actor_advantage(cfg, adv_critic, adv_gae, mask, cfg.leader_weight(self.schedule_updates))
         log_prob = action_log_prob(fwd.logits, fwd.actions)
         weight = t.rho[global_ids]
         actor = ppo_clip_loss(log_prob, t.old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
@@ -345,8 +345,13 @@ class Learner:
         torch.set_rng_state(state["torch_rng"])  # type: ignore[arg-type]
 
 
-def _actor_advantage(cfg: LossConfig, critic: torch.Tensor, returns: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """The actor's advantage [G, K] from the critic's Q^m - V^m and the GAE one (both [G, K], mask [G, K])."""
+def _actor_advantage(cfg: LossConfig, critic: torch.Tensor, returns: torch.Tensor, mask: torch.Tensor,
+                     leader_weight: float | None = None) -> torch.Tensor:
+    """The actor's advantage [G, K] from the critic's Q^m - V^m and the GAE one (both [G, K], mask [G, K]);
+    ``leader_weight`` is beta, the leaders' GAE share (``LossConfig.leader_weight`` of the entropy clock;
+    None: ``cfg.leader_gae_weight``)."""
+    if leader_weight is None:
+        leader_weight = cfg.leader_gae_weight
     form = cfg.advantage
     if form is AdvantageForm.CRITIC:
         return critic
@@ -359,8 +364,8 @@ def _actor_advantage(cfg: LossConfig, critic: torch.Tensor, returns: torch.Tenso
     last &= mask
     if cfg.match_leader_scale:
         critic = match_leader_scale(critic, returns, mask & ~last, last)
-    if cfg.leader_gae_weight > 0:
-        critic = cfg.leader_gae_weight * returns + (1.0 - cfg.leader_gae_weight) * critic
+    if leader_weight > 0:
+        critic = leader_weight * returns + (1.0 - leader_weight) * critic
     return torch.where(last, returns, critic)
 
 

@@ -214,3 +214,16 @@ def test_leader_gae_weight_blends_the_leaders_advantage_only() -> None:
     last = torch.zeros_like(mask)
     last.scatter_(1, mask.long().sum(1, keepdim=True) - 1, True)
     assert torch.equal(plain[mask & ~last], critic[mask & ~last])
+    scheduled = _actor_advantage(LossConfig(advantage=AdvantageForm.SEQUENTIAL, leader_gae_weight=0.25), critic,
+                                 gae_adv, mask, leader_weight=1.0)
+    assert torch.equal(scheduled[mask], gae_adv[mask])  # beta 1: every position takes GAE
+
+
+def test_leader_weight_follows_its_schedule_on_the_entropy_clock() -> None:
+    constant = LossConfig(leader_gae_weight=0.5)
+    assert [constant.leader_weight(u) for u in (0, 100, 10_000)] == [0.5, 0.5, 0.5]
+    ramp = LossConfig(leader_gae_weight=0.5, leader_gae_weight_final=1.0, leader_gae_weight_updates=200)
+    assert [ramp.leader_weight(u) for u in (0, 100, 200, 5_000)] == pytest.approx([0.5, 0.75, 1.0, 1.0])
+    assert LossConfig(leader_gae_weight_final=1.0, leader_gae_weight_updates=0).leader_weight(0) == 1.0
+    with pytest.raises(ConfigError, match="leader_gae_weight_final"):
+        LossConfig(leader_gae_weight_final=1.5)

@@ -1,0 +1,25 @@
+# The recipe of the 14x14 room with two boxes and four agents (picked up by `sosmarl train --scenario close-2b4a-14`).
+# The room recipe of configs/close-1b2a-10.yaml unchanged (docs/LEARNING.md): one group of the four agents.
+scenario: close-2b4a-14
+grouping:
+  mode: single        # one group, the sequential decision over all four (auto needs trained scorers: issue 23)
+  order: index        # no probe workers train sigma: a fixed order, not one that flips with sigma's noise
+probe:
+  num_workers: 0      # single grouping reads no affect/related scores: no labels to make
+rollout:
+  num_workers: 1      # one worker, the learner on the other core
+learner:
+  ema_decay: 0.98     # evaluate and ship a moving average of the weights
+  lr_decay_updates: 400            # 5e-4 -> 5e-5 over the 400 updates after the curriculum's end, then held
+  lr_decay_after_curriculum: true
+explore:
+  hard_start_fraction: 0.5  # after the curriculum, half the starts go where the team fails
+loss:
+  leader_gae_weight: 0.5  # the first three deciders learn from half GAE, half the critic's advantage,
+  leader_gae_weight_final: 1.0  # then from GAE alone over the 200 updates after the curriculum
+  leader_gae_weight_updates: 200
+limits:
+  env_steps: 3072000
+  eval_every: 20
+  eval_episodes: 100
+  checkpoint_every: 20
