@@ -181,10 +181,10 @@ class StartCurriculum:
     def __init__(self, config: ExplorationConfig, core: BoxPushCore, seed: int) -> None:
         self.config = config
         self.core = core
-        self.radius = config.start_radius
         # The curriculum ends at the first level whose starts can be any of the scenario's (14 on close-1b2a-10,
         # where height + width, the bound used before, kept it going for 6 more promotions that changed nothing).
         self.max_radius = full_radius(core.layout.walls, core.potential, core.best_push_dir)
+        self.radius = min(config.start_radius, self.max_radius)  # a resumed run's may stand for "ended"
         self.rng = np.random.default_rng(seed)
         self.from_curriculum = np.zeros(core.n_envs, bool)  # [E] whether each copy's episode is a curriculum start
         self.prioritised = np.zeros(core.n_envs, bool)  # [E] whether its boxes were drawn by priority

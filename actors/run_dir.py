@@ -101,6 +101,13 @@ class RunDirectory:
             text = "".join(json.dumps(r, default=float, sort_keys=True) + "\n" for r in kept)
             atomic_write_bytes(path, text.encode())
 
+    def curriculum_radius_at(self, updates: int) -> int | None:
+        """The start-curriculum radius the run logged at its last update up to ``updates`` (-1: the curriculum
+        had ended), or None when it logged none."""
+        radii = [int(r["curriculum_radius"]) for r in self.read_jsonl("metrics.jsonl")
+                 if "curriculum_radius" in r and int(r.get("updates", 0)) <= updates]
+        return radii[-1] if radii else None
+
     def read_jsonl(self, name: str) -> list[dict[str, Any]]:
         path = self.root / name
         if not path.is_file():

@@ -39,6 +39,7 @@ from actors.run_dir import RunDirectory
 from actors.tensorboard_log import TensorBoardLog
 from env_server.scenarios import Scenario, apply_overrides, get_scenario
 from common.seeds import Stream, stream_seed
+from learner.checkpoint import CHECKPOINT_PATTERN
 from learner.label_batch import LabelBatch
 from runstore.base import RunStatus
 from runstore.recorder import NullRecorder, RunRecorder
@@ -73,12 +74,29 @@ def resolve_scenario(config: RunConfig) -> Scenario:
     return apply_overrides(get_scenario(config.scenario), config.scenario_set)
 
 
+def resumed_rollout_config(config: RunConfig, run_dir: RunDirectory, resume_from: Path | None) -> RunConfig:
+    """The config the rollout workers of a run resumed from ``resume_from`` start with: their start curriculum
+    where the run's log says it stood at that checkpoint (``explore.start_radius``; the full radius once it had
+    ended), not at radius 0 again (a shift of the start distribution that set off a collapse: docs/LEARNING.md).
+    ``config`` itself when the run is not resumed or logged no radius."""
+    if resume_from is None:
+        return config
+    match = CHECKPOINT_PATTERN.match(Path(resume_from).name)
+    radius = run_dir.curriculum_radius_at(int(match.group(1))) if match else None
+    if radius is None:
+        return config
+    ended = radius < 0  # -1: the starts were the scenario's own (StartCurriculum caps it at the full radius)
+    explore = config.explore.model_copy(update={"start_radius": 2**31 - 1 if ended else radius})
+    return config.model_copy(update={"explore": explore})
+
+
 class RayLinks:
     """The actors of one run, as :class:`actors.loop_ports.Links` (the only place the loop meets Ray)."""
 
     def __init__(self, config: RunConfig, scenario: Scenario, names: ActorNames, checkpoint_dir: Path,
-                 resume_from: Path | None) -> None:
+                 resume_from: Path | None, rollout_config: RunConfig | None = None) -> None:
         self.config, self.scenario, self.names = config, scenario, names
+        self.rollout_config = config if rollout_config is None else rollout_config  # what workers start with
         self.store = weight_store_actor(config).options(name=names.store).remote()
         self.learner = learner_actor(config).options(name=names.learner).remote(
             config, None if resume_from is None else str(resume_from), str(checkpoint_dir))
@@ -91,7 +109,7 @@ class RayLinks:
         # A replacement gets a fresh name: the dead actor's name may not be released yet.
         self._generation[i] = self._generation.get(i, -1) + 1
         name = self.names.rollout(i, self._generation[i])
-        return self._rollout_cls.options(name=name).remote(i, self.scenario, self.config, self.store)
+        return self._rollout_cls.options(name=name).remote(i, self.scenario, self.rollout_config, self.store)
 
     def start(self) -> tuple[RunCounters, int, Any]:
         """The learner's starting counters and version, its weights published: (counters, version, weights ref).
@@ -213,7 +231,8 @@ def connect(config: RunConfig, run_dir: RunDirectory, resume_from: Path | None, 
     if config.cluster.metrics_port:
         metrics.serve(config.cluster.metrics_port)
     scenario, names = resolve_scenario(config), ActorNames(run_dir.root.name)
-    links = RayLinks(config, scenario, names, run_dir.checkpoints, resume_from)
+    links = RayLinks(config, scenario, names, run_dir.checkpoints, resume_from,
+                     rollout_config=resumed_rollout_config(config, run_dir, resume_from))
     try:
         counters, version, weights_ref = links.start()  # publishes the starting weights
     except BaseException:  # a learner that cannot start (LearnerDeviceError, a crash): no actor outlives it

@@ -38,3 +38,28 @@ def test_resume_drops_the_records_past_the_checkpoint(tmp_path: Path) -> None:
     run_dir.drop_records_after(updates=4, env_steps=400)
     assert [r["updates"] for r in run_dir.read_jsonl("metrics.jsonl")] == [1, 2, 3, 4]
     assert [r["env_steps"] for r in run_dir.read_jsonl("eval.jsonl")] == [200, 400]
+
+
+def test_a_resumed_run_starts_its_workers_curriculum_where_it_stood(tmp_path: Path) -> None:
+    from actors.curriculum import StartCurriculum
+    from actors.run_config import load_run_config
+    from actors.wiring import resumed_rollout_config
+    from env_server.core import BoxPushCore
+    from env_server.scenarios import build_layout, get_scenario
+
+    config = load_run_config(None, ["scenario=close-1b2a-10"])
+    run_dir = RunDirectory(tmp_path / "run")
+    run_dir.create(config)
+    radii = [0, 0, 3, 3, 5, -1, -1, -1]  # the curriculum ended at update 6
+    for updates, radius in enumerate(radii, start=1):
+        run_dir.append_metrics({"updates": updates, "env_steps": 100 * updates, "curriculum_radius": radius})
+    assert resumed_rollout_config(config, run_dir, None) is config
+    at_4 = resumed_rollout_config(config, run_dir, run_dir.checkpoints / "ckpt_000000004.pt")
+    assert at_4.explore.start_radius == 3 and config.explore.start_radius == 0 and at_4.learner == config.learner
+    at_7 = resumed_rollout_config(config, run_dir, run_dir.checkpoints / "ckpt_000000007.pt")
+    scenario = get_scenario("close-1b2a-10")
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=2, mode="close", max_steps=scenario.max_steps)
+    curriculum = StartCurriculum(at_7.explore, core, seed=0)
+    assert curriculum.radius == curriculum.max_radius and not curriculum.active  # ended, capped at the full radius
+    assert StartCurriculum(at_4.explore, core, seed=0).radius == 3
+    assert run_dir.curriculum_radius_at(0) is None
