@@ -38,6 +38,7 @@ __all__ = [
     "StatePooling",
     "apply_overrides",
     "from_dict",
+    "linear_schedule",
     "load_yaml",
     "parse_override",
     "require",
@@ -48,6 +49,13 @@ __all__ = [
 
 _Channels = Annotated[int, Field(ge=1)]
 """A convolution's channel count."""
+
+
+def linear_schedule(start: float, final: float, steps: int, t: int) -> float:
+    """``start`` moving linearly to ``final`` over ``steps`` (``final`` from t = steps on; steps 0: at once)."""
+    if steps <= 0:
+        return final
+    return start + min(1.0, max(0, t) / steps) * (final - start)
 
 
 class StatePooling(enum.Enum):
@@ -262,16 +270,10 @@ class LossConfig(ConfigModel):
         final = self.leader_gae_weight_final
         if final is None:
             return self.leader_gae_weight
-        if self.leader_gae_weight_updates == 0:
-            return final
-        frac = min(1.0, updates / self.leader_gae_weight_updates)
-        return self.leader_gae_weight + frac * (final - self.leader_gae_weight)
+        return linear_schedule(self.leader_gae_weight, final, self.leader_gae_weight_updates, updates)
 
     def entropy_weight(self, updates: int) -> float:
         """The entropy weight at update number ``updates`` (the schedule above)."""
         if self.entropy_coef_final < 0:
             return self.entropy_coef
-        if self.entropy_decay_updates == 0:
-            return self.entropy_coef_final
-        frac = min(1.0, updates / self.entropy_decay_updates)
-        return self.entropy_coef + frac * (self.entropy_coef_final - self.entropy_coef)
+        return linear_schedule(self.entropy_coef, self.entropy_coef_final, self.entropy_decay_updates, updates)
