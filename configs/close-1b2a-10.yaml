@@ -15,9 +15,10 @@ learner:
 explore:
   hard_start_fraction: 0.5  # after the curriculum, half the starts go where the team fails (a push direction abandoned)
 loss:
-  leader_gae_weight: 0.5        # leaders learn from half GAE, half the critic's advantage (docs/LEARNING.md),
-  leader_gae_weight_final: 1.0  # then from GAE alone, over the 200 updates after the curriculum: the greedy
-  leader_gae_weight_updates: 200  # critic's advantage turns a team at 100% to 0 (docs/LEARNING.md)
+  leader_gae_weight: 0.5         # leaders learn from half GAE, half the critic's advantage (docs/LEARNING.md),
+  leader_gae_weight_final: 1.0   # then from GAE alone: the greedy critic's advantage turned a team at 100% to 0;
+  leader_gae_weight_after: 400   # the move starts 400 updates after the curriculum's end (the critic's share
+  leader_gae_weight_updates: 200 # relearns abandoned starts until then) and takes 200 (docs/LEARNING.md)
 limits:
   env_steps: 1536000  # the budget every measured seed got (about 10-13 min beside a second run on 2 cores)
   eval_every: 20

@@ -16,7 +16,8 @@ explore:
   hard_start_fraction: 0.5  # after the curriculum, half the starts go where the team fails
 loss:
   leader_gae_weight: 0.5  # the first three deciders learn from half GAE, half the critic's advantage,
-  leader_gae_weight_final: 1.0  # then from GAE alone over the 200 updates after the curriculum
+  leader_gae_weight_final: 1.0  # then from GAE alone, from 400 to 600 updates after the curriculum
+  leader_gae_weight_after: 400
   leader_gae_weight_updates: 200
 limits:
   env_steps: 3072000

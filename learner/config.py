@@ -250,11 +250,16 @@ class LossConfig(ConfigModel):
     docs/LEARNING.md); the GAE share grounds the leader in the returns its sampled actions actually got."""
     leader_gae_weight_final: float | None = Field(None, ge=0, le=1)
     """beta after the schedule: beta moves linearly from ``leader_gae_weight`` to this over
-    ``leader_gae_weight_updates`` updates of the entropy clock (from the curriculum's end with
-    ``entropy_decay_after_curriculum``), then stays; None: beta stays ``leader_gae_weight``. Why 1: the
+    ``leader_gae_weight_updates`` updates of the entropy clock (which counts from the curriculum's end with
+    ``entropy_decay_after_curriculum``) from its update ``leader_gae_weight_after`` on, then stays; None: beta stays ``leader_gae_weight``. Why 1: the
     greedy-target critic values every action by its best continuation, so once the team succeeds its Q^m - V^m
     no longer tells the leader that a failing action fails; a seed at 100% sampled success collapsed to 0 within 20
     updates on it at lr 5e-5, and from the same checkpoint beta = 1 held 100% (docs/LEARNING.md)."""
+    leader_gae_weight_after: int = Field(0, ge=0)
+    """Update of the entropy clock at which beta starts to move to ``leader_gae_weight_final``. Why later than the
+    curriculum's end: the critic's share is what lets a team relearn a kind of start it had given up (the hard
+    starts' seeds did so within 400 updates of the end with beta 0.5, and stalled near 30% with beta ramped to 1
+    over the first 200; docs/LEARNING.md), and the collapse came later."""
     leader_gae_weight_updates: int = Field(200, ge=0)
     """Updates of the entropy clock over which beta moves to ``leader_gae_weight_final`` (0: at once)."""
     gae_lambda: float = Field(0.95, ge=0, le=1)
@@ -270,7 +275,8 @@ class LossConfig(ConfigModel):
         final = self.leader_gae_weight_final
         if final is None:
             return self.leader_gae_weight
-        return linear_schedule(self.leader_gae_weight, final, self.leader_gae_weight_updates, updates)
+        return linear_schedule(self.leader_gae_weight, final, self.leader_gae_weight_updates,
+                               updates - self.leader_gae_weight_after)
 
     def entropy_weight(self, updates: int) -> float:
         """The entropy weight at update number ``updates`` (the schedule above)."""

@@ -225,5 +225,8 @@ def test_leader_weight_follows_its_schedule_on_the_entropy_clock() -> None:
     ramp = LossConfig(leader_gae_weight=0.5, leader_gae_weight_final=1.0, leader_gae_weight_updates=200)
     assert [ramp.leader_weight(u) for u in (0, 100, 200, 5_000)] == pytest.approx([0.5, 0.75, 1.0, 1.0])
     assert LossConfig(leader_gae_weight_final=1.0, leader_gae_weight_updates=0).leader_weight(0) == 1.0
+    later = LossConfig(leader_gae_weight=0.5, leader_gae_weight_final=1.0, leader_gae_weight_after=400,
+                       leader_gae_weight_updates=200)
+    assert [later.leader_weight(u) for u in (0, 400, 500, 600, 900)] == pytest.approx([0.5, 0.5, 0.75, 1.0, 1.0])
     with pytest.raises(ConfigError, match="leader_gae_weight_final"):
         LossConfig(leader_gae_weight_final=1.5)
