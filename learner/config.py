@@ -102,6 +102,10 @@ class ModelConfig(ConfigModel):
     mask_wall_moves: bool = True
     """Mask moves into a wall out of the actor's choices and out of the critic's max over actions
     (``learner.networks.action_mask``): they are no-ops, and a greedy policy that picks one loops forever."""
+    mask_collisions: bool = False
+    """In a group's sequential decision, a member may not move into the cell an earlier member moves into, nor
+    swap cells with it (the world stops both; ``learner.networks.action_mask.collision_free``): acting and
+    learning apply the same mask. Groups of one are unaffected."""
 
     @model_validator(mode="after")
     def _heads_divide_width(self) -> ModelConfig:

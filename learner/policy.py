@@ -225,7 +225,10 @@ class Policy(nn.Module):
         member = _as_tensor(gi.mask, device)  # [G, K]
         memory = self.group_encoder(codes[index], member)  # [G, K, d]
         allowed = self.available_actions(grid_t.reshape(batch, *grid_t.shape[-3:]), index)
-        decision = self.actor.act(memory, member, greedy=greedy, generator=self._generator(device), allowed=allowed)
+        positions = (_as_tensor(agent_pos.reshape(-1, 2), device)[index]
+                     if self.model_config.mask_collisions else None)  # [G, K, 2]
+        decision = self.actor.act(memory, member, greedy=greedy, generator=self._generator(device), allowed=allowed,
+                                  positions=positions)
         rows = _as_tensor(gi.agent_group, device)  # [B]
         cols = _as_tensor(gi.agent_order, device)  # [B]
         values = q_taken = None
@@ -309,8 +312,10 @@ class Policy(nn.Module):
         actions: torch.Tensor,
         *,
         critic_trains_encoder: bool = True,
+        positions: torch.Tensor | None = None,
     ) -> GroupEvaluation:
-        """Teacher-forced pass over B prepared observations: index/mask [G, K] into them, actions [G, K].
+        """Teacher-forced pass over B prepared observations: index/mask [G, K] into them, actions [G, K];
+        ``positions`` int [G, K, 2], the members' cells, which ``model.mask_collisions`` needs.
 
         With ``critic_trains_encoder=False`` the critic reads a detached copy of the group
         encoding: its TD and decomposition gradients then do not reach the shared encoders,
@@ -323,7 +328,8 @@ class Policy(nn.Module):
         return GroupEvaluation(
             codes=codes,
             encoded=encoded,
-            logits=self.actor(encoded, mask, actions, allowed),
+            logits=self.actor(encoded, mask, actions, allowed,
+                              positions if self.model_config.mask_collisions else None),
             q=self.critic(critic_memory, mask, actions),
             aux=self.group_encoder.reconstruct(encoded),
             value=float32(self.value_head, encoded)[..., 0],

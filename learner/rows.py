@@ -192,7 +192,10 @@ def forward(
     actions = actions_flat[index].masked_fill(~mask, 0)  # [G, K]
     group_env = data.tensor(gi.group_env)
     with autocast(precision, data.device):
-        ev = policy.evaluate_prepared(x.obs, index, mask, actions, critic_trains_encoder=critic_trains_encoder)
+        positions = (data.agent_pos[data.tensor(rows)].reshape(-1, 2)[index]
+                     if policy.model_config.mask_collisions else None)  # [G, K, 2]
+        ev = policy.evaluate_prepared(x.obs, index, mask, actions, critic_trains_encoder=critic_trains_encoder,
+                                      positions=positions)
         critic_memory = ev.encoded if critic_trains_encoder else ev.encoded.detach()
         q = ev.q.float()
         q_group = group_q(taken_q(q, actions), mask)  # [G]: Q_g = Q^k

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from learner.config import ModelConfig
-from learner.networks.action_mask import mask_logits
+from learner.networks.action_mask import collision_free, mask_logits
 from learner.networks.decoder import CausalDecoder
 from learner.precision import float32
 
@@ -41,10 +41,15 @@ class SequentialActor(nn.Module):
         self.head = nn.Linear(config.embed_dim, config.num_actions)
 
     def forward(
-        self, memory: torch.Tensor, mask: torch.Tensor, actions: torch.Tensor, allowed: torch.Tensor | None = None
+        self, memory: torch.Tensor, mask: torch.Tensor, actions: torch.Tensor, allowed: torch.Tensor | None = None,
+        positions: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Teacher-forced logits [G, K, A] from memory [G, K, d], mask [G, K], actions [G, K]; ``allowed``
-        bool [G, K, A] masks unavailable actions (None: all available)."""
+        bool [G, K, A] masks unavailable actions (None: all available); with ``positions`` int [G, K, 2] a move
+        that collides with an earlier member's taken move is masked too (``collision_free``)."""
+        if positions is not None:
+            free = collision_free(positions, actions, mask)
+            allowed = free if allowed is None else allowed & free
         return mask_logits(float32(self.head, self.decoder(memory, mask, actions)), allowed)
 
     def act(
@@ -55,9 +60,11 @@ class SequentialActor(nn.Module):
         greedy: bool,
         generator: torch.Generator | None = None,
         allowed: torch.Tensor | None = None,
+        positions: torch.Tensor | None = None,
     ) -> ActorOutput:
         """Decode K positions of memory [G, K, d] autoregressively (KV cache: O(K) attention per step);
-        ``allowed`` bool [G, K, A] masks unavailable actions (None: all available)."""
+        ``allowed`` bool [G, K, A] masks unavailable actions (None: all available); with ``positions`` int
+        [G, K, 2] each position's moves that collide with its predecessors' chosen moves are masked as well."""
         cache = self.decoder.start(memory, mask)
         # Gumbel-max sampling: argmax(logits + Gumbel noise) is a draw from softmax(logits);
         # the noise of all K steps is drawn up front, so a step adds two ops, not six.
@@ -65,12 +72,18 @@ class SequentialActor(nn.Module):
         choices: list[torch.Tensor] = []
         step_logits: list[torch.Tensor] = []
         prev: torch.Tensor | None = None
+        so_far = torch.zeros(mask.shape, dtype=torch.long, device=memory.device)  # [G, K]: stay until chosen
         for m in range(memory.shape[1]):
-            logits = mask_logits(float32(self.head, self.decoder.step(cache, m, prev)),
-                                 None if allowed is None else allowed[:, m])
+            allowed_m = None if allowed is None else allowed[:, m]
+            if positions is not None and m > 0:
+                free = collision_free(positions, so_far, mask)[:, m]  # [G, A]
+                allowed_m = free if allowed_m is None else allowed_m & free
+            logits = mask_logits(float32(self.head, self.decoder.step(cache, m, prev)), allowed_m)
             prev = logits.argmax(dim=-1) if noise is None else (logits + noise[:, m]).argmax(dim=-1)
             # A padded position's draw feeds only later padded positions; it is zeroed below.
             choices.append(prev)
+            if positions is not None:
+                so_far[:, m] = prev * mask[:, m]
             step_logits.append(logits)
         logits_all = torch.stack(step_logits, dim=1)  # [G, K, A]
         actions = torch.stack(choices, dim=1) * mask  # [G, K]

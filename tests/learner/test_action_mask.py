@@ -8,7 +8,8 @@ import torch
 from env_server.core import BoxPushCore
 from env_server.scenarios import build_layout, scenario_from_ascii
 from learner.config import GroupingConfig, GroupingMode, ModelConfig
-from learner.networks.action_mask import mask_logits, wall_moves_allowed
+from learner.networks.action_mask import collision_free, mask_logits, wall_moves_allowed
+from learner.networks.actor import SequentialActor, action_log_prob
 from learner.policy import Policy
 
 # Agent 0 in the top-left corner (walls up and left), agent 1 below a box and beside agent 0's column.
@@ -76,3 +77,64 @@ def test_a_policy_biased_into_the_wall_never_walks_into_it() -> None:
         out = policy.act(grid[None], box_mask, agent_pos, greedy=True, with_values=False)
         assert (out.actions[0, 0] == 1) == expect_up  # agent 0 has a wall above it
         assert out.actions[0, 1] == 1  # agent 1 may move up (into agent 0: not a wall)
+
+
+def _collision_reference(positions: np.ndarray, actions: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The slow rule: m's move is out when it enters the cell an earlier moving member enters, or swaps with it."""
+    deltas = [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)]
+    g_count, k = actions.shape
+    out = np.ones((g_count, k, 5), bool)
+    for g in range(g_count):
+        for m in range(k):
+            for a in range(1, 5):
+                t = (positions[g, m, 0] + deltas[a][0], positions[g, m, 1] + deltas[a][1])
+                for j in range(m):
+                    if not mask[g, j] or actions[g, j] == 0:
+                        continue
+                    tj = (positions[g, j, 0] + deltas[actions[g, j]][0], positions[g, j, 1] + deltas[actions[g, j]][1])
+                    if t == tj or (t == tuple(positions[g, j]) and tj == tuple(positions[g, m])):
+                        out[g, m, a] = False
+    return out
+
+
+def test_collision_free_matches_the_slow_rule() -> None:
+    rng = np.random.default_rng(0)
+    positions = rng.integers(0, 4, size=(300, 4, 2))  # a small board: many shared targets
+    actions = rng.integers(0, 5, size=(300, 4))
+    mask = rng.random((300, 4)) < 0.8
+    got = collision_free(torch.from_numpy(positions), torch.from_numpy(actions), torch.from_numpy(mask))
+    want = _collision_reference(positions, actions, mask)
+    assert np.array_equal(got.numpy(), want) and (~want).any()
+
+
+def test_a_follower_may_not_walk_into_the_leaders_target_nor_swap_with_it() -> None:
+    # the measured deadlock: agents at (8, 4) and (7, 5); the leader steps right into (8, 5), the follower's
+    # step down would enter (8, 5) too
+    positions = torch.tensor([[[8, 4], [7, 5]]])
+    free = collision_free(positions, torch.tensor([[4, 0]]), torch.ones(1, 2, dtype=torch.bool))
+    assert free[0, 0].all() and free[0, 1].tolist() == [True, True, False, True, True]
+    swap = collision_free(torch.tensor([[[3, 3], [3, 4]]]), torch.tensor([[4, 0]]), torch.ones(1, 2, dtype=torch.bool))
+    assert swap[0, 1].tolist() == [True, True, True, False, True]  # left into the leader's cell while it comes right
+    staying = collision_free(positions, torch.tensor([[0, 0]]), torch.ones(1, 2, dtype=torch.bool))
+    assert staying.all()  # a leader that stays blocks nothing here (the world handles moves into occupied cells)
+
+
+def test_the_decoder_never_chooses_a_collision_and_learning_sees_the_same_mask() -> None:
+    torch.manual_seed(0)
+    actor = SequentialActor(MODEL)
+    g, k = 400, 3
+    memory = torch.randn(g, k, MODEL.embed_dim)
+    mask = torch.ones(g, k, dtype=torch.bool)
+    mask[::4, 2] = False
+    positions = torch.randint(0, 3, (g, k, 2))
+    with torch.no_grad():
+        out = actor.act(memory, mask, greedy=False, generator=torch.Generator().manual_seed(1), positions=positions)
+        free = collision_free(positions, out.actions, mask)
+        chosen_ok = free.gather(-1, out.actions[..., None])[..., 0] | ~mask
+        assert chosen_ok.all()
+        plain = actor.act(memory, mask, greedy=False, generator=torch.Generator().manual_seed(1))
+        plain_ok = collision_free(positions, plain.actions, mask).gather(-1, plain.actions[..., None])[..., 0] | ~mask
+        assert not plain_ok.all()  # without the mask the same draws do collide
+        logits = actor(memory, mask, out.actions, positions=positions)
+        teacher = action_log_prob(logits, out.actions) * mask
+        assert torch.allclose(teacher, out.log_prob, atol=1e-5)

@@ -289,3 +289,24 @@ def test_replay_steps_move_the_shared_encoders_only_when_asked(trains_encoder: b
     moved = any(not torch.equal(a, b) for a, b in zip(encoder, learner.policy.obs_encoder.parameters()))
     assert moved is trains_encoder
     assert any(not torch.equal(a, b) for a, b in zip(critic, learner.policy.critic.parameters()))
+
+
+def test_with_the_collision_mask_learning_recomputes_the_behaviour_log_probs() -> None:
+    from learner.networks.actor import action_log_prob
+    from learner.rows import StateRows, forward
+
+    model = MODEL.replace(mask_collisions=True)
+    policy = Policy(model, GROUPING, seed=0)
+    world = WorldRollout(model, GROUPING, n_envs=8, steps=12, seed=2)
+    world.set_weights(Learner(policy, LearnerConfig(), LossConfig(), seed=3).weights())
+    batch = world.next_batch()
+    data = StateRows.of(batch, policy.device, prepare=policy.prepare)
+    rows = np.arange(batch.steps * batch.n_envs)
+    actions = data.tensor(batch.actions.reshape(-1).astype(np.int64))
+    with torch.no_grad():
+        fwd = forward(policy, data, rows, actions)
+        recomputed = action_log_prob(fwd.logits, fwd.actions)[fwd.mask]
+    behaviour = torch.from_numpy(batch.log_prob.reshape(-1))[fwd.index[fwd.mask]]
+    assert torch.allclose(recomputed, behaviour, atol=1e-4)
+    learner = Learner(Policy(model, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), LossConfig(), seed=3)
+    assert all(np.isfinite(v) for v in learner.update(batch).losses.values())
