@@ -4,7 +4,8 @@ A diagnostic for docs/LEARNING.md. A success rate says how often a policy fails,
 the failures of a memoryless policy cluster on a few start anchors (a push direction never learned), and
 that decides the fix (more starts there, not more steps). For every box it prints a map of
 ``failed/started`` per start anchor (anchor = the box's top-left cell), then how the failed episodes end:
-the box never moved, the agents frozen for the episode's last 10 steps, or still moving.
+the box never moved, the agents frozen for the episode's last 10 steps, or still moving, and in how many the
+last joint move sends two agents into one cell (or swaps them), which the world refuses to both.
 
     python benchmarks/failure_map.py --checkpoint policies/close-1b2a-10.safetensors [--episodes 500] [--json F]
     python benchmarks/failure_map.py --checkpoint P --pushers-in-place [--sample]
@@ -32,6 +33,7 @@ from actors.eval_seed import EVAL_SEED  # noqa: E402
 from actors.evaluation import play_episodes  # noqa: E402
 from env_server.core import BoxPushCore  # noqa: E402
 from env_server.scenarios import build_layout, get_scenario  # noqa: E402
+from learner.networks.action_mask import collision_free  # noqa: E402
 from sosmarl.policy_files import load_policy  # noqa: E402  (a policy file, a run directory or a checkpoint)
 
 FROZEN_STEPS = 10
@@ -53,6 +55,8 @@ def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, gre
     delivered = np.zeros((episodes, layout.n_boxes), bool)
     length = np.zeros(episodes, np.int32)
     moves = np.zeros(episodes, np.int32)
+    last_pos = np.zeros((episodes, layout.n_agents, 2), np.int64)  # each episode's last joint move: from where
+    last_act = np.zeros((episodes, layout.n_agents), np.int64)  # and which actions
     positions: list[np.ndarray] = []  # [T] of [E, N, 2]
     with torch.no_grad():
         while not done.all():
@@ -65,6 +69,7 @@ def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, gre
             live = ~done
             moves[live] += (after.box_pos[live] != state.box_pos[live]).any(axis=(1, 2))
             ended = live & (result.terminated | result.truncated)
+            last_pos[live], last_act[live] = state.agent_pos[live], out.actions[live]
             delivered[ended] = after.delivered[ended]
             length[ended] = result.steps[ended]
             done |= ended
@@ -73,7 +78,13 @@ def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, gre
         length[e] >= FROZEN_STEPS and bool((path[length[e] - FROZEN_STEPS : length[e], e] == path[length[e] - 1, e]).all())
         for e in range(episodes)
     ])
-    return {"box0": box0, "delivered": delivered, "length": length, "moves": moves, "frozen": frozen}
+    # A last joint move in which two agents enter one cell or swap: the world stops both (ENVIRONMENT.md, rule 5).
+    free = collision_free(torch.from_numpy(last_pos), torch.from_numpy(last_act),
+                          torch.ones(last_act.shape, dtype=torch.bool))  # [E, N, A], every agent after the others
+    chosen_free = free.gather(-1, torch.from_numpy(last_act)[..., None])[..., 0]  # [E, N]
+    collided = (~chosen_free).any(dim=1).numpy()
+    return {"box0": box0, "delivered": delivered, "length": length, "moves": moves, "frozen": frozen,
+            "collided": collided}
 
 
 def from_pushers_in_place(checkpoint: Path, scenario_name: str, map_seed: int, copies: int,
@@ -169,15 +180,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r:>5} " + " ".join(cells))
     never_moved = int((failed & (records["moves"] == 0)).sum())
     frozen = int((failed & records["frozen"]).sum())
+    collided = int((failed & records["collided"]).sum())
     print(f"failed episodes {int(failed.sum())}: box never moved {never_moved}, "
-          f"agents frozen over the last {FROZEN_STEPS} steps {frozen}, still moving {int(failed.sum()) - frozen}")
+          f"agents frozen over the last {FROZEN_STEPS} steps {frozen}, still moving {int(failed.sum()) - frozen}; "
+          f"the last joint move sends two agents into one cell (or swaps them) in {collided}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             "checkpoint": str(args.checkpoint), "scenario": args.scenario, "episodes": args.episodes,
             "greedy": not args.sample, "success_rate": float(success.mean()),
             "failed_by_anchor": failed_at.tolist(), "started_by_anchor": started_at.tolist(),
-            "failed": int(failed.sum()), "never_moved": never_moved, "frozen": frozen,
+            "failed": int(failed.sum()), "never_moved": never_moved, "frozen": frozen, "collided": collided,
         }, indent=1))
     return 0
 

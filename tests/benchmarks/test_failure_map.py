@@ -40,3 +40,11 @@ def test_pushers_in_place_finds_where_always_pushing_up_delivers(tmp_path: Path)
     below_goal[:, 3:5] = True
     assert up.any() and (rate[up & below_goal] == 1).all() and (rate[up & ~below_goal] == 0).all()
     assert (rate[tried & (core.best_push_dir != 0)] == 0).all()
+
+
+def test_play_flags_no_collision_for_a_team_that_only_walks_up(tmp_path: Path) -> None:
+    # Two agents that both walk up never enter one cell from two sides nor swap (one may follow the other).
+    path = tmp_path / "up.safetensors"
+    save_policy(always_up_policy(), path, version=1)
+    records = failure_map.play(path, "close-1b2a-10", 0, episodes=8, greedy=True)
+    assert records["collided"].shape == (8,) and not records["collided"].any()
