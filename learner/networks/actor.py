@@ -72,17 +72,18 @@ class SequentialActor(nn.Module):
         choices: list[torch.Tensor] = []
         step_logits: list[torch.Tensor] = []
         prev: torch.Tensor | None = None
-        so_far = torch.zeros(mask.shape, dtype=torch.long, device=memory.device)  # [G, K]: stay until chosen
+        # [G, K]: the choices so far, stay until chosen (only the collision mask reads them)
+        so_far = None if positions is None else torch.zeros(mask.shape, dtype=torch.long, device=memory.device)
         for m in range(memory.shape[1]):
             allowed_m = None if allowed is None else allowed[:, m]
-            if positions is not None and m > 0:
+            if positions is not None and so_far is not None and m > 0:
                 free = collision_free(positions, so_far, mask)[:, m]  # [G, A]
                 allowed_m = free if allowed_m is None else allowed_m & free
             logits = mask_logits(float32(self.head, self.decoder.step(cache, m, prev)), allowed_m)
             prev = logits.argmax(dim=-1) if noise is None else (logits + noise[:, m]).argmax(dim=-1)
             # A padded position's draw feeds only later padded positions; it is zeroed below.
             choices.append(prev)
-            if positions is not None:
+            if so_far is not None:
                 so_far[:, m] = prev * mask[:, m]
             step_logits.append(logits)
         logits_all = torch.stack(step_logits, dim=1)  # [G, K, A]
