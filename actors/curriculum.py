@@ -76,6 +76,16 @@ class ExplorationConfig(ConfigModel):
     the team fails most: Prioritized Level Replay after the curriculum); the priorities learn from every episode
     from the first update on. 0: every episode after the curriculum starts as the scenario's own. Independent
     of ``prioritise_starts`` (which draws by priority during the curriculum)."""
+    curriculum_horizon: int = Field(0, ge=0)
+    """Step limit of a curriculum start at level 0, growing by ``curriculum_horizon_growth`` per level and
+    capped at the scenario's T (0: every episode gets T). A level-0 start is one joint push per box from done:
+    with T = 100 a failing start holds its copy for 100 steps, a team of four sees about ten level-0 starts per
+    1,024-step batch, and the push is learned ten times slower than in the 50-step two-agent room (measured,
+    docs/LEARNING.md). The cut is a truncation: the learner bootstraps from the final state, and the limit is
+    not in the observation (the episode's step counter starts at T minus the limit)."""
+    curriculum_horizon_growth: int = Field(6, ge=0)
+    """Steps the curriculum start's limit grows per level of radius (a level-R start needs up to R + 1 pushes
+    and an approach of up to R cells)."""
     priority_fraction: float = Field(0.5, ge=0, lt=1)  # 1 would leave no start to promote on
     """Share of the curriculum starts whose boxes are drawn by priority; the others are drawn uniformly, and
     only they count towards a promotion, so that the radius grows with the typical start's success and is
@@ -193,6 +203,7 @@ class StartCurriculum:
         self.priorities = (StartPriorities(layout.height, layout.width, config.priority_rate, config.priority_floor)
                            if config.prioritise_starts or config.hard_start_fraction > 0 else None)
         self.start_anchors = core.state().box_pos.copy()  # int16 [E, M, 2]: where each copy's boxes started
+        self.start_step = np.zeros(core.n_envs, np.int32)  # [E] the step counter each copy's episode started at
 
     @property
     def needs_delivered(self) -> bool:
@@ -215,6 +226,7 @@ class StartCurriculum:
         """Re-place the agents of the copies ``env_ids``, just reset by the core, for curriculum starts."""
         self.from_curriculum[env_ids] = False
         self.prioritised[env_ids] = False
+        self.start_step[env_ids] = 0
         if self.active:
             scenario_share, prioritised_share = self.config.scenario_fraction, (
                 self.config.priority_fraction if self.config.prioritise_starts else 0.0)
@@ -246,9 +258,18 @@ class StartCurriculum:
         # A radius drawn up to the current one: the easy starts stay in the mix while harder ones come in.
         radius = int(self.rng.integers(0, self.radius + 1))
         agents = place_near_boxes(state, walls, best_dir, radius, self.rng)
-        self.core.restore(e, EnvState(agents, state.box_pos, state.delivered, state.last_action, state.t))
+        start = self.core.max_steps - self.horizon(self.radius)  # the core truncates at max_steps
+        self.core.restore(e, EnvState(agents, state.box_pos, state.delivered, state.last_action, start))
         self.start_anchors[e] = state.box_pos
+        self.start_step[e] = start
         self.from_curriculum[e] = True
+
+    def horizon(self, level: int) -> int:
+        """The step limit of a curriculum start at ``level`` (``curriculum_horizon``; the scenario's T when off)."""
+        limit = self.core.max_steps
+        if self.config.curriculum_horizon > 0:
+            limit = min(limit, self.config.curriculum_horizon + self.config.curriculum_horizon_growth * level)
+        return limit
 
     def record(self, env_ids: np.ndarray, success: np.ndarray, delivered: np.ndarray | None = None) -> None:
         """Outcomes of episodes that just ended in ``env_ids`` (success bool [K], and each box's delivered

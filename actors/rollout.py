@@ -226,11 +226,12 @@ class RolloutWorker:
         # Each box's delivered flag only where the start priorities learn from it (a full state copy).
         ended_delivered = core.state().delivered[idx] if self.curriculum.needs_delivered else None
         self.curriculum.record(idx, res.success[idx], ended_delivered)
+        # A curriculum start with a shorter horizon begins its step counter late: its length is the difference.
+        length = (res.steps[idx] - self.curriculum.start_step[idx]).astype(np.int32)
         core.reset(env_ids=idx)
         self.curriculum.restart(idx)
         self._phi = self._potential()
-        stats = EpisodeStats(self._return[idx].copy(), res.success[idx].copy(), res.reach_rate[idx].copy(),
-                             res.steps[idx].astype(np.int32))
+        stats = EpisodeStats(self._return[idx].copy(), res.success[idx].copy(), res.reach_rate[idx].copy(), length)
         self._return[idx] = 0.0
         self._hidden[idx] = 0.0  # a new episode's affect history starts empty
         return stats

@@ -322,3 +322,32 @@ def test_a_promotion_grows_the_radius_by_the_step_or_the_factor_whichever_is_mor
     curriculum.restart(ids)
     curriculum.record(ids, np.ones(4, bool))
     assert curriculum.radius == 14 and not curriculum.active
+
+
+def test_a_curriculum_start_is_truncated_at_its_level_horizon_and_counts_its_own_steps() -> None:
+    scenario = get_scenario("close-1b2a-10")  # T = 50
+    config = ExplorationConfig(scenario_fraction=0.0, curriculum_horizon=4, curriculum_horizon_growth=3)
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=8, mode="close", max_steps=scenario.max_steps)
+    curriculum = StartCurriculum(config, core, seed=0)
+    assert [curriculum.horizon(level) for level in (0, 2, 20)] == [4, 10, 50]  # capped at T
+    assert StartCurriculum(ExplorationConfig(), core, seed=0).horizon(0) == 50  # off: every episode gets T
+    curriculum.restart(np.arange(8))
+    assert (core.steps == 46).all() and (curriculum.start_step == 46).all()
+    stay = np.zeros((8, 2), np.int64)
+    for _ in range(3):
+        assert not core.step(stay).truncated.any()
+    assert core.step(stay).truncated.all()  # the fourth step ends the level-0 start
+    # Through a rollout worker: every episode of a standing team lasts the horizon, and is reported so.
+    settings = RolloutSettings(n_envs=8, rollout_length=12, seed=3, map_seed=0, exploration=config)
+    worker = RolloutWorker(0, scenario, settings, MODEL, GroupingConfig(mode=GroupingMode.SINGLE))
+    worker.policy.requires_grad_(False)
+    for module in worker.policy.modules():  # a policy that always stays: its logits favour action 0 hugely
+        if isinstance(module, torch.nn.Linear) and module.out_features == 5:
+            module.weight.zero_()
+            module.bias.copy_(torch.tensor([50.0, 0, 0, 0, 0]))
+    batch = worker.rollout()
+    assert (batch.actions == 0).all()
+    assert batch.truncated[3::4].all() and not np.delete(batch.truncated, [3, 7, 11], axis=0).any()
+    assert (batch.episodes.length == 4).all() and len(batch.episodes.length) == 24  # 12 steps, 3 per copy
+    with pytest.raises(ConfigError, match="curriculum_horizon"):
+        ExplorationConfig(curriculum_horizon=-1)
