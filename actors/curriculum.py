@@ -92,6 +92,19 @@ class ExplorationConfig(ConfigModel):
     not held back by the starts the team fails most (which may need skills of a later level)."""
 
 
+# The cells a box's next push needs, by push direction k: its footprint, the footprint moved one cell along
+# the push (the cells it moves into) and moved one cell back (its push cells), as offsets from its anchor.
+_FOOTPRINT = np.array([(0, 0), (0, 1), (1, 0), (1, 1)])
+_PUSH_ZONE = np.stack([np.concatenate([_FOOTPRINT, _FOOTPRINT + d, _FOOTPRINT - d])
+                       for d in np.array([(-1, 0), (1, 0), (0, -1), (0, 1)])])  # [4 directions, 12 cells, 2]
+
+
+def push_zones(anchors: np.ndarray, best_dir: np.ndarray) -> np.ndarray:
+    """int [K, 12, 2]: the cells (with repeats) of each anchor's (int [K, 2]) next push in its best direction:
+    the box's footprint, the two cells it moves into and its two push cells (anchors with a valid push)."""
+    return anchors[:, None, :] + _PUSH_ZONE[best_dir[anchors[:, 0], anchors[:, 1]]]
+
+
 def place_boxes_near_goals(
     state: EnvState, walls: np.ndarray, potential: np.ndarray, best_dir: np.ndarray, max_pushes: int,
     rng: np.random.Generator, weights: np.ndarray | None = None,
@@ -99,9 +112,17 @@ def place_boxes_near_goals(
     """New box anchors int16 [M, 2]: each undelivered box at an anchor drawn among the free ones whose
     potential is in 1..``max_pushes`` and that have a valid best push, uniformly or in proportion to
     ``weights`` float [H, W] (positive); a box for which no such anchor is free keeps its anchor. The agents
-    are placed afterwards (``place_near_boxes``), so they are ignored here; boxes never overlap each other."""
+    are placed afterwards (``place_near_boxes``), so they are ignored here; boxes never overlap each other.
+
+    With several boxes, each box's next push (its push zone: footprint, the cells it moves into, its push
+    cells; ``push_zones``) is kept clear of the zones of the boxes placed before it where any anchor allows:
+    otherwise two boxes one push from one goal face each other, or a box's pushers stand in another's way, and
+    the level-0 start (every pair in place, one push each) cannot be won by pushing at once (a fifth of them
+    on ``close-2b4a-14``, measured: docs/LEARNING.md). Only where no such anchor is free does a box fall back
+    to any free one."""
     candidate = (potential >= 1) & (potential <= max_pushes) & (best_dir >= 0)  # [H, W] anchors
     taken = walls.copy()
+    reserved = np.zeros_like(walls)  # [H, W] the push zones of the boxes placed so far
     boxes = state.box_pos.copy()
     live = ~state.delivered
     for (r, c) in boxes[live]:
@@ -112,6 +133,10 @@ def place_boxes_near_goals(
         blocked = taken[:-1, :-1] | taken[1:, :-1] | taken[:-1, 1:] | taken[1:, 1:]  # [H-1, W-1]
         free = np.argwhere(candidate[:-1, :-1] & ~blocked)
         if len(free):
+            zones = push_zones(free, best_dir)  # [F, 12, 2], inside the map: every cell of a valid push is
+            clear = ~reserved[zones[..., 0], zones[..., 1]].any(axis=1)
+            if clear.any():
+                free = free[clear]
             if weights is None:
                 r, c = free[rng.integers(len(free))]
             else:
@@ -119,6 +144,9 @@ def place_boxes_near_goals(
                 r, c = free[rng.choice(len(free), p=p / p.sum())]
             boxes[b] = (r, c)
         taken[r : r + 2, c : c + 2] = True
+        if best_dir[r, c] >= 0:
+            zone = push_zones(np.array([(r, c)]), best_dir)[0]
+            reserved[zone[:, 0], zone[:, 1]] = True
     return boxes.astype(np.int16)
 
 

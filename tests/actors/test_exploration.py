@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from actors.curriculum import ExplorationConfig, StartCurriculum, full_radius, place_boxes_near_goals, place_near_boxes
+from actors.curriculum import (ExplorationConfig, StartCurriculum, full_radius, place_boxes_near_goals, place_near_boxes,
+                               push_zones)
 from actors.rollout import RolloutSettings, RolloutWorker
 from actors.shaping import PushCellShaping, push_cells
 from env_server.core import BoxPushCore
@@ -351,3 +352,40 @@ def test_a_curriculum_start_is_truncated_at_its_level_horizon_and_counts_its_own
     assert (batch.episodes.length == 4).all() and len(batch.episodes.length) == 24  # 12 steps, 3 per copy
     with pytest.raises(ConfigError, match="curriculum_horizon"):
         ExplorationConfig(curriculum_horizon=-1)
+
+
+def test_push_zones_hold_the_footprint_the_cells_moved_into_and_the_push_cells() -> None:
+    core = BoxPushCore(build_layout(get_scenario("close-2b4a-14"), 0), n_envs=1, mode="close", max_steps=10)
+    best_dir = core.best_push_dir
+    anchors = np.argwhere(best_dir >= 0)
+    zones = push_zones(anchors, best_dir)
+    for (r, c), zone in zip(anchors, zones, strict=True):
+        k = int(best_dir[r, c])
+        dr, dc = ((-1, 0), (1, 0), (0, -1), (0, 1))[k]
+        r1, c1, r2, c2 = push_cells(int(r), int(c), k)
+        footprint = {(r + i, c + j) for i in (0, 1) for j in (0, 1)}
+        expected = footprint | {(y + dr, x + dc) for y, x in footprint} | {(r1, c1), (r2, c2)}
+        assert {tuple(cell) for cell in zone.tolist()} == expected
+
+
+def test_two_box_level_zero_starts_are_won_by_every_pair_pushing_at_once() -> None:
+    # Two boxes and two goals: boxes one push from one goal may face each other, or a pair stand in the
+    # other box's way; the placement keeps every box's next push clear of the others'.
+    scenario = get_scenario("close-2b4a-14")
+    n = 300
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=n, mode="close", max_steps=scenario.max_steps)
+    curriculum = StartCurriculum(ExplorationConfig(scenario_fraction=0.0), core, seed=4)
+    curriculum.restart(np.arange(n))
+    state = core.state()
+    best_dir = core.best_push_dir
+    actions = np.zeros((n, 4), np.int64)
+    for e in range(n):
+        zones = push_zones(state.box_pos[e].astype(np.int64), best_dir)
+        assert not {tuple(z) for z in zones[0].tolist()} & {tuple(z) for z in zones[1].tolist()}
+        for (r, c) in state.box_pos[e]:
+            r1, c1, r2, c2 = push_cells(int(r), int(c), int(best_dir[r, c]))
+            for i, cell in enumerate(state.agent_pos[e].tolist()):
+                if tuple(cell) in ((r1, c1), (r2, c2)):
+                    actions[e, i] = best_dir[r, c] + 1
+    assert (actions > 0).all()  # every agent stands on a push cell
+    assert core.step(actions).success.all()
