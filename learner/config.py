@@ -137,6 +137,11 @@ class GroupingMode(enum.Enum):
     """Rand-group: sigma and w drawn uniformly in [0, 1], then the auto procedure."""
     NONE = "none"
     """Every agent its own group: no sequence."""
+    DISTANCE = "distance"
+    """Every neighbour pair joined (w = 1 for each pair closer than ``neighbour_distance``), then the auto
+    procedure's capped components: the agents near one another decide in sequence, with no scorer to train
+    (the pushers of one box are adjacent). A fixed rule, not the paper's: the grouping by distance that runs
+    before the scorers are trained (issue 23), and the room recipe's grouping for several boxes."""
 
 
 class DecisionOrder(enum.Enum):
@@ -157,11 +162,12 @@ class GroupingConfig(ConfigModel):
     mode: GroupingMode = GroupingMode.AUTO
     """Which grouping procedure runs every step."""
     tau: float = Field(0.5, ge=0, le=1)
-    """Edge threshold: i and j are joined when w_ij > tau (auto and random modes)."""
+    """Edge threshold: i and j are joined when w_ij > tau (auto and random modes; distance mode joins every
+    neighbour pair, its w being 1, unless tau = 1)."""
     neighbour_distance: float = Field(3.0, gt=0)
     """v: only agents at Euclidean cell distance < v are candidate pairs."""
     max_group_size: int = Field(4, ge=1)
-    """Cap on the size of a group in auto and random modes (single mode ignores it)."""
+    """Cap on the size of a group in auto, random and distance modes (single mode ignores it)."""
     order: DecisionOrder = DecisionOrder.AFFECT
     """The decision order inside a group (random mode draws sigma at random, so ``affect`` is a random order
     there); ``index`` where no probe workers train the affect scorer."""

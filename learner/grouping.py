@@ -30,9 +30,10 @@ The algorithm, step by step:
 
 Modes (:class:`learner.config.GroupingMode`): ``auto`` runs 1-5 with the
 scoring networks' sigma and w; ``random`` runs 1-5 with sigma and w drawn
-uniformly in [0, 1] (:func:`random_scores`); ``single`` puts all agents of a
-copy in one group ordered by sigma (no cap); ``none`` gives every agent its own
-group.
+uniformly in [0, 1] (:func:`random_scores`); ``distance`` runs 1-5 with w = 1
+for every neighbour pair (the agents near one another, capped components);
+``single`` puts all agents of a copy in one group ordered by sigma (no cap);
+``none`` gives every agent its own group.
 """
 
 from __future__ import annotations

@@ -175,10 +175,12 @@ class Policy(nn.Module):
         mode = self.grouping_config.mode
         pairs = w = None
         sigma_np = sigma.float().cpu().numpy().reshape(n_envs, n_agents)
-        if mode in (GroupingMode.AUTO, GroupingMode.RANDOM):
+        if mode in (GroupingMode.AUTO, GroupingMode.RANDOM, GroupingMode.DISTANCE):
             pairs = neighbour_pairs(agent_pos, self.grouping_config.neighbour_distance)
             if mode is GroupingMode.RANDOM:
                 sigma_np, w = random_scores(self._rng, n_envs, n_agents, pairs.shape[0])
+            elif mode is GroupingMode.DISTANCE:
+                w = np.ones(pairs.shape[0], np.float32)  # every neighbour pair is an edge
             else:
                 features = self.related.agent_features(codes, new_hidden)
                 positions = _as_tensor(agent_pos.reshape(-1, 2), self.device)

@@ -63,6 +63,24 @@ def test_act_on_a_batch(mode: GroupingMode) -> None:
     assert policy.act(grid, box_mask, agent_pos, out.hidden, with_values=False).values is None
 
 
+def test_distance_mode_groups_the_agents_near_one_another() -> None:
+    # Two pairs of pushers, each pair side by side, the pairs far apart: two groups of two; then all four
+    # within the neighbour distance: one group, up to the cap.
+    grouping = GroupingConfig(mode=GroupingMode.DISTANCE, order="index", neighbour_distance=3.0, max_group_size=4)
+    policy = Policy(MODEL, grouping, seed=1)
+    rng = np.random.default_rng(0)
+    grid = (rng.random((2, 4, 3 + 2 * X, 11, 11)) < 0.15).astype(np.uint8)
+    box_mask = np.ones((2, 4, X), bool)
+    agent_pos = np.array([[[5, 1], [9, 9], [5, 2], [9, 10]], [[1, 1], [1, 2], [2, 1], [2, 2]]], np.int16)
+    groups = policy.act(grid, box_mask, agent_pos).groups
+    assert groups.group_id.tolist() == [[0, 1, 0, 1], [0, 0, 0, 0]]
+    assert groups.order.tolist() == [[0, 0, 1, 1], [0, 1, 2, 3]]  # the index order inside each group
+    capped = Policy(MODEL, grouping.model_copy(update={"max_group_size": 2}), seed=1)
+    assert np.bincount(capped.act(grid, box_mask, agent_pos).groups.group_id[1]).tolist() == [2, 2]
+    never = Policy(MODEL, grouping.model_copy(update={"tau": 1.0}), seed=1)  # w = 1 is not above tau = 1
+    assert never.act(grid, box_mask, agent_pos).groups.group_id.tolist() == [[0, 1, 2, 3]] * 2
+
+
 def test_flat_agent_batch_is_accepted() -> None:
     grid, box_mask, agent_pos = observations(4)
     policy = Policy(MODEL, GroupingConfig(tau=0.0))
