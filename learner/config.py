@@ -106,6 +106,12 @@ class ModelConfig(ConfigModel):
     """In a group's sequential decision, a member may not move into the cell an earlier member moves into, nor
     swap cells with it (the world stops both; ``learner.networks.action_mask.collision_free``): acting and
     learning apply the same mask. Groups of one are unaffected."""
+    greedy_collision_mask: bool = True
+    """Apply ``mask_collisions``'s mask to greedy decisions (evaluation, ``sosmarl eval``, the policy server)
+    even where the policy learned without it; sampled decisions, and so training, are unchanged. A memoryless
+    greedy team repeats a refused joint move forever (two agents entering one cell: most of the room policy's
+    failures); with the mask the later member picks its best move that the world accepts. Measured on the
+    shipped ``close-1b2a-10`` policy: 93.8% -> 99.8% greedy success (docs/LEARNING.md)."""
 
     @model_validator(mode="after")
     def _heads_divide_width(self) -> ModelConfig:

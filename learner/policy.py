@@ -227,8 +227,8 @@ class Policy(nn.Module):
         member = _as_tensor(gi.mask, device)  # [G, K]
         memory = self.group_encoder(codes[index], member)  # [G, K, d]
         allowed = self.available_actions(grid_t.reshape(batch, *grid_t.shape[-3:]), index)
-        positions = (_as_tensor(agent_pos.reshape(-1, 2), device)[index]
-                     if self.model_config.mask_collisions else None)  # [G, K, 2]
+        masks_collisions = self.model_config.mask_collisions or (greedy and self.model_config.greedy_collision_mask)
+        positions = _as_tensor(agent_pos.reshape(-1, 2), device)[index] if masks_collisions else None  # [G, K, 2]
         decision = self.actor.act(memory, member, greedy=greedy, generator=self._generator(device), allowed=allowed,
                                   positions=positions)
         rows = _as_tensor(gi.agent_group, device)  # [B]

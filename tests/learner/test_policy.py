@@ -81,6 +81,48 @@ def test_distance_mode_groups_the_agents_near_one_another() -> None:
     assert never.act(grid, box_mask, agent_pos).groups.group_id.tolist() == [[0, 1, 2, 3]] * 2
 
 
+class _ScriptedHead(torch.nn.Module):
+    """Stands in for the actor's output layer: the m-th decoding step's logits are ``script[m]`` for every group."""
+
+    def __init__(self, script: list[list[float]]) -> None:
+        super().__init__()
+        self.out_features = len(script[0])
+        self.script = torch.tensor(script)
+        self.calls = 0
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        logits = self.script[self.calls % len(self.script)].expand(x.shape[0], -1)
+        self.calls += 1
+        return logits
+
+
+def test_greedy_decisions_mask_collisions_and_sampled_ones_are_unchanged() -> None:
+    # Two agents two cells apart on one row, the first decides right, the second would decide left: both
+    # into the middle cell, which the world refuses to both. Greedy play takes the second's next best (stay).
+    grouping = GroupingConfig(mode=GroupingMode.SINGLE, order="index")
+    grid = np.zeros((1, 2, 3 + 2 * X, 11, 11), np.uint8)
+    box_mask = np.zeros((1, 2, X), bool)
+    agent_pos = np.array([[[5, 3], [5, 5]]], np.int16)
+    script = [[0.0, -9, -9, -9, 5.0], [1.0, -9, -9, 5.0, -9]]  # right; then left, else stay
+    model = MODEL.replace(mask_wall_moves=False)
+    for greedy_mask, expected in ((False, [4, 3]), (True, [4, 0])):
+        policy = Policy(model.replace(greedy_collision_mask=greedy_mask), grouping, seed=1)
+        policy.actor.head = _ScriptedHead(script)
+        assert policy.act(grid, box_mask, agent_pos, greedy=True).actions.tolist() == [expected]
+    # Sampled decisions (training) ignore the greedy mask: the same draws with it on and off.
+    rng = np.random.default_rng(3)
+    grid = (rng.random((8, 6, 3 + 2 * X, 11, 11)) < 0.15).astype(np.uint8)
+    box_mask = rng.random((8, 6, X)) < 0.6
+    cells = np.stack([rng.permutation(16)[:6] for _ in range(8)])  # distinct cells of a 4x4 patch
+    agent_pos = np.stack([cells // 4, cells % 4], axis=-1).astype(np.int16)  # [E, N, 2]
+    draws = []
+    for greedy_mask in (False, True):
+        torch.manual_seed(0)
+        policy = Policy(MODEL.replace(greedy_collision_mask=greedy_mask), grouping, seed=1)
+        draws.append(policy.act(grid, box_mask, agent_pos, greedy=False).actions)
+    np.testing.assert_array_equal(draws[0], draws[1])
+
+
 def test_flat_agent_batch_is_accepted() -> None:
     grid, box_mask, agent_pos = observations(4)
     policy = Policy(MODEL, GroupingConfig(tau=0.0))
