@@ -56,6 +56,12 @@ class ExplorationConfig(ConfigModel):
     levels still grow one cell at a time."""
     promote_success: float = Field(0.6, gt=0, le=1)
     """Success rate over the last ``promote_window`` curriculum episodes that widens the radius."""
+    promote_per_box: bool = True
+    """The success a promotion measures: the share of the boxes delivered in the window's curriculum episodes
+    (True), or the share of the episodes with every box delivered (False); the same with one box. With two
+    boxes a team whose pairs each deliver 60% of the time wins 36% of its episodes, and an episode measure
+    holds the curriculum until each pair is at 77% (``close-2b4a-14``: level 1 for hundreds of updates,
+    docs/LEARNING.md)."""
     promote_window: int = Field(32, ge=1)
     """Curriculum episodes the success rate is measured over (the window restarts after each promotion).
     32: with the reverse curriculum the early levels are mastered within seconds, and a shorter window
@@ -226,7 +232,7 @@ class StartCurriculum:
         self.rng = np.random.default_rng(seed)
         self.from_curriculum = np.zeros(core.n_envs, bool)  # [E] whether each copy's episode is a curriculum start
         self.prioritised = np.zeros(core.n_envs, bool)  # [E] whether its boxes were drawn by priority
-        self._outcomes: deque[bool] = deque(maxlen=config.promote_window)
+        self._outcomes: deque[float] = deque(maxlen=config.promote_window)
         layout = core.layout
         self.priorities = (StartPriorities(layout.height, layout.width, config.priority_rate, config.priority_floor)
                            if config.prioritise_starts or config.hard_start_fraction > 0 else None)
@@ -299,9 +305,11 @@ class StartCurriculum:
             limit = min(limit, self.config.curriculum_horizon + self.config.curriculum_horizon_growth * level)
         return limit
 
-    def record(self, env_ids: np.ndarray, success: np.ndarray, delivered: np.ndarray | None = None) -> None:
-        """Outcomes of episodes that just ended in ``env_ids`` (success bool [K], and each box's delivered
-        flag bool [K, M] at the end, which the start priorities need); widens the radius when the team
+    def record(self, env_ids: np.ndarray, success: np.ndarray, delivered: np.ndarray | None = None, *,
+               reach: np.ndarray | None = None) -> None:
+        """Outcomes of episodes that just ended in ``env_ids`` (success bool [K], each box's delivered flag
+        bool [K, M] at the end, which the start priorities need, and the share of the boxes delivered float
+        [K], which ``promote_per_box`` measures: None counts ``success``); widens the radius when the team
         succeeds."""
         if not (self.active or self.replaying):
             return
@@ -311,9 +319,10 @@ class StartCurriculum:
             self.priorities.record(self.start_anchors[env_ids].reshape(-1, 2), np.asarray(delivered).reshape(-1))
         if not self.active:
             return  # replaying: the radius is full, nothing to promote
-        for e, ok in zip(env_ids, success, strict=True):
+        outcome = np.asarray(success, np.float64) if reach is None or not self.config.promote_per_box else reach
+        for e, ok in zip(env_ids, outcome, strict=True):
             if self.from_curriculum[e] and not self.prioritised[e]:
-                self._outcomes.append(bool(ok))
+                self._outcomes.append(float(ok))
         window = self.config.promote_window
         if len(self._outcomes) == window and sum(self._outcomes) >= self.config.promote_success * window:
             self.radius = next_radius(self.radius, self.config.radius_growth, self.config.radius_growth_factor,

@@ -225,7 +225,7 @@ class RolloutWorker:
         core = self.core
         # Each box's delivered flag only where the start priorities learn from it (a full state copy).
         ended_delivered = core.state().delivered[idx] if self.curriculum.needs_delivered else None
-        self.curriculum.record(idx, res.success[idx], ended_delivered)
+        self.curriculum.record(idx, res.success[idx], ended_delivered, reach=res.reach_rate[idx])
         # A curriculum start with a shorter horizon begins its step counter late: its length is the difference.
         length = (res.steps[idx] - self.curriculum.start_step[idx]).astype(np.int32)
         core.reset(env_ids=idx)

@@ -389,3 +389,21 @@ def test_two_box_level_zero_starts_are_won_by_every_pair_pushing_at_once() -> No
                     actions[e, i] = best_dir[r, c] + 1
     assert (actions > 0).all()  # every agent stands on a push cell
     assert core.step(actions).success.all()
+
+
+@pytest.mark.parametrize("per_box", [True, False])
+def test_a_promotion_measures_the_boxes_delivered_or_the_episodes_won(per_box: bool) -> None:
+    scenario = get_scenario("close-2b4a-14")
+    core = BoxPushCore(build_layout(scenario, 0), n_envs=4, mode="close", max_steps=scenario.max_steps)
+    config = ExplorationConfig(scenario_fraction=0.0, promote_success=0.5, promote_window=8, promote_per_box=per_box)
+    curriculum = StartCurriculum(config, core, seed=0)
+    ids = np.arange(4)
+    for _ in range(2):  # 8 episodes, each with one of its two boxes delivered: no episode won
+        curriculum.restart(ids)
+        curriculum.record(ids, np.zeros(4, bool), reach=np.full(4, 0.5))
+    assert curriculum.radius == (1 if per_box else 0)
+    curriculum.restart(ids)
+    curriculum.record(ids, np.ones(4, bool))  # without a reach, the episodes' success counts
+    curriculum.restart(ids)
+    curriculum.record(ids, np.ones(4, bool))
+    assert curriculum.radius == (2 if per_box else 1)  # eight won episodes fill the window either way
