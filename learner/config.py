@@ -226,6 +226,15 @@ class LossConfig(ConfigModel):
     final greedy 0.52-0.62 against 0.03-0.20 without it, docs/LEARNING.md); False: from the first update, when
     the weight reaches its floor around curriculum level 3. A run without a curriculum (fixed starts, or
     ``explore.curriculum: false``) decays from its first update either way."""
+    entropy_coef_curriculum: float | None = Field(None, ge=0)
+    """With ``entropy_decay_after_curriculum``: the weight moves from ``entropy_coef`` to this over the first
+    ``entropy_curriculum_updates`` updates while the curriculum runs, and the schedule after it starts from
+    the weight reached (None: it stays ``entropy_coef`` until the curriculum's end). Four agents: at 0.03
+    the near-uniform team (entropy 1.2-1.3 of 1.61) climbs one level per ~130 updates; at 0.01 from the
+    start it stalls at level 1, and switched to 0.01 at level 2 it ends the curriculum 350 updates later
+    (``close-2b4a-14``, docs/LEARNING.md)."""
+    entropy_curriculum_updates: int = Field(500, ge=1)
+    """Updates over which the weight moves to ``entropy_coef_curriculum`` while the curriculum runs."""
     gamma: float = Field(0.99, ge=0, le=1)
     """Discount factor of the TD targets."""
     target: ReturnTarget = ReturnTarget.LAMBDA
@@ -294,8 +303,15 @@ class LossConfig(ConfigModel):
         return linear_schedule(self.leader_gae_weight, final, self.leader_gae_weight_updates,
                                updates - self.leader_gae_weight_after)
 
-    def entropy_weight(self, updates: int) -> float:
-        """The entropy weight at update number ``updates`` (the schedule above)."""
+    def entropy_weight(self, updates: int, learner_updates: int | None = None) -> float:
+        """The entropy weight at update number ``updates`` of the entropy clock, the learner having made
+        ``learner_updates`` updates in all (None: as many as the clock); the schedule above, and, with
+        ``entropy_coef_curriculum``, the decay while the clock waits for the curriculum's end."""
         if self.entropy_coef_final < 0:
             return self.entropy_coef
-        return linear_schedule(self.entropy_coef, self.entropy_coef_final, self.entropy_decay_updates, updates)
+        start = self.entropy_coef
+        if self.entropy_coef_curriculum is not None and self.entropy_decay_after_curriculum:
+            before = (updates if learner_updates is None else learner_updates) - updates  # updates before the clock
+            start = linear_schedule(self.entropy_coef, self.entropy_coef_curriculum, self.entropy_curriculum_updates,
+                                    before)
+        return linear_schedule(start, self.entropy_coef_final, self.entropy_decay_updates, updates)

@@ -183,7 +183,7 @@ class Learner:
         self.updates += 1
         if batch.scenario_starts or self.schedule_updates > 0 or not self.loss.entropy_decay_after_curriculum:
             self.schedule_updates += 1  # once started, the clock runs on whatever later batches hold
-        losses["entropy_coef"] = self.loss.entropy_weight(self.schedule_updates)
+        losses["entropy_coef"] = self.loss.entropy_weight(self.schedule_updates, self.updates)
         losses["lr"] = self.optimizer.param_groups[0]["lr"]
         losses["q_tot_mean"] = float(q_tot_now.mean())
         losses["return_target_mean"] = float(targets.returns.mean())
@@ -304,7 +304,7 @@ class Learner:
         aux = aux_state_loss(fwd.aux, aux_target, mask)
         actor_on = float(train_actor)
         total = (
-            actor_on * (actor - cfg.entropy_weight(self.schedule_updates) * entropy)
+            actor_on * (actor - cfg.entropy_weight(self.schedule_updates, self.updates) * entropy)
             + self._critic_total(critic)
             + cfg.value_coef * value
             + cfg.aux_coef * aux

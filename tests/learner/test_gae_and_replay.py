@@ -230,3 +230,17 @@ def test_leader_weight_follows_its_schedule_on_the_entropy_clock() -> None:
     assert [later.leader_weight(u) for u in (0, 400, 500, 600, 900)] == pytest.approx([0.5, 0.5, 0.75, 1.0, 1.0])
     with pytest.raises(ConfigError, match="leader_gae_weight_final"):
         LossConfig(leader_gae_weight_final=1.5)
+
+
+def test_the_entropy_weight_decays_while_the_curriculum_runs_and_goes_on_from_there() -> None:
+    loss = LossConfig(entropy_coef=0.03, entropy_coef_final=0.002, entropy_decay_updates=100,
+                      entropy_coef_curriculum=0.01, entropy_curriculum_updates=200)
+    # the clock at 0 (the curriculum runs): the learner's own update count drives the decay to 0.01
+    assert [loss.entropy_weight(0, u) for u in (0, 100, 200, 900)] == pytest.approx([0.03, 0.02, 0.01, 0.01])
+    # the curriculum ended at learner update 100 (weight 0.02): the schedule after it starts there
+    assert [loss.entropy_weight(u, 100 + u) for u in (0, 50, 100, 400)] == pytest.approx([0.02, 0.011, 0.002, 0.002])
+    plain = loss.replace(entropy_coef_curriculum=None)
+    assert [plain.entropy_weight(0, u) for u in (0, 900)] == pytest.approx([0.03, 0.03])
+    assert plain.entropy_weight(50, 950) == pytest.approx(plain.entropy_weight(50)) == pytest.approx(0.016)
+    eager = loss.replace(entropy_decay_after_curriculum=False)  # one clock from the first update: no curriculum phase
+    assert eager.entropy_weight(50, 50) == pytest.approx(0.016)
