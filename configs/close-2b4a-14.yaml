@@ -1,11 +1,13 @@
 # The recipe of the 14x14 room with two boxes and four agents (picked up by `sosmarl train --scenario close-2b4a-14`).
-# The room recipe of configs/close-1b2a-10.yaml unchanged (docs/LEARNING.md): one group of the four agents.
+# The room recipe of configs/close-1b2a-10.yaml, and for four agents (docs/LEARNING.md, "close-2b4a-14 read against
+# hand checks"): groups by distance, short curriculum episodes, the entropy weight lowered while the curriculum runs.
+# Not yet at the issue's target: one seed measured.
 scenario: close-2b4a-14
 grouping:
-  mode: single        # one group, the sequential decision over all four (auto needs trained scorers: issue 23)
+  mode: distance      # each box's pushers decide in sequence, the other pair apart (auto needs trained scorers: issue 23)
   order: index        # no probe workers train sigma: a fixed order, not one that flips with sigma's noise
 probe:
-  num_workers: 0      # single grouping reads no affect/related scores: no labels to make
+  num_workers: 0      # distance grouping reads no affect/related scores: no labels to make
 rollout:
   num_workers: 1      # one worker, the learner on the other core
 learner:
@@ -14,8 +16,11 @@ learner:
   lr_decay_after_curriculum: true
 explore:
   hard_start_fraction: 0.5  # after the curriculum, half the starts go where the team fails
+  curriculum_horizon: 8     # a level-R curriculum start gets 8 + 6R steps (T = 100 held ten level-0 starts per batch)
 loss:
-  leader_gae_weight: 0.5  # the first three deciders learn from half GAE, half the critic's advantage,
+  entropy_coef_curriculum: 0.01  # 0.03 -> 0.01 over the first 400 updates while the curriculum runs: four agents near
+  entropy_curriculum_updates: 400  # uniform climbed one level per ~130 updates
+  leader_gae_weight: 0.5  # a group's leaders learn from half GAE, half the critic's advantage,
   leader_gae_weight_final: 1.0  # then from GAE alone, from 400 to 600 updates after the curriculum
   leader_gae_weight_after: 400
   leader_gae_weight_updates: 200
