@@ -123,7 +123,7 @@ def place_boxes_near_goals(
     With several boxes, each box's next push (its push zone: footprint, the cells it moves into, its push
     cells; ``push_zones``) is kept clear of the zones of the boxes placed before it where any anchor allows:
     otherwise two boxes one push from one goal face each other, or a box's pushers stand in another's way, and
-    the level-0 start (every pair in place, one push each) cannot be won by pushing at once (a fifth of them
+    the level-0 start (every pair in place, one push each) cannot be won by pushing at once (53% of them
     on ``close-2b4a-14``, measured: docs/LEARNING.md). Only where no such anchor is free does a box fall back
     to any free one."""
     candidate = (potential >= 1) & (potential <= max_pushes) & (best_dir >= 0)  # [H, W] anchors
