@@ -4,8 +4,9 @@ A diagnostic for docs/LEARNING.md. A success rate says how often a policy fails,
 the failures of a memoryless policy cluster on a few start anchors (a push direction never learned), and
 that decides the fix (more starts there, not more steps). For every box it prints a map of
 ``failed/started`` per start anchor (anchor = the box's top-left cell), then how the failed episodes end:
-the box never moved, the agents frozen for the episode's last 10 steps, or still moving, and in how many the
-last joint move sends two agents into one cell (or swaps them), which the world refuses to both.
+the box never moved, the agents frozen for the episode's last 10 steps, or still moving, in how many the
+last joint move sends two agents into one cell (or swaps them), which the world refuses to both, and in how many
+a state repeats within the last 40 steps (a greedy policy of the state alone then loops until the end).
 
     python benchmarks/failure_map.py --checkpoint policies/close-1b2a-10.safetensors [--episodes 500] [--json F]
     python benchmarks/failure_map.py --checkpoint P --pushers-in-place [--sample]
@@ -38,6 +39,9 @@ from sosmarl.policy_files import load_policy  # noqa: E402  (a policy file, a ru
 
 FROZEN_STEPS = 10
 """A failed episode whose agents did not move in its last FROZEN_STEPS steps counts as frozen."""
+CYCLE_STEPS = 40
+"""A failed episode that is in one state twice (agents, boxes) within its last CYCLE_STEPS steps counts as
+cycling: a greedy policy that reads only the state then repeats the loop until the episode's end."""
 
 
 def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, greedy: bool) -> dict[str, np.ndarray]:
@@ -58,11 +62,13 @@ def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, gre
     last_pos = np.zeros((episodes, layout.n_agents, 2), np.int64)  # each episode's last joint move: from where
     last_act = np.zeros((episodes, layout.n_agents), np.int64)  # and which actions
     positions: list[np.ndarray] = []  # [T] of [E, N, 2]
+    box_path: list[np.ndarray] = []  # [T] of [E, M, 2], delivered boxes at (-1, -1)
     with torch.no_grad():
         while not done.all():
             obs, state = core.observe(), core.state()
             out = policy.act(obs.grid, obs.box_mask, state.agent_pos, hidden, greedy=greedy, with_values=False)
             positions.append(state.agent_pos.copy())
+            box_path.append(np.where(state.delivered[..., None], -1, state.box_pos))
             result = core.step(out.actions)
             hidden = out.hidden
             after = core.state()
@@ -78,13 +84,22 @@ def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, gre
         length[e] >= FROZEN_STEPS and bool((path[length[e] - FROZEN_STEPS : length[e], e] == path[length[e] - 1, e]).all())
         for e in range(episodes)
     ])
+    boxes = np.stack(box_path)  # [T, E, M, 2]
+    cycled = np.array([_revisits(path[max(length[e] - CYCLE_STEPS, 0) : length[e], e],
+                                 boxes[max(length[e] - CYCLE_STEPS, 0) : length[e], e]) for e in range(episodes)])
     # A last joint move in which two agents enter one cell or swap: the world stops both (ENVIRONMENT.md, rule 5).
     free = collision_free(torch.from_numpy(last_pos), torch.from_numpy(last_act),
                           torch.ones(last_act.shape, dtype=torch.bool))  # [E, N, A], every agent after the others
     chosen_free = free.gather(-1, torch.from_numpy(last_act)[..., None])[..., 0]  # [E, N]
     collided = (~chosen_free).any(dim=1).numpy()
     return {"box0": box0, "delivered": delivered, "length": length, "moves": moves, "frozen": frozen,
-            "collided": collided}
+            "collided": collided, "cycled": cycled}
+
+
+def _revisits(agents: np.ndarray, boxes: np.ndarray) -> bool:
+    """Whether the states of a stretch of one episode (agents int [T, N, 2], boxes int [T, M, 2]) repeat."""
+    states = {agents[t].tobytes() + boxes[t].tobytes() for t in range(len(agents))}
+    return len(states) < len(agents)
 
 
 def from_pushers_in_place(checkpoint: Path, scenario_name: str, map_seed: int, copies: int,
@@ -181,9 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     never_moved = int((failed & (records["moves"] == 0)).sum())
     frozen = int((failed & records["frozen"]).sum())
     collided = int((failed & records["collided"]).sum())
+    cycled = int((failed & records["cycled"]).sum())
     print(f"failed episodes {int(failed.sum())}: box never moved {never_moved}, "
           f"agents frozen over the last {FROZEN_STEPS} steps {frozen}, still moving {int(failed.sum()) - frozen}; "
-          f"the last joint move sends two agents into one cell (or swaps them) in {collided}")
+          f"the last joint move sends two agents into one cell (or swaps them) in {collided}; "
+          f"a state repeats within the last {CYCLE_STEPS} steps (a cycle, frozen ones included) in {cycled}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
@@ -191,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
             "greedy": not args.sample, "success_rate": float(success.mean()),
             "failed_by_anchor": failed_at.tolist(), "started_by_anchor": started_at.tolist(),
             "failed": int(failed.sum()), "never_moved": never_moved, "frozen": frozen, "collided": collided,
+            "cycled": cycled,
         }, indent=1))
     return 0
 

@@ -48,3 +48,16 @@ def test_play_flags_no_collision_for_a_team_that_only_walks_up(tmp_path: Path) -
     save_policy(always_up_policy(), path, version=1)
     records = failure_map.play(path, "close-1b2a-10", 0, episodes=8, greedy=True)
     assert records["collided"].shape == (8,) and not records["collided"].any()
+    # A team that only walks up ends against the wall, in one state for ever: every failure is a cycle.
+    failed = ~records["delivered"].all(axis=1)
+    assert failed.any() and (records["cycled"][failed]).all()
+
+
+def test_a_state_that_repeats_is_a_revisit_and_a_walk_is_not() -> None:
+    boxes = np.zeros((4, 1, 2), np.int64)
+    walk = np.array([[[1, 1]], [[1, 2]], [[1, 3]], [[1, 4]]])  # [T, N=1, 2]
+    loop = np.array([[[1, 1]], [[1, 2]], [[1, 1]], [[1, 2]]])
+    assert not failure_map._revisits(walk, boxes) and failure_map._revisits(loop, boxes)
+    moved = boxes.copy()
+    moved[2:] = 5  # the agent is back where it was but the box has moved: not the same state
+    assert not failure_map._revisits(np.array([[[1, 1]], [[1, 2]], [[1, 1]], [[1, 3]]]), moved)
