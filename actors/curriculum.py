@@ -139,7 +139,7 @@ def place_boxes_near_goals(
         blocked = taken[:-1, :-1] | taken[1:, :-1] | taken[:-1, 1:] | taken[1:, 1:]  # [H-1, W-1]
         free = np.argwhere(candidate[:-1, :-1] & ~blocked)
         if len(free):
-            zones = push_zones(free, best_dir)  # [F, 12, 2], inside the map: every cell of a valid push is
+            zones = push_zones(free, best_dir)  # [F, 12, 2]: inside the map, every cell of a valid push being floor
             clear = ~reserved[zones[..., 0], zones[..., 1]].any(axis=1)
             if clear.any():
                 free = free[clear]

@@ -231,8 +231,8 @@ class LossConfig(ConfigModel):
     ``entropy_curriculum_updates`` updates while the curriculum runs, and the schedule after it starts from
     the weight reached (None: it stays ``entropy_coef`` until the curriculum's end). Four agents: at 0.03
     the near-uniform team (entropy 1.2-1.3 of 1.61) climbs one level per ~130 updates; at 0.01 from the
-    start it stalls at level 1, and switched to 0.01 at level 2 it ends the curriculum 350 updates later
-    (``close-2b4a-14``, docs/LEARNING.md)."""
+    start it stalls at level 1, and switched to 0.01 at level 2 it ends the curriculum 350 updates later;
+    0.03 -> 0.01 over 400 updates ends it after 1,038 (``close-2b4a-14``, docs/LEARNING.md)."""
     entropy_curriculum_updates: int = Field(500, ge=1)
     """Updates over which the weight moves to ``entropy_coef_curriculum`` while the curriculum runs."""
     gamma: float = Field(0.99, ge=0, le=1)
