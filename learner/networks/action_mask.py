@@ -31,8 +31,10 @@ def move_targets(positions: torch.Tensor) -> torch.Tensor:
     return positions[..., None, :] + deltas
 
 
-def collision_free(positions: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """bool [G, K, A]: whether action a of group position m avoids the moves of the group's earlier deciders.
+def collision_free(positions: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor,
+                   at: int | None = None) -> torch.Tensor:
+    """bool [G, K, A] (with ``at`` = m: [G, A], position m only): whether action a of group position m avoids
+    the moves of the group's earlier deciders.
 
     positions int [G, K, 2] (each member's cell), actions [G, K] (the earlier positions' actions count; a
     teacher-forced pass gives the taken ones, the decoder its choices so far), mask bool [G, K]. Position m may
@@ -40,20 +42,23 @@ def collision_free(positions: torch.Tensor, actions: torch.Tensor, mask: torch.T
     nor into j's cell while j moves into m's (a swap, which also stops both); stay is always allowed. Why: a
     greedy memoryless pair that targets one cell from two sides repeats the same blocked step for the rest of
     the episode (measured: 30 of 32 failed greedy episodes of a 89.8% room policy; docs/LEARNING.md), and the
-    sequential decoder knows its predecessors' choices, so it can rule the collision out."""
+    sequential decoder knows its predecessors' choices, so it can rule the collision out. The decoder asks for
+    one position per step (``at``): O(G K A) work rather than the whole table's O(G K^2 A)."""
     targets = move_targets(positions)  # [G, K, A, 2]
     chosen = targets.gather(2, actions.long().clamp(min=0)[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]  # [G, K, 2]
     moving = (actions != 0) & mask  # [G, K]: j leaves its cell
     k = positions.shape[1]
     earlier = torch.ones(k, k, dtype=torch.bool, device=positions.device).tril(-1)  # [m, j]: j < m
+    rows = slice(None) if at is None else slice(at, at + 1)  # the deciders m asked about
+    own, own_targets, earlier = positions[:, rows], targets[:, rows], earlier[rows]  # [G, M, 2], [G, M, A, 2], [M, K]
     # same[g, m, j, a]: m's action a enters the cell j moves into; swap: it enters j's cell while j enters m's.
-    same = (targets[:, :, None] == chosen[:, None, :, None]).all(-1)  # [G, K(m), K(j), A]
-    into_j = (targets[:, :, None] == positions[:, None, :, None]).all(-1)  # [G, K, K, A]
-    j_into_m = (chosen[:, None, :] == positions[:, :, None]).all(-1)  # [G, K(m), K(j)]
+    same = (own_targets[:, :, None] == chosen[:, None, :, None]).all(-1)  # [G, M, K(j), A]
+    into_j = (own_targets[:, :, None] == positions[:, None, :, None]).all(-1)  # [G, M, K, A]
+    j_into_m = (chosen[:, None, :] == own[:, :, None]).all(-1)  # [G, M, K(j)]
     blocked = (same | (into_j & j_into_m[..., None])) & (earlier[None] & moving[:, None, :])[..., None]
-    allowed = ~blocked.any(2)  # [G, K, A]
+    allowed = ~blocked.any(2)  # [G, M, A]
     allowed[..., 0] = True
-    return allowed
+    return allowed if at is None else allowed[:, 0]
 
 
 def mask_logits(logits: torch.Tensor, allowed: torch.Tensor | None) -> torch.Tensor:

@@ -77,7 +77,7 @@ class SequentialActor(nn.Module):
         for m in range(memory.shape[1]):
             allowed_m = None if allowed is None else allowed[:, m]
             if positions is not None and so_far is not None and m > 0:
-                free = collision_free(positions, so_far, mask)[:, m]  # [G, A]
+                free = collision_free(positions, so_far, mask, at=m)  # [G, A]
                 allowed_m = free if allowed_m is None else allowed_m & free
             logits = mask_logits(float32(self.head, self.decoder.step(cache, m, prev)), allowed_m)
             prev = logits.argmax(dim=-1) if noise is None else (logits + noise[:, m]).argmax(dim=-1)

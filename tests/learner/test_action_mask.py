@@ -105,6 +105,9 @@ def test_collision_free_matches_the_slow_rule() -> None:
     got = collision_free(torch.from_numpy(positions), torch.from_numpy(actions), torch.from_numpy(mask))
     want = _collision_reference(positions, actions, mask)
     assert np.array_equal(got.numpy(), want) and (~want).any()
+    for m in range(4):  # one position at a time, as the decoder asks: the same rows
+        one = collision_free(torch.from_numpy(positions), torch.from_numpy(actions), torch.from_numpy(mask), at=m)
+        assert torch.equal(one, got[:, m])
 
 
 def test_a_follower_may_not_walk_into_the_leaders_target_nor_swap_with_it() -> None:
