@@ -162,7 +162,7 @@ class RolloutWorker:
         finished: list[EpisodeStats] = []
         finals: list[FinalStates] = []
         episode_t = np.empty((steps + 1, e), np.int32)  # each copy's episode step counter at each row
-        hidden_in = np.empty((steps + 1, e, n, self._hidden.shape[-1]), np.float32)  # affect-GRU state fed to act
+        hidden_in = np.empty((steps + 1, e, n, self._hidden.shape[-1]), np.float32)  # the hidden state fed to act
 
         clock = PhaseClock()
         for t in range(steps + 1):
@@ -201,20 +201,19 @@ class RolloutWorker:
                 finished.append(self._restart(np.flatnonzero(done), res))
         first_step = self.env_steps
         self.env_steps += steps * e
+        affect_in, recurrent = self.policy.split_hidden(hidden_in)  # [T+1, E, N, Hs], [T+1, E, N, Dr]
+        rows = {"grid": grid, "box_mask": box_mask, "agent_pos": agent_pos, "last_action": last_action,
+                "box_pos": box_pos, "delivered": delivered, "potential": potential, "group_id": group_id,
+                "order": order, "recurrent": np.ascontiguousarray(recurrent)}
         batch = TrajectoryBatch(
-            grid=grid, box_mask=box_mask, agent_pos=agent_pos, last_action=last_action, box_pos=box_pos,
-            delivered=delivered, potential=potential, group_id=group_id, order=order, actions=actions,
-            log_prob=log_prob, reward=reward, terminated=terminated, truncated=truncated,
+            **rows, actions=actions, log_prob=log_prob, reward=reward, terminated=terminated, truncated=truncated,
             policy_version=self.version, worker_id=self.worker_id, height=core.layout.height,
             width=core.layout.width, episodes=EpisodeStats.concat(finished),
-            final=FinalStates.concat(finals, {"grid": grid[0], "box_mask": box_mask[0], "agent_pos": agent_pos[0],
-                                              "last_action": last_action[0], "box_pos": box_pos[0],
-                                              "delivered": delivered[0], "potential": potential[0],
-                                              "group_id": group_id[0], "order": order[0]}),
+            final=FinalStates.concat(finals, {name: x[0] for name, x in rows.items()}),
             scenario_starts=not self.curriculum.active,
         )
         clock.lap("env")
-        requests = self._probe_requests(batch, episode_t, hidden_in, first_step)
+        requests = self._probe_requests(batch, episode_t, affect_in, first_step)
         clock.lap("probes")
         self.phases = clock.phases
         return batch, requests
@@ -233,12 +232,13 @@ class RolloutWorker:
         self._phi = self._potential()
         stats = EpisodeStats(self._return[idx].copy(), res.success[idx].copy(), res.reach_rate[idx].copy(), length)
         self._return[idx] = 0.0
-        self._hidden[idx] = 0.0  # a new episode's affect history starts empty
+        self._hidden[idx] = 0.0  # a new episode's affect and recurrent histories start empty
         return stats
 
     def _final_states(self, t: int, envs: np.ndarray, hidden: np.ndarray) -> FinalStates:
         """The current (final, not yet reset) states of copies ``envs``, whose transition t was truncated, with
-        the groups the policy forms there (``hidden`` [E, N, H]: its scorer state after acting at t)."""
+        the groups the policy forms there (``hidden`` [E, N, H]: its hidden state after acting at t, with which
+        it would act there)."""
         obs, state = self.core.observe(), self.core.state()
         grid, box_mask, agent_pos = obs.grid[envs], obs.box_mask[envs], state.agent_pos[envs]
         groups = self.policy.form_groups(grid, box_mask, agent_pos, hidden[envs])
@@ -247,12 +247,14 @@ class RolloutWorker:
             agent_pos=agent_pos.astype(np.int16), last_action=state.last_action[envs].astype(np.int8),
             box_pos=state.box_pos[envs].astype(np.int16), delivered=state.delivered[envs],
             potential=state.potential[envs].astype(np.int32), group_id=groups.group_id, order=groups.order,
+            recurrent=np.ascontiguousarray(self.policy.split_hidden(hidden[envs])[1]),
         )
 
     def _probe_requests(
-        self, batch: TrajectoryBatch, episode_t: np.ndarray, hidden_in: np.ndarray, first_step: int
+        self, batch: TrajectoryBatch, episode_t: np.ndarray, affect_in: np.ndarray, first_step: int
     ) -> list[ProbeRequest]:
-        """Sample windows ending at ``probe_fraction`` of the (row, copy) pairs of the batch."""
+        """Sample windows ending at ``probe_fraction`` of the (row, copy) pairs of the batch (``affect_in``
+        [T+1, E, N, Hs]: the affect GRU's state fed to act at each row, from which the scorer's update replays)."""
         fraction, window = self.settings.probe_fraction, self.settings.probe_window
         if fraction <= 0.0:
             return []
@@ -274,7 +276,7 @@ class RolloutWorker:
                 last_action=batch.last_action[rows, e].copy(),
                 t=episode_t[rows, e].copy(),
                 joint_actions=batch.actions[rows, e].astype(np.int8),
-                hidden0=hidden_in[start, e].copy(),
+                hidden0=affect_in[start, e].copy(),
                 created_at=now,
             ))
         return requests

@@ -244,6 +244,10 @@ class RunConfig(ConfigModel):
             f"algorithm {self.algorithm.value} acts per agent: it needs grouping.mode=none and probe.num_workers=0 "
             f"(got {self.grouping.mode.value} and {self.probe.num_workers}; `sosmarl train --algo` sets both)",
         )
+        require(
+            not (self.algorithm.is_baseline and self.model.recurrent),
+            f"model.recurrent is an option of SOS-MARL's actor; algorithm {self.algorithm.value} is memoryless",
+        )
         return self
 
 

@@ -53,7 +53,8 @@ class EpisodeStats:
         return int(self.returns.shape[0])
 
 
-STATE_FIELDS = ("grid", "box_mask", "agent_pos", "last_action", "box_pos", "delivered", "potential", "group_id", "order")
+STATE_FIELDS = ("grid", "box_mask", "agent_pos", "last_action", "box_pos", "delivered", "potential", "group_id", "order",
+                "recurrent")
 """The per-row fields of a state (observation, global state and the groups the policy formed there)."""
 
 
@@ -88,6 +89,8 @@ class FinalStates:
     """int64 [F, N]."""
     order: np.ndarray
     """int64 [F, N]."""
+    recurrent: np.ndarray
+    """float32 [F, N, Dr]."""
 
     @staticmethod
     def concat(parts: list[FinalStates], like: dict[str, np.ndarray]) -> FinalStates:
@@ -128,6 +131,9 @@ class TrajectoryBatch:
     """int64 [T+1, E, N]: group of each agent at each row (the groups the policy acted with)."""
     order: np.ndarray
     """int64 [T+1, E, N]: decision position of each agent in its group."""
+    recurrent: np.ndarray
+    """float32 [T+1, E, N, Dr]: the recurrent state h_{t-1} each agent acted with at each row
+    (``ModelConfig.recurrent``; Dr = 0 without it): the learner's passes start from it."""
     actions: np.ndarray
     """int64 [T, E, N]: joint actions taken."""
     log_prob: np.ndarray
@@ -192,5 +198,5 @@ class TrajectoryBatch:
 
 _ARRAY_FIELDS = (
     "grid", "box_mask", "agent_pos", "last_action", "box_pos", "delivered", "potential",
-    "group_id", "order", "actions", "log_prob", "reward", "terminated", "truncated",
+    "group_id", "order", "recurrent", "actions", "log_prob", "reward", "terminated", "truncated",
 )

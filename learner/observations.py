@@ -27,6 +27,9 @@ class AgentObservations:
     """bool [B, x]: which box slots hold a box."""
     allowed: torch.Tensor | None
     """bool [B, A]: the available actions (None when ``mask_wall_moves`` is off: every action is)."""
+    recurrent: torch.Tensor
+    """float32 [B, Dr]: the recurrent state h_{t-1} each agent acted with (``ModelConfig.recurrent``; Dr = 0
+    without it)."""
 
     @property
     def size(self) -> int:
@@ -38,6 +41,7 @@ class AgentObservations:
             self.patches.index_select(0, agents),
             self.box_mask.index_select(0, agents),
             None if self.allowed is None else self.allowed.index_select(0, agents),
+            self.recurrent.index_select(0, agents),
         )
 
     @staticmethod
@@ -45,13 +49,18 @@ class AgentObservations:
         """The agents of ``parts`` one after the other."""
         allowed = None if parts[0].allowed is None else torch.cat([p.allowed for p in parts])  # type: ignore[misc]
         return AgentObservations(torch.cat([p.patches for p in parts]), torch.cat([p.box_mask for p in parts]),
-                                 allowed)
+                                 allowed, torch.cat([p.recurrent for p in parts]))
 
 
 def prepare_observations(
-    encoder: ObsEncoder, grid: torch.Tensor, box_mask: torch.Tensor, mask_wall_moves: bool
+    encoder: ObsEncoder, grid: torch.Tensor, box_mask: torch.Tensor, mask_wall_moves: bool,
+    recurrent: torch.Tensor | None = None,
 ) -> AgentObservations:
-    """grid uint8 [B, C, 11, 11], box_mask bool [B, x] -> :class:`AgentObservations`."""
+    """grid uint8 [B, C, 11, 11], box_mask bool [B, x], recurrent float [B, Dr] (None: width 0) ->
+    :class:`AgentObservations`."""
+    if recurrent is None:
+        recurrent = torch.zeros(grid.shape[0], 0, device=grid.device)
     return AgentObservations(
-        encoder.patches(grid), box_mask.bool(), wall_moves_allowed(grid) if mask_wall_moves else None
+        encoder.patches(grid), box_mask.bool(), wall_moves_allowed(grid) if mask_wall_moves else None,
+        recurrent.float(),
     )

@@ -50,7 +50,8 @@ class PolicyOutput:
     q_taken: np.ndarray | None
     """float32 [E, N]: Q^m of each agent's action (None unless asked for)."""
     hidden: np.ndarray
-    """float32 [E, N, H]: affect-GRU state to pass to the next call (zero it where an episode restarts)."""
+    """float32 [E, N, H]: the affect GRU's state and the recurrent state (``Policy.hidden_size``) to pass to the
+    next call (zero it where an episode restarts)."""
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,8 @@ class Policy(nn.Module):
             self.mixer = GroupMixer(cfg)
             self.affect = AffectScorer(cfg)
             self.related = RelatedScorer(cfg)
+            # Last, so that a model without it draws every other weight as before.
+            self.recurrent = nn.GRUCell(cfg.embed_dim, cfg.embed_dim) if cfg.recurrent else None
         self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._generators: dict[torch.device, torch.Generator] = {}
@@ -143,9 +146,36 @@ class Policy(nn.Module):
             self._generators[device] = torch.Generator(device=device).manual_seed(self._seed)
         return self._generators[device]
 
+    @property
+    def recurrent_size(self) -> int:
+        """Dr: width of the recurrent state (``ModelConfig.recurrent``; 0 without it)."""
+        return 0 if self.recurrent is None else self.recurrent.hidden_size
+
+    @property
+    def hidden_size(self) -> int:
+        """H: width of the hidden array the caller carries, the affect GRU's state then the recurrent state."""
+        return self.affect.hidden_size + self.recurrent_size
+
     def initial_hidden(self, n_envs: int, n_agents: int) -> np.ndarray:
-        """Zero affect-GRU state float32 [E, N, H]."""
-        return np.zeros((n_envs, n_agents, self.affect.hidden_size), np.float32)
+        """Zero hidden state float32 [E, N, H] (a fresh episode)."""
+        return np.zeros((n_envs, n_agents, self.hidden_size), np.float32)
+
+    def split_hidden(self, hidden: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """hidden [..., H] -> the affect GRU's state [..., Hs] and the recurrent state [..., Dr] (views)."""
+        hs = self.affect.hidden_size
+        return hidden[..., :hs], hidden[..., hs:]
+
+    def tokens(self, codes: torch.Tensor, recurrent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """codes f_t [B, d], recurrent state h_{t-1} [B, Dr] -> the group encoder's tokens [B, d] and h_t
+        [B, Dr]: f_t + h_t with ``ModelConfig.recurrent`` (h_t = GRU(f_t, h_{t-1})), else f_t itself."""
+        if self.recurrent is None:
+            return codes, recurrent
+        state = self.recurrent(codes, recurrent.to(codes.dtype))
+        return codes + state, state
+
+    def observation_codes(self, obs: AgentObservations) -> torch.Tensor:
+        """The group encoder's tokens [B, d] of prepared observations (from their stored recurrent state)."""
+        return self.tokens(self.obs_encoder.encode(obs.patches, obs.box_mask), obs.recurrent)[0]
 
     def _check_batch(self, grid: torch.Tensor, box_mask: torch.Tensor, agent_pos: np.ndarray) -> tuple[int, int]:
         # grid [E, N, C, 11, 11] or flat [B = E*N, C, 11, 11] (docs/INTERFACES.md); E, N from agent_pos.
@@ -214,9 +244,9 @@ class Policy(nn.Module):
         batch = n_envs * n_agents
         if hidden is None:
             hidden = self.initial_hidden(n_envs, n_agents)
-        if hidden.shape != (n_envs, n_agents, self.affect.hidden_size):
+        if hidden.shape != (n_envs, n_agents, self.hidden_size):
             raise ConfigError(
-                f"hidden must have shape {(n_envs, n_agents, self.affect.hidden_size)}, got {hidden.shape}"
+                f"hidden must have shape {(n_envs, n_agents, self.hidden_size)}, got {hidden.shape}"
             )
         if self.q_epsilon is not None:
             return self._act_on_q(grid_t.reshape(batch, *grid_t.shape[-3:]), mask_t.reshape(batch, -1),
@@ -255,9 +285,13 @@ class Policy(nn.Module):
         batch = agent_pos.shape[0] * agent_pos.shape[1]
         encoder = self._inference_forwards.get("obs_encoder", self.obs_encoder)
         codes = encoder(grid.reshape(batch, *grid.shape[-3:]), box_mask.reshape(batch, -1))  # [B, d]
-        hidden_t = _as_tensor(hidden, self.device).reshape(batch, -1)
-        sigma, pairs, w, new_hidden = self._score(codes, hidden_t, agent_pos)
-        return codes, group_agents(self.grouping_config, agent_pos, sigma, pairs, w), new_hidden
+        affect_t, recurrent_t = (_as_tensor(np.ascontiguousarray(h), self.device).reshape(batch, -1)
+                                 for h in self.split_hidden(np.asarray(hidden)))
+        # The scorers read the codes themselves (they are trained on them, learner.scoring_update).
+        sigma, pairs, w, new_affect = self._score(codes, affect_t, agent_pos)
+        tokens, new_recurrent = self.tokens(codes, recurrent_t)
+        new_hidden = torch.cat([new_affect, new_recurrent.to(new_affect.dtype)], dim=-1)  # [B, H]
+        return tokens, group_agents(self.grouping_config, agent_pos, sigma, pairs, w), new_hidden
 
     @torch.inference_mode()
     def form_groups(
@@ -287,9 +321,13 @@ class Policy(nn.Module):
             q_taken=q.gather(-1, actions[:, None])[:, 0].float().cpu().numpy().reshape(shape), hidden=hidden,
         )
 
-    def prepare(self, grid: torch.Tensor, box_mask: torch.Tensor) -> AgentObservations:
-        """The weight-free part of every pass: grid [B, C, 11, 11], box_mask [B, x] -> prepared observations."""
-        return prepare_observations(self.obs_encoder, grid, box_mask, self.model_config.mask_wall_moves)
+    def prepare(self, grid: torch.Tensor, box_mask: torch.Tensor,
+                recurrent: torch.Tensor | None = None) -> AgentObservations:
+        """The weight-free part of every pass: grid [B, C, 11, 11], box_mask [B, x], the recurrent state each
+        agent acted with [B, Dr] (None: zeros, a fresh episode) -> prepared observations."""
+        if recurrent is None:
+            recurrent = torch.zeros(grid.shape[0], self.recurrent_size, device=grid.device)
+        return prepare_observations(self.obs_encoder, grid, box_mask, self.model_config.mask_wall_moves, recurrent)
 
     def evaluate(
         self,
@@ -323,7 +361,7 @@ class Policy(nn.Module):
         encoding: its TD and decomposition gradients then do not reach the shared encoders,
         which are shaped by the actor and the auxiliary loss alone.
         """
-        codes = self.obs_encoder.encode(obs.patches, obs.box_mask)  # [B, d]
+        codes = self.observation_codes(obs)  # [B, d]
         encoded = self.group_encoder(codes[index], mask)  # [G, K, d]
         critic_memory = encoded if critic_trains_encoder else encoded.detach()
         allowed = None if obs.allowed is None else obs.allowed[index]
@@ -347,7 +385,7 @@ class Policy(nn.Module):
 
     def state_values(self, obs: AgentObservations, index: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """The value head alone: prepared observations of B agents, index/mask [G, K] -> V [G, K]."""
-        codes = self.obs_encoder.encode(obs.patches, obs.box_mask)  # [B, d]
+        codes = self.observation_codes(obs)  # [B, d]
         return float32(self.value_head, self.group_encoder(codes[index], mask))[..., 0]
 
     def mix(

@@ -26,8 +26,9 @@ from learner.policy import Policy
 from learner.precision import Precision, autocast
 from learner.state_features import EntitySets, entity_sets, nearest_box_features
 
-Prepare = Callable[[torch.Tensor, torch.Tensor], AgentObservations]
-"""grid uint8 [B, C, 11, 11], box_mask bool [B, x] -> prepared observations (``Policy.prepare``)."""
+Prepare = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], AgentObservations]
+"""grid uint8 [B, C, 11, 11], box_mask bool [B, x], recurrent float32 [B, Dr] -> prepared observations
+(``Policy.prepare``)."""
 
 
 @dataclass(frozen=True)
@@ -77,7 +78,8 @@ class StateRows:
             return torch.from_numpy(x if dtype is None else x.astype(dtype)).to(device)
 
         grid, box_mask = put("grid"), put("box_mask")
-        obs = None if prepare is None else prepare(grid.flatten(0, 1), box_mask.flatten(0, 1))
+        obs = None if prepare is None else prepare(grid.flatten(0, 1), box_mask.flatten(0, 1),
+                                                   put("recurrent").flatten(0, 1))
         return StateRows(
             grid=grid,
             box_mask=box_mask,

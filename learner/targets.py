@@ -33,13 +33,13 @@ def greedy_next_q_tot(
     whose noise biases the targets upwards)."""
     x = data.inputs(rows)
     with autocast(precision, data.device):
-        codes = target.obs_encoder.encode(x.obs.patches, x.obs.box_mask)
+        codes = target.observation_codes(x.obs)
         encoded = target.group_encoder(codes[x.index], x.mask)  # [G, K, d]
         allowed = None if x.obs.allowed is None else x.obs.allowed[x.index]
         if online is None:
             actions, q_all = target.critic.greedy_decode(encoded, x.mask, allowed)
         else:
-            online_codes = online.obs_encoder.encode(x.obs.patches, x.obs.box_mask)
+            online_codes = online.observation_codes(x.obs)
             online_encoded = online.group_encoder(online_codes[x.index], x.mask)
             actions, _ = online.critic.greedy_decode(online_encoded, x.mask, allowed)
             q_all = target.critic(encoded, x.mask, actions)  # [G, K, A], teacher-forced on the online choice

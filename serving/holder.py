@@ -44,7 +44,7 @@ def describe(served: ServedPolicy) -> PolicyInfo:
     return PolicyInfo(
         policy_version=served.version, model_config_json=json.dumps(to_dict(policy.model_config)),
         grouping_config_json=json.dumps(to_dict(policy.grouping_config)), source=served.source, obs_boxes=x,
-        channels=3 + 2 * x, hidden_size=int(policy.affect.hidden_size),
+        channels=3 + 2 * x, hidden_size=int(policy.hidden_size),
     )
 
 

@@ -15,10 +15,12 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel
 
-from actors.run_config import RunConfig
+from actors.probe_types import ProbeConfig
+from actors.run_config import Algorithm, RunConfig
 from common import config_io
 from common.config_io import ConfigError, require
 from common.config_model import ConfigModel
+from learner.config import GroupingConfig, GroupingMode, ModelConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("learner", "actors", "runstore")
@@ -98,3 +100,12 @@ def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
                             hand_raised += [f"{where}:{line} ({node.name})" for line in raises]
     assert helpers == []
     assert hand_raised == []
+
+
+def test_a_baseline_with_the_recurrent_option_is_refused() -> None:
+    per_agent = {"algorithm": Algorithm.MAPPO, "grouping": GroupingConfig(mode=GroupingMode.NONE),
+                 "probe": ProbeConfig(num_workers=0)}
+    RunConfig(**per_agent)
+    RunConfig(model=ModelConfig(recurrent=True))
+    with pytest.raises(ConfigError, match="model.recurrent is an option of SOS-MARL's actor"):
+        RunConfig(**per_agent, model=ModelConfig(recurrent=True))

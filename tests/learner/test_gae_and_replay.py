@@ -107,7 +107,7 @@ def _batch(steps: int, n_envs: int, rewarded: list[tuple[int, int]]) -> Trajecto
         agent_pos=z((steps + 1, n_envs, n, 2), np.int16), last_action=z((steps + 1, n_envs, n), np.int8),
         box_pos=z((steps + 1, n_envs, m, 2), np.int16), delivered=z((steps + 1, n_envs, m), bool),
         potential=z((steps + 1, n_envs, m), np.int32), group_id=z((steps + 1, n_envs, n), np.int64),
-        order=z((steps + 1, n_envs, n), np.int64),
+        order=z((steps + 1, n_envs, n), np.int64), recurrent=z((steps + 1, n_envs, n, 0), np.float32),
     )
     return TrajectoryBatch(
         **rows, actions=z((steps, n_envs, n), np.int64),

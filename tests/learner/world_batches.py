@@ -25,7 +25,7 @@ from learner.weights_io import load_weights
 
 ROW_FIELDS = {
     "grid": np.uint8, "box_mask": bool, "agent_pos": np.int16, "last_action": np.int8, "box_pos": np.int16,
-    "delivered": bool, "potential": np.int32, "group_id": np.int64, "order": np.int64,
+    "delivered": bool, "potential": np.int32, "group_id": np.int64, "order": np.int64, "recurrent": np.float32,
 }
 """The T + 1 row arrays of a batch and their dtypes."""
 STEP_FIELDS = {"actions": np.int64, "log_prob": np.float32, "reward": np.float32, "terminated": bool, "truncated": bool}
@@ -76,7 +76,7 @@ class WorldRollout:
             if out is None:
                 out = self.policy.act(obs.grid, obs.box_mask, state.agent_pos, self._hidden)
             seen = {"grid": obs.grid, "box_mask": obs.box_mask, "group_id": out.groups.group_id,
-                    "order": out.groups.order}
+                    "order": out.groups.order, "recurrent": self.policy.split_hidden(self._hidden)[1]}
             for name in ROW_FIELDS:
                 rows[name].append(np.array(seen[name] if name in seen else getattr(state, name)))
             self._pending = out if t == self.steps else None
@@ -96,9 +96,10 @@ class WorldRollout:
                                                  final_state.agent_pos[cut], out.hidden[cut])
                 seen = {"grid": final_obs.grid, "box_mask": final_obs.box_mask}
                 fields = {name: (seen[name] if name in seen else getattr(final_state, name))[cut].astype(dtype)
-                          for name, dtype in ROW_FIELDS.items() if name not in ("group_id", "order")}
+                          for name, dtype in ROW_FIELDS.items() if name not in ("group_id", "order", "recurrent")}
                 finals.append(FinalStates(step=np.full(cut.size, t, np.int64), env=cut.astype(np.int64), **fields,
-                                          group_id=groups.group_id, order=groups.order))
+                                          group_id=groups.group_id, order=groups.order,
+                                          recurrent=self.policy.split_hidden(out.hidden[cut])[1]))
             if ended.size:
                 core.reset(env_ids=ended)
                 finished.append(EpisodeStats(self._return[ended].copy(), res.success[ended].copy(),

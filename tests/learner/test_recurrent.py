@@ -1,0 +1,95 @@
+"""``model.recurrent``: a GRU over each agent's codes, its state carried in the policy's hidden array by the
+caller and stored per row in the batch, from which the learner's passes recompute what the actor did."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from env_server.scenarios import get_scenario
+from learner.config import GroupingConfig, GroupingMode, LossConfig, ModelConfig
+from learner.networks.actor import action_log_prob
+from learner.policy import Policy
+from learner.rows import StateRows, forward
+from learner.train_config import LearnerConfig
+from learner.update import Learner
+from tests.learner.world_batches import WorldRollout
+
+MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8,
+                    state_dim=16, scoring_hidden=8, recurrent=True)
+GROUPING = GroupingConfig(mode=GroupingMode.DISTANCE)
+
+
+def _observations(n_envs: int, n_agents: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    grid = (rng.random((n_envs, n_agents, 9, 11, 11)) < 0.15).astype(np.uint8)
+    return grid, rng.random((n_envs, n_agents, 3)) < 0.6, rng.integers(0, 6, size=(n_envs, n_agents, 2))
+
+
+def test_the_option_adds_a_gru_and_draws_every_other_weight_as_before() -> None:
+    plain, recurrent = Policy(MODEL.replace(recurrent=False), GROUPING, seed=4), Policy(MODEL, GROUPING, seed=4)
+    theirs = recurrent.state_dict()
+    assert {k for k in theirs if k not in plain.state_dict()} == {
+        f"recurrent.{name}" for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")}
+    for key, value in plain.state_dict().items():
+        assert torch.equal(theirs[key], value), key
+    assert plain.hidden_size == plain.affect.hidden_size and plain.recurrent_size == 0
+    assert recurrent.hidden_size == recurrent.affect.hidden_size + MODEL.embed_dim
+
+
+def test_the_recurrent_state_rides_in_the_hidden_array_and_changes_the_decision() -> None:
+    policy = Policy(MODEL, GROUPING, seed=1)
+    grid, box_mask, agent_pos = _observations(3, 4)
+    first = policy.act(grid, box_mask, agent_pos, greedy=True)  # greedy: the values read the decided actions
+    assert first.hidden.shape == (3, 4, policy.hidden_size)
+    affect, state = policy.split_hidden(first.hidden)
+    assert np.abs(state).max() > 0 and affect.shape[-1] == policy.affect.hidden_size
+    # The same observations again: with the carried state the values differ, from a fresh one they do not.
+    again = policy.act(grid, box_mask, agent_pos, first.hidden, greedy=True)
+    fresh = policy.act(grid, box_mask, agent_pos, greedy=True)
+    assert not np.allclose(again.values, first.values)
+    np.testing.assert_allclose(fresh.values, first.values, rtol=1e-5, atol=1e-6)
+    # The affect GRU's part evolves as it does without the option (the scorers read the codes themselves).
+    plain = Policy(MODEL.replace(recurrent=False), GROUPING, seed=1)
+    plain_first = plain.act(grid, box_mask, agent_pos, greedy=True)
+    np.testing.assert_allclose(affect, plain_first.hidden, rtol=1e-5, atol=1e-6)
+
+
+def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state() -> None:
+    scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
+    world = WorldRollout(MODEL, GROUPING, scenario, n_envs=4, steps=7, seed=2)
+    policy = Policy(MODEL, GROUPING, seed=0)
+    learner = Learner(Policy(MODEL, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), LossConfig(), seed=3)
+    world.set_weights(learner.weights())
+    policy.load_state_dict(learner.policy.state_dict())
+    world.next_batch()  # the second batch starts inside episodes: its first rows carry a state
+    batch = world.next_batch()
+    n_envs, n_agents = batch.n_envs, batch.n_agents
+    assert batch.recurrent.shape == (batch.steps + 1, n_envs, n_agents, MODEL.embed_dim)
+    assert batch.final.count > 0 and batch.final.recurrent.shape == (batch.final.count, n_agents, MODEL.embed_dim)
+    assert np.abs(batch.final.recurrent).max() > 0
+    # A row right after an episode's end starts from the zero state, a row inside an episode does not.
+    ended = batch.terminated | batch.truncated  # [T, E]
+    after = np.argwhere(ended)
+    assert after.size and all(not batch.recurrent[t + 1, e].any() for t, e in after)
+    inside = np.argwhere(~ended)
+    assert all(batch.recurrent[t + 1, e].any() for t, e in inside)
+    data = StateRows.of(batch, policy.device, prepare=policy.prepare)
+    rows = np.arange(batch.steps * n_envs)
+    actions = data.tensor(batch.actions.reshape(-1).astype(np.int64))
+    with torch.no_grad():
+        fwd = forward(policy, data, rows, actions)
+        recomputed = action_log_prob(fwd.logits, fwd.actions)[fwd.mask]
+        behaviour = torch.from_numpy(batch.log_prob.reshape(-1))[fwd.index[fwd.mask]]
+        assert torch.allclose(recomputed, behaviour, atol=1e-4)
+        # Without the stored state (a fresh episode's zeros everywhere) the pass would not match.
+        stateless = dataclasses.replace(data, obs=dataclasses.replace(data.obs, recurrent=torch.zeros_like(data.obs.recurrent)))
+        blind = forward(policy, stateless, rows, actions)
+        assert not torch.allclose(action_log_prob(blind.logits, blind.actions)[blind.mask], behaviour, atol=1e-4)
+    before = learner.policy.recurrent.weight_ih.detach().clone()
+    stats = learner.update(batch)
+    assert all(np.isfinite(v) for v in stats.losses.values())
+    assert not torch.equal(before, learner.policy.recurrent.weight_ih)
+
