@@ -125,3 +125,25 @@ def test_weights_and_version_come_from_one_read_of_a_file_replaced_meanwhile(
     for name, value in policy.state_dict().items():
         torch.testing.assert_close(value, first.state_dict()[name])
     assert load_versioned(path)[1] == 7  # the next load sees the new file whole
+
+
+def test_a_recurrent_policy_is_served_with_its_memory_in_the_hidden_state(tmp_path: Path) -> None:
+    torch.manual_seed(3)
+    policy = Policy(TINY.replace(recurrent=True), GroupingConfig(mode=GroupingMode.DISTANCE), seed=0).eval()
+    save_policy(policy, tmp_path / "policy.safetensors", version=1)
+    loaded, version = load_versioned(tmp_path)
+    server = PolicyServer(TransportConfig(), ServedPolicy(loaded, version, str(tmp_path)), max_agents=16)
+    grid, mask, pos = _batch()
+    try:
+        with PolicyClient(f"127.0.0.1:{server.port}") as client:
+            assert client.config().hidden_size == policy.affect.hidden_size + TINY.embed_dim == policy.hidden_size
+            hidden = None
+            for _ in range(3):  # the memory goes out with each reply and changes the next decision's inputs
+                reply = client.act(ActInput(grid, mask, pos, hidden, greedy=True))
+                local = policy.act(grid, mask, pos, hidden, greedy=True, with_values=False)
+                assert np.array_equal(reply.actions, local.actions)
+                np.testing.assert_allclose(reply.hidden, local.hidden, rtol=1e-5, atol=1e-6)
+                hidden = reply.hidden
+            assert np.abs(policy.split_hidden(hidden)[1]).max() > 0
+    finally:
+        server.stop(0)
