@@ -245,8 +245,9 @@ class RunConfig(ConfigModel):
             f"(got {self.grouping.mode.value} and {self.probe.num_workers}; `sosmarl train --algo` sets both)",
         )
         require(
-            not (self.algorithm.is_baseline and self.model.recurrent),
-            f"model.recurrent is an option of SOS-MARL's actor; algorithm {self.algorithm.value} is memoryless",
+            not (self.algorithm in (Algorithm.QMIX, Algorithm.VDN) and self.model.recurrent),
+            f"model.recurrent is an option of the actors of SOS-MARL, MAPPO and IPPO; algorithm "
+            f"{self.algorithm.value}'s Q-network is memoryless here",
         )
         return self
 

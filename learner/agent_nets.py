@@ -34,10 +34,18 @@ class AgentNetworks(Protocol):
     def available_actions(self, grid: torch.Tensor, index: torch.Tensor) -> torch.Tensor | None:
         """bool [G, K, A] available actions of the agents ``index`` [G, K] of grid [B, C, 11, 11] (None: all)."""
 
+    def tokens(self, codes: torch.Tensor, recurrent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """codes [B, d], recurrent state [B, Dr] -> the group encoder's tokens [B, d] and the next state."""
 
-def agent_encodings(policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """grid uint8 [B, C, 11, 11], box_mask bool [B, x] -> encodings [B, 1, d] and the all-true mask [B, 1]."""
+
+def agent_encodings(
+    policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """grid uint8 [B, C, 11, 11], box_mask bool [B, x], the recurrent state each agent acted with [B, Dr] (None:
+    none; ``model.recurrent``) -> encodings [B, 1, d] and the all-true mask [B, 1]."""
     codes = policy.obs_encoder(grid, box_mask)  # [B, d]
+    if recurrent is not None:
+        codes = policy.tokens(codes, recurrent)[0]
     mask = torch.ones(codes.shape[0], 1, dtype=torch.bool, device=codes.device)
     return policy.group_encoder(codes[:, None], mask), mask
 
@@ -48,9 +56,12 @@ def allowed_actions(policy: AgentNetworks, grid: torch.Tensor) -> torch.Tensor |
     return policy.available_actions(grid, index)
 
 
-def actor_logits(policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
-    """Per-agent actor logits [B, A] (unavailable actions masked)."""
-    encoded, mask = agent_encodings(policy, grid, box_mask)
+def actor_logits(
+    policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Per-agent actor logits [B, A] (unavailable actions masked; ``recurrent`` [B, Dr] as in
+    :func:`agent_encodings`)."""
+    encoded, mask = agent_encodings(policy, grid, box_mask, recurrent)
     start_only = torch.zeros(mask.shape, dtype=torch.long, device=grid.device)  # a group of one: no previous action
     return policy.actor(encoded, mask, start_only, allowed_actions(policy, grid))[:, 0]
 

@@ -55,6 +55,7 @@ class StateRows:
     potential: torch.Tensor  # int64 [R, M]
     group_id: np.ndarray  # int64 [R, N]
     order: np.ndarray  # int64 [R, N]
+    recurrent: torch.Tensor  # float32 [R, N, Dr]: the recurrent state each agent acted with (Dr = 0 without it)
     height: int
     width: int
     device: torch.device = torch.device("cpu")
@@ -77,9 +78,8 @@ class StateRows:
             x = flat(name)
             return torch.from_numpy(x if dtype is None else x.astype(dtype)).to(device)
 
-        grid, box_mask = put("grid"), put("box_mask")
-        obs = None if prepare is None else prepare(grid.flatten(0, 1), box_mask.flatten(0, 1),
-                                                   put("recurrent").flatten(0, 1))
+        grid, box_mask, recurrent = put("grid"), put("box_mask"), put("recurrent")
+        obs = None if prepare is None else prepare(grid.flatten(0, 1), box_mask.flatten(0, 1), recurrent.flatten(0, 1))
         return StateRows(
             grid=grid,
             box_mask=box_mask,
@@ -90,6 +90,7 @@ class StateRows:
             potential=put("potential", np.int64),
             group_id=flat("group_id"),
             order=flat("order"),
+            recurrent=recurrent,
             height=batch.height,
             width=batch.width,
             device=device,
@@ -129,7 +130,7 @@ class StateRows:
             self, grid=self.grid[rows_t], box_mask=self.box_mask[rows_t], agent_pos=self.agent_pos[rows_t],
             last_action=self.last_action[rows_t], box_pos=self.box_pos[rows_t], delivered=self.delivered[rows_t],
             potential=self.potential[rows_t], group_id=self.group_id[rows], order=self.order[rows],
-            obs=None if self.obs is None else self.obs.take(self.tensor(self.agent_ids(rows))),
+            recurrent=self.recurrent[rows_t], obs=None if self.obs is None else self.obs.take(self.tensor(self.agent_ids(rows))),
         )
 
     @staticmethod
@@ -145,7 +146,7 @@ class StateRows:
             first, grid=join("grid"), box_mask=join("box_mask"), agent_pos=join("agent_pos"),
             last_action=join("last_action"), box_pos=join("box_pos"), delivered=join("delivered"),
             potential=join("potential"), group_id=np.concatenate([p.group_id for p in parts]),
-            order=np.concatenate([p.order for p in parts]),
+            order=np.concatenate([p.order for p in parts]), recurrent=join("recurrent"),
             obs=None if any(o is None for o in obs) else AgentObservations.cat(obs),  # type: ignore[arg-type]
         )
 

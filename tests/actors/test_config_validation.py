@@ -102,10 +102,10 @@ def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
     assert hand_raised == []
 
 
-def test_a_baseline_with_the_recurrent_option_is_refused() -> None:
-    per_agent = {"algorithm": Algorithm.MAPPO, "grouping": GroupingConfig(mode=GroupingMode.NONE),
-                 "probe": ProbeConfig(num_workers=0)}
-    RunConfig(**per_agent)
-    RunConfig(model=ModelConfig(recurrent=True))
-    with pytest.raises(ConfigError, match="model.recurrent is an option of SOS-MARL's actor"):
-        RunConfig(**per_agent, model=ModelConfig(recurrent=True))
+def test_a_q_learner_with_the_recurrent_option_is_refused() -> None:
+    per_agent = {"grouping": GroupingConfig(mode=GroupingMode.NONE), "probe": ProbeConfig(num_workers=0)}
+    recurrent = ModelConfig(recurrent=True)
+    RunConfig(model=recurrent)
+    RunConfig(**per_agent, algorithm=Algorithm.MAPPO, model=recurrent)
+    with pytest.raises(ConfigError, match="model.recurrent is an option of the actors of SOS-MARL, MAPPO and IPPO"):
+        RunConfig(**per_agent, algorithm=Algorithm.QMIX, model=recurrent)

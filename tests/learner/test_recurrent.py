@@ -93,3 +93,28 @@ def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state() 
     assert all(np.isfinite(v) for v in stats.losses.values())
     assert not torch.equal(before, learner.policy.recurrent.weight_ih)
 
+
+
+def test_mappos_recurrent_actor_learns_from_the_stored_state() -> None:
+    from learner.agent_nets import actor_logits
+    from learner.baseline_config import MappoConfig
+    from learner.mappo import MappoLearner
+
+    none = GroupingConfig(mode=GroupingMode.NONE)
+    scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
+    world = WorldRollout(MODEL, none, scenario, n_envs=4, steps=7, seed=2)
+    learner = MappoLearner(Policy(MODEL, none, seed=0), MappoConfig(ppo_epochs=1), seed=1)
+    world.set_weights(learner.weights())
+    world.next_batch()
+    batch = world.next_batch()
+    data = StateRows.of(batch)
+    rows = torch.arange(batch.steps * batch.n_envs)
+    with torch.no_grad():
+        logits = actor_logits(learner.policy, data.grid[rows].flatten(0, 1), data.box_mask[rows].flatten(0, 1),
+                              data.recurrent[rows].flatten(0, 1))
+    recomputed = action_log_prob(logits, torch.from_numpy(batch.actions.reshape(-1)))
+    assert torch.allclose(recomputed, torch.from_numpy(batch.log_prob.reshape(-1)), atol=1e-4)
+    before = learner.policy.recurrent.weight_ih.detach().clone()
+    stats = learner.update(batch)
+    assert all(np.isfinite(v) for v in stats.losses.values())
+    assert not torch.equal(before, learner.policy.recurrent.weight_ih)
