@@ -244,11 +244,6 @@ class RunConfig(ConfigModel):
             f"algorithm {self.algorithm.value} acts per agent: it needs grouping.mode=none and probe.num_workers=0 "
             f"(got {self.grouping.mode.value} and {self.probe.num_workers}; `sosmarl train --algo` sets both)",
         )
-        require(
-            not (self.algorithm in (Algorithm.QMIX, Algorithm.VDN) and self.model.recurrent),
-            f"model.recurrent is an option of the actors of SOS-MARL, MAPPO and IPPO; algorithm "
-            f"{self.algorithm.value}'s Q-network is memoryless here",
-        )
         return self
 
 

@@ -40,14 +40,16 @@ class AgentNetworks(Protocol):
 
 def agent_encodings(
     policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """grid uint8 [B, C, 11, 11], box_mask bool [B, x], the recurrent state each agent acted with [B, Dr] (None:
-    none; ``model.recurrent``) -> encodings [B, 1, d] and the all-true mask [B, 1]."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """grid uint8 [B, C, 11, 11], box_mask bool [B, x], the recurrent state each agent acts with [B, Dr] (None:
+    none; ``model.recurrent``) -> encodings [B, 1, d], the all-true mask [B, 1] and the next recurrent state
+    [B, Dr] (None without ``recurrent``)."""
     codes = policy.obs_encoder(grid, box_mask)  # [B, d]
+    state = None
     if recurrent is not None:
-        codes = policy.tokens(codes, recurrent)[0]
+        codes, state = policy.tokens(codes, recurrent)
     mask = torch.ones(codes.shape[0], 1, dtype=torch.bool, device=codes.device)
-    return policy.group_encoder(codes[:, None], mask), mask
+    return policy.group_encoder(codes[:, None], mask), mask, state
 
 
 def allowed_actions(policy: AgentNetworks, grid: torch.Tensor) -> torch.Tensor | None:
@@ -61,16 +63,18 @@ def actor_logits(
 ) -> torch.Tensor:
     """Per-agent actor logits [B, A] (unavailable actions masked; ``recurrent`` [B, Dr] as in
     :func:`agent_encodings`)."""
-    encoded, mask = agent_encodings(policy, grid, box_mask, recurrent)
+    encoded, mask, _ = agent_encodings(policy, grid, box_mask, recurrent)
     start_only = torch.zeros(mask.shape, dtype=torch.long, device=grid.device)  # a group of one: no previous action
     return policy.actor(encoded, mask, start_only, allowed_actions(policy, grid))[:, 0]
 
 
-def agent_q(policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """Per-agent Q(o_i, .) [B, A], the encodings [B, 1, d] (the mixer's group states) and the available
-    actions [B, A] (None: all)."""
-    encoded, mask = agent_encodings(policy, grid, box_mask)
+def agent_q(
+    policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """Per-agent Q(o_i, .) [B, A], the encodings [B, 1, d] (the mixer's group states), the available actions
+    [B, A] (None: all) and the next recurrent state [B, Dr] (``recurrent`` as in :func:`agent_encodings`)."""
+    encoded, mask, state = agent_encodings(policy, grid, box_mask, recurrent)
     start_only = torch.zeros(mask.shape, dtype=torch.long, device=grid.device)
     q = policy.critic(encoded, mask, start_only)[:, 0]  # [B, A]
     allowed = allowed_actions(policy, grid)
-    return q, encoded, None if allowed is None else allowed[:, 0]
+    return q, encoded, None if allowed is None else allowed[:, 0], state

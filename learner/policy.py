@@ -311,7 +311,10 @@ class Policy(nn.Module):
         from learner.agent_nets import agent_q
         from learner.q_acting import epsilon_greedy, single_groups
 
-        q, _, allowed = agent_q(self, grid, box_mask)  # [B, A]
+        affect, memory = (torch.from_numpy(np.ascontiguousarray(h)).reshape(grid.shape[0], -1)
+                          for h in self.split_hidden(np.asarray(hidden, np.float32)))
+        q, _, allowed, state = agent_q(self, grid, box_mask, memory.to(self.device))  # [B, A]
+        hidden = torch.cat([affect, state.float().cpu()], dim=-1).numpy().reshape(n_envs, n_agents, -1)
         assert self.q_epsilon is not None
         actions, log_prob = epsilon_greedy(q, allowed, self.q_epsilon, greedy, self._generator(self.device))
         shape = (n_envs, n_agents)

@@ -88,7 +88,8 @@ class QmixLearner:
         self.policy = policy
         self.config = config
         self.target = make_target(policy)
-        params = [*policy.obs_encoder.parameters(), *policy.group_encoder.parameters(), *policy.critic.parameters()]
+        params = [*policy.obs_encoder.parameters(), *policy.group_encoder.parameters(), *policy.critic.parameters(),
+                  *(policy.recurrent.parameters() if policy.recurrent is not None else ())]  # model.recurrent
         if not config.vdn:
             params += [*policy.mixer.parameters(), *policy.state_encoder.parameters()]
         self.optimizer = torch.optim.RMSprop(params, lr=config.lr, alpha=config.rms_alpha, eps=config.rms_eps)
@@ -130,14 +131,16 @@ class QmixLearner:
         n_agents = batch.n_agents
         agents = data.tensor((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
         actions = data.tensor(batch.actions.reshape(-1).astype(np.int64))[agents]  # [R * N]
-        q, encoded, _ = agent_q(self.policy, grid, box_mask)
+        memory = data.recurrent[rows_t].flatten(0, 1)  # the stored states (model.recurrent)
+        q, encoded, _, _ = agent_q(self.policy, grid, box_mask, memory)
         q_tot = self._mix(self.policy, q.gather(-1, actions[:, None])[:, 0], encoded, data, rows)
         with torch.no_grad():
             next_rows = batch.next_rows()[rows]  # row t + 1 of the same copy, or the final state of a truncation
             next_t = data.tensor(next_rows)
             n_grid, n_box = data.grid[next_t].flatten(0, 1), data.box_mask[next_t].flatten(0, 1)
-            q_next_target, encoded_next, allowed_next = agent_q(self.target, n_grid, n_box)
-            q_next_online = agent_q(self.policy, n_grid, n_box)[0] if self.config.double_q else None
+            memory_next = data.recurrent[next_t].flatten(0, 1)
+            q_next_target, encoded_next, allowed_next, _ = agent_q(self.target, n_grid, n_box, memory_next)
+            q_next_online = agent_q(self.policy, n_grid, n_box, memory_next)[0] if self.config.double_q else None
             next_values = next_agent_values(q_next_target, q_next_online, allowed_next)
             next_q_tot = self._mix(self.target, next_values, encoded_next, data, next_rows)
             reward = data.tensor(batch.reward.reshape(-1)[rows])

@@ -15,12 +15,10 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel
 
-from actors.probe_types import ProbeConfig
-from actors.run_config import Algorithm, RunConfig
+from actors.run_config import RunConfig
 from common import config_io
 from common.config_io import ConfigError, require
 from common.config_model import ConfigModel
-from learner.config import GroupingConfig, GroupingMode, ModelConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("learner", "actors", "runstore")
@@ -101,11 +99,3 @@ def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
     assert helpers == []
     assert hand_raised == []
 
-
-def test_a_q_learner_with_the_recurrent_option_is_refused() -> None:
-    per_agent = {"grouping": GroupingConfig(mode=GroupingMode.NONE), "probe": ProbeConfig(num_workers=0)}
-    recurrent = ModelConfig(recurrent=True)
-    RunConfig(model=recurrent)
-    RunConfig(**per_agent, algorithm=Algorithm.MAPPO, model=recurrent)
-    with pytest.raises(ConfigError, match="model.recurrent is an option of the actors of SOS-MARL, MAPPO and IPPO"):
-        RunConfig(**per_agent, algorithm=Algorithm.QMIX, model=recurrent)

@@ -118,3 +118,30 @@ def test_mappos_recurrent_actor_learns_from_the_stored_state() -> None:
     stats = learner.update(batch)
     assert all(np.isfinite(v) for v in stats.losses.values())
     assert not torch.equal(before, learner.policy.recurrent.weight_ih)
+
+
+def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state() -> None:
+    from learner.agent_nets import agent_q
+    from learner.baseline_config import QmixConfig
+    from learner.qmix import QmixLearner
+
+    none = GroupingConfig(mode=GroupingMode.NONE)
+    scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
+    world = WorldRollout(MODEL, none, scenario, n_envs=4, steps=7, seed=2)
+    learner = QmixLearner(Policy(MODEL, none, seed=0), QmixConfig(warmup_transitions=1, batch_rows=16), seed=1)
+    world.set_weights(learner.weights())
+    world.next_batch()
+    batch = world.next_batch()
+    assert np.abs(batch.recurrent).max() > 0  # the epsilon-greedy acting carried the memory
+    data = StateRows.of(batch)
+    rows = torch.arange(batch.steps * batch.n_envs)
+    with torch.no_grad():
+        q = agent_q(learner.policy, data.grid[rows].flatten(0, 1), data.box_mask[rows].flatten(0, 1),
+                    data.recurrent[rows].flatten(0, 1))[0]
+        blind = agent_q(learner.policy, data.grid[rows].flatten(0, 1), data.box_mask[rows].flatten(0, 1),
+                        torch.zeros_like(data.recurrent[rows].flatten(0, 1)))[0]
+    assert not torch.allclose(q, blind)
+    before = learner.policy.recurrent.weight_ih.detach().clone()
+    stats = learner.update(batch)
+    assert np.isfinite(stats.losses["td"])
+    assert not torch.equal(before, learner.policy.recurrent.weight_ih)
