@@ -34,20 +34,24 @@ class AgentNetworks(Protocol):
     def available_actions(self, grid: torch.Tensor, index: torch.Tensor) -> torch.Tensor | None:
         """bool [G, K, A] available actions of the agents ``index`` [G, K] of grid [B, C, 11, 11] (None: all)."""
 
-    def tokens(self, codes: torch.Tensor, recurrent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """codes [B, d], recurrent state [B, Dr] -> the group encoder's tokens [B, d] and the next state."""
+    def tokens(self, codes: torch.Tensor, recurrent: torch.Tensor, agent: torch.Tensor | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """codes [B, d], recurrent state [B, Dr], agent indices [B] -> the group encoder's tokens [B, d] and the
+        next state."""
 
 
 def agent_encodings(
     policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
+    agent: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """grid uint8 [B, C, 11, 11], box_mask bool [B, x], the recurrent state each agent acts with [B, Dr] (None:
-    none; ``model.recurrent``) -> encodings [B, 1, d], the all-true mask [B, 1] and the next recurrent state
-    [B, Dr] (None without ``recurrent``)."""
+    none; ``model.recurrent``), each agent's index in its copy int64 [B] (``model.agent_ids``) -> encodings
+    [B, 1, d], the all-true mask [B, 1] and the next recurrent state [B, Dr] (None without ``recurrent``)."""
     codes = policy.obs_encoder(grid, box_mask)  # [B, d]
     state = None
-    if recurrent is not None:
-        codes, state = policy.tokens(codes, recurrent)
+    if recurrent is not None or agent is not None:
+        empty = torch.zeros(codes.shape[0], 0, device=codes.device)
+        codes, state = policy.tokens(codes, empty if recurrent is None else recurrent, agent)
     mask = torch.ones(codes.shape[0], 1, dtype=torch.bool, device=codes.device)
     return policy.group_encoder(codes[:, None], mask), mask, state
 
@@ -60,20 +64,23 @@ def allowed_actions(policy: AgentNetworks, grid: torch.Tensor) -> torch.Tensor |
 
 def actor_logits(
     policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
+    agent: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Per-agent actor logits [B, A] (unavailable actions masked; ``recurrent`` [B, Dr] as in
+    """Per-agent actor logits [B, A] (unavailable actions masked; ``recurrent`` [B, Dr] and ``agent`` [B] as in
     :func:`agent_encodings`)."""
-    encoded, mask, _ = agent_encodings(policy, grid, box_mask, recurrent)
+    encoded, mask, _ = agent_encodings(policy, grid, box_mask, recurrent, agent)
     start_only = torch.zeros(mask.shape, dtype=torch.long, device=grid.device)  # a group of one: no previous action
     return policy.actor(encoded, mask, start_only, allowed_actions(policy, grid))[:, 0]
 
 
 def agent_q(
     policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
+    agent: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
     """Per-agent Q(o_i, .) [B, A], the encodings [B, 1, d] (the mixer's group states), the available actions
-    [B, A] (None: all) and the next recurrent state [B, Dr] (``recurrent`` as in :func:`agent_encodings`)."""
-    encoded, mask, state = agent_encodings(policy, grid, box_mask, recurrent)
+    [B, A] (None: all) and the next recurrent state [B, Dr] (``recurrent``, ``agent`` as in
+    :func:`agent_encodings`)."""
+    encoded, mask, state = agent_encodings(policy, grid, box_mask, recurrent, agent)
     start_only = torch.zeros(mask.shape, dtype=torch.long, device=grid.device)
     q = policy.critic(encoded, mask, start_only)[:, 0]  # [B, A]
     allowed = allowed_actions(policy, grid)

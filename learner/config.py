@@ -121,6 +121,12 @@ class ModelConfig(ConfigModel):
     A memoryless greedy team that enters a loop stays in it (``close-2b4a-14``: 241 of 243 greedy failures are
     state cycles, docs/LEARNING.md)."""
 
+    agent_ids: int = Field(0, ge=0)
+    """Add a learned embedding of each agent's index (0 .. N - 1 in its copy) to its code, for up to this many
+    agents (EPyMARL's ``obs_agent_id``: a one-hot through a linear layer): 0 = off, the agents are
+    interchangeable, as the paper's are. With it the team can break its symmetry (which pair takes which box)
+    by identity, and a policy cannot play more agents than it has embeddings (the 100-agent scenarios)."""
+
     @model_validator(mode="after")
     def _heads_divide_width(self) -> ModelConfig:
         require(

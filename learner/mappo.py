@@ -154,9 +154,8 @@ class MappoLearner:
         self.centralised = centralised
         device = policy.device
         self.value_net: nn.Module = (CentralValue(policy) if centralised else LocalValue(policy)).to(device)
-        memory = policy.recurrent.parameters() if policy.recurrent is not None else ()  # model.recurrent
         actor_params = [*policy.obs_encoder.parameters(), *policy.group_encoder.parameters(),
-                        *policy.actor.parameters(), *memory]
+                        *policy.actor.parameters(), *policy.token_parameters()]
         self.actor_optimizer = torch.optim.Adam(actor_params, lr=config.lr, eps=config.adam_eps)
         self.critic_optimizer = torch.optim.Adam(self.value_net.parameters(), lr=config.critic_lr, eps=config.adam_eps)
         self.value_norm = ValueNorm(config.value_norm_beta)
@@ -236,7 +235,8 @@ class MappoLearner:
         cfg = self.config
         rows_t = data.tensor(rows)
         logits = actor_logits(self.policy, data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1),
-                              data.recurrent[rows_t].flatten(0, 1))  # MAPPO's recurrent actor: from the stored state
+                              data.recurrent[rows_t].flatten(0, 1),  # MAPPO's recurrent actor: from the stored state
+                              agents % data.n_agents)  # the agents' indices (model.agent_ids)
         mask = torch.ones(logits.shape[0], dtype=torch.bool, device=logits.device)
         log_prob = action_log_prob(logits, actions[agents])
         actor = ppo_clip_loss(log_prob, behaviour[agents], advantages[agents], mask, cfg.clip_eps)

@@ -30,6 +30,8 @@ class AgentObservations:
     recurrent: torch.Tensor
     """float32 [B, Dr]: the recurrent state h_{t-1} each agent acted with (``ModelConfig.recurrent``; Dr = 0
     without it)."""
+    agent: torch.Tensor
+    """int64 [B]: each agent's index in its copy (``ModelConfig.agent_ids``)."""
 
     @property
     def size(self) -> int:
@@ -42,6 +44,7 @@ class AgentObservations:
             self.box_mask.index_select(0, agents),
             None if self.allowed is None else self.allowed.index_select(0, agents),
             self.recurrent.index_select(0, agents),
+            self.agent.index_select(0, agents),
         )
 
     @staticmethod
@@ -49,18 +52,20 @@ class AgentObservations:
         """The agents of ``parts`` one after the other."""
         allowed = None if parts[0].allowed is None else torch.cat([p.allowed for p in parts])  # type: ignore[misc]
         return AgentObservations(torch.cat([p.patches for p in parts]), torch.cat([p.box_mask for p in parts]),
-                                 allowed, torch.cat([p.recurrent for p in parts]))
+                                 allowed, torch.cat([p.recurrent for p in parts]), torch.cat([p.agent for p in parts]))
 
 
 def prepare_observations(
     encoder: ObsEncoder, grid: torch.Tensor, box_mask: torch.Tensor, mask_wall_moves: bool,
-    recurrent: torch.Tensor | None = None,
+    recurrent: torch.Tensor | None = None, agent: torch.Tensor | None = None,
 ) -> AgentObservations:
-    """grid uint8 [B, C, 11, 11], box_mask bool [B, x], recurrent float [B, Dr] (None: width 0) ->
-    :class:`AgentObservations`."""
+    """grid uint8 [B, C, 11, 11], box_mask bool [B, x], recurrent float [B, Dr] (None: width 0), agent int64 [B]
+    (None: zeros) -> :class:`AgentObservations`."""
     if recurrent is None:
         recurrent = torch.zeros(grid.shape[0], 0, device=grid.device)
+    if agent is None:
+        agent = torch.zeros(grid.shape[0], dtype=torch.long, device=grid.device)
     return AgentObservations(
         encoder.patches(grid), box_mask.bool(), wall_moves_allowed(grid) if mask_wall_moves else None,
-        recurrent.float(),
+        recurrent.float(), agent.long(),
     )

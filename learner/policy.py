@@ -110,6 +110,7 @@ class Policy(nn.Module):
             self.related = RelatedScorer(cfg)
             # Last, so that a model without it draws every other weight as before.
             self.recurrent = nn.GRUCell(cfg.embed_dim, cfg.embed_dim) if cfg.recurrent else None
+            self.agent_embed = nn.Embedding(cfg.agent_ids, cfg.embed_dim) if cfg.agent_ids else None
         self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._generators: dict[torch.device, torch.Generator] = {}
@@ -165,17 +166,28 @@ class Policy(nn.Module):
         hs = self.affect.hidden_size
         return hidden[..., :hs], hidden[..., hs:]
 
-    def tokens(self, codes: torch.Tensor, recurrent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """codes f_t [B, d], recurrent state h_{t-1} [B, Dr] -> the group encoder's tokens [B, d] and h_t
-        [B, Dr]: f_t + h_t with ``ModelConfig.recurrent`` (h_t = GRU(f_t, h_{t-1})), else f_t itself."""
+    def tokens(
+        self, codes: torch.Tensor, recurrent: torch.Tensor, agent: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """codes f_t [B, d], recurrent state h_{t-1} [B, Dr], each agent's index in its copy int64 [B] -> the
+        group encoder's tokens [B, d] and h_t [B, Dr]. With ``ModelConfig.agent_ids`` f_t gains the index's
+        embedding first; with ``ModelConfig.recurrent`` the token is f_t + h_t, h_t = GRU(f_t, h_{t-1})."""
+        if self.agent_embed is not None:
+            if agent is None:
+                raise ValueError("model.agent_ids needs each agent's index")
+            codes = codes + self.agent_embed(agent)
         if self.recurrent is None:
             return codes, recurrent
         state = self.recurrent(codes, recurrent.to(codes.dtype))
         return codes + state, state
 
+    def token_parameters(self) -> list[nn.Parameter]:
+        """The weights of :meth:`tokens` (the recurrent GRU, the agent-index embedding; none by default)."""
+        return [p for m in (self.recurrent, self.agent_embed) if m is not None for p in m.parameters()]
+
     def observation_codes(self, obs: AgentObservations) -> torch.Tensor:
         """The group encoder's tokens [B, d] of prepared observations (from their stored recurrent state)."""
-        return self.tokens(self.obs_encoder.encode(obs.patches, obs.box_mask), obs.recurrent)[0]
+        return self.tokens(self.obs_encoder.encode(obs.patches, obs.box_mask), obs.recurrent, obs.agent)[0]
 
     def _check_batch(self, grid: torch.Tensor, box_mask: torch.Tensor, agent_pos: np.ndarray) -> tuple[int, int]:
         # grid [E, N, C, 11, 11] or flat [B = E*N, C, 11, 11] (docs/INTERFACES.md); E, N from agent_pos.
@@ -188,6 +200,9 @@ class Policy(nn.Module):
                 f"grid must have shape [E, N, C, 11, 11] or [E*N, C, 11, 11] with [E, N] = {(n_envs, n_agents)} "
                 f"of agent_pos, got {tuple(grid.shape)}"
             )
+        ids = self.model_config.agent_ids
+        if ids and n_agents > ids:
+            raise ConfigError(f"this policy knows {ids} agent indices (model.agent_ids) and cannot play {n_agents} agents")
         x = self.model_config.obs_boxes
         if box_mask.shape not in ((n_envs, n_agents, x), (n_envs * n_agents, x)):
             raise ConfigError(
@@ -289,7 +304,8 @@ class Policy(nn.Module):
                                  for h in self.split_hidden(np.asarray(hidden)))
         # The scorers read the codes themselves (they are trained on them, learner.scoring_update).
         sigma, pairs, w, new_affect = self._score(codes, affect_t, agent_pos)
-        tokens, new_recurrent = self.tokens(codes, recurrent_t)
+        agent = torch.arange(agent_pos.shape[1], device=self.device).repeat(agent_pos.shape[0])  # [B]
+        tokens, new_recurrent = self.tokens(codes, recurrent_t, agent)
         new_hidden = torch.cat([new_affect, new_recurrent.to(new_affect.dtype)], dim=-1)  # [B, H]
         return tokens, group_agents(self.grouping_config, agent_pos, sigma, pairs, w), new_hidden
 
@@ -313,7 +329,8 @@ class Policy(nn.Module):
 
         affect, memory = (torch.from_numpy(np.ascontiguousarray(h)).reshape(grid.shape[0], -1)
                           for h in self.split_hidden(np.asarray(hidden, np.float32)))
-        q, _, allowed, state = agent_q(self, grid, box_mask, memory.to(self.device))  # [B, A]
+        agent = torch.arange(n_agents, device=self.device).repeat(n_envs)  # [B]
+        q, _, allowed, state = agent_q(self, grid, box_mask, memory.to(self.device), agent)  # [B, A]
         hidden = torch.cat([affect, state.float().cpu()], dim=-1).numpy().reshape(n_envs, n_agents, -1)
         assert self.q_epsilon is not None
         actions, log_prob = epsilon_greedy(q, allowed, self.q_epsilon, greedy, self._generator(self.device))
@@ -324,13 +341,15 @@ class Policy(nn.Module):
             q_taken=q.gather(-1, actions[:, None])[:, 0].float().cpu().numpy().reshape(shape), hidden=hidden,
         )
 
-    def prepare(self, grid: torch.Tensor, box_mask: torch.Tensor,
-                recurrent: torch.Tensor | None = None) -> AgentObservations:
+    def prepare(self, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
+                agent: torch.Tensor | None = None) -> AgentObservations:
         """The weight-free part of every pass: grid [B, C, 11, 11], box_mask [B, x], the recurrent state each
-        agent acted with [B, Dr] (None: zeros, a fresh episode) -> prepared observations."""
+        agent acted with [B, Dr] (None: zeros, a fresh episode), each agent's index in its copy [B] (None:
+        zeros) -> prepared observations."""
         if recurrent is None:
             recurrent = torch.zeros(grid.shape[0], self.recurrent_size, device=grid.device)
-        return prepare_observations(self.obs_encoder, grid, box_mask, self.model_config.mask_wall_moves, recurrent)
+        return prepare_observations(self.obs_encoder, grid, box_mask, self.model_config.mask_wall_moves, recurrent,
+                                    agent)
 
     def evaluate(
         self,

@@ -89,7 +89,7 @@ class QmixLearner:
         self.config = config
         self.target = make_target(policy)
         params = [*policy.obs_encoder.parameters(), *policy.group_encoder.parameters(), *policy.critic.parameters(),
-                  *(policy.recurrent.parameters() if policy.recurrent is not None else ())]  # model.recurrent
+                  *policy.token_parameters()]  # model.recurrent, model.agent_ids
         if not config.vdn:
             params += [*policy.mixer.parameters(), *policy.state_encoder.parameters()]
         self.optimizer = torch.optim.RMSprop(params, lr=config.lr, alpha=config.rms_alpha, eps=config.rms_eps)
@@ -132,15 +132,17 @@ class QmixLearner:
         agents = data.tensor((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
         actions = data.tensor(batch.actions.reshape(-1).astype(np.int64))[agents]  # [R * N]
         memory = data.recurrent[rows_t].flatten(0, 1)  # the stored states (model.recurrent)
-        q, encoded, _, _ = agent_q(self.policy, grid, box_mask, memory)
+        index = agents % n_agents  # each agent's index in its copy (model.agent_ids)
+        q, encoded, _, _ = agent_q(self.policy, grid, box_mask, memory, index)
         q_tot = self._mix(self.policy, q.gather(-1, actions[:, None])[:, 0], encoded, data, rows)
         with torch.no_grad():
             next_rows = batch.next_rows()[rows]  # row t + 1 of the same copy, or the final state of a truncation
             next_t = data.tensor(next_rows)
             n_grid, n_box = data.grid[next_t].flatten(0, 1), data.box_mask[next_t].flatten(0, 1)
             memory_next = data.recurrent[next_t].flatten(0, 1)
-            q_next_target, encoded_next, allowed_next, _ = agent_q(self.target, n_grid, n_box, memory_next)
-            q_next_online = agent_q(self.policy, n_grid, n_box, memory_next)[0] if self.config.double_q else None
+            q_next_target, encoded_next, allowed_next, _ = agent_q(self.target, n_grid, n_box, memory_next, index)
+            q_next_online = (agent_q(self.policy, n_grid, n_box, memory_next, index)[0] if self.config.double_q
+                             else None)
             next_values = next_agent_values(q_next_target, q_next_online, allowed_next)
             next_q_tot = self._mix(self.target, next_values, encoded_next, data, next_rows)
             reward = data.tensor(batch.reward.reshape(-1)[rows])

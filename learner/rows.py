@@ -26,9 +26,9 @@ from learner.policy import Policy
 from learner.precision import Precision, autocast
 from learner.state_features import EntitySets, entity_sets, nearest_box_features
 
-Prepare = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], AgentObservations]
-"""grid uint8 [B, C, 11, 11], box_mask bool [B, x], recurrent float32 [B, Dr] -> prepared observations
-(``Policy.prepare``)."""
+Prepare = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], AgentObservations]
+"""grid uint8 [B, C, 11, 11], box_mask bool [B, x], recurrent float32 [B, Dr], agent index int64 [B] -> prepared
+observations (``Policy.prepare``)."""
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,10 @@ class StateRows:
             return torch.from_numpy(x if dtype is None else x.astype(dtype)).to(device)
 
         grid, box_mask, recurrent = put("grid"), put("box_mask"), put("recurrent")
-        obs = None if prepare is None else prepare(grid.flatten(0, 1), box_mask.flatten(0, 1), recurrent.flatten(0, 1))
+        n_rows, n_agents = grid.shape[:2]
+        agent = torch.arange(n_agents, device=device).repeat(n_rows)  # [R * N]: each flat agent's index
+        obs = None if prepare is None else prepare(grid.flatten(0, 1), box_mask.flatten(0, 1), recurrent.flatten(0, 1),
+                                                   agent)
         return StateRows(
             grid=grid,
             box_mask=box_mask,

@@ -1,15 +1,17 @@
-"""``model.recurrent``: a GRU over each agent's codes, its state carried in the policy's hidden array by the
-caller and stored per row in the batch, from which the learner's passes recompute what the actor did."""
+"""What the group encoder's tokens add to the codes: ``model.recurrent`` (a GRU over each agent's codes, its state
+carried in the policy's hidden array by the caller and stored per row in the batch, from which the learner's passes
+recompute what the actor did) and ``model.agent_ids`` (an embedding of each agent's index)."""
 
 from __future__ import annotations
 
 import dataclasses
 
 import numpy as np
+import pytest
 import torch
 
 from env_server.scenarios import get_scenario
-from learner.config import GroupingConfig, GroupingMode, LossConfig, ModelConfig
+from learner.config import ConfigError, GroupingConfig, GroupingMode, LossConfig, ModelConfig
 from learner.networks.actor import action_log_prob
 from learner.policy import Policy
 from learner.rows import StateRows, forward
@@ -57,11 +59,13 @@ def test_the_recurrent_state_rides_in_the_hidden_array_and_changes_the_decision(
     np.testing.assert_allclose(affect, plain_first.hidden, rtol=1e-5, atol=1e-6)
 
 
-def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state() -> None:
+@pytest.mark.parametrize("agent_ids", [0, 4])
+def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state(agent_ids: int) -> None:
+    model = MODEL.replace(agent_ids=agent_ids)
     scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
-    world = WorldRollout(MODEL, GROUPING, scenario, n_envs=4, steps=7, seed=2)
-    policy = Policy(MODEL, GROUPING, seed=0)
-    learner = Learner(Policy(MODEL, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), LossConfig(), seed=3)
+    world = WorldRollout(model, GROUPING, scenario, n_envs=4, steps=7, seed=2)
+    policy = Policy(model, GROUPING, seed=0)
+    learner = Learner(Policy(model, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), LossConfig(), seed=3)
     world.set_weights(learner.weights())
     policy.load_state_dict(learner.policy.state_dict())
     world.next_batch()  # the second batch starts inside episodes: its first rows carry a state
@@ -88,22 +92,24 @@ def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state() 
         stateless = dataclasses.replace(data, obs=dataclasses.replace(data.obs, recurrent=torch.zeros_like(data.obs.recurrent)))
         blind = forward(policy, stateless, rows, actions)
         assert not torch.allclose(action_log_prob(blind.logits, blind.actions)[blind.mask], behaviour, atol=1e-4)
-    before = learner.policy.recurrent.weight_ih.detach().clone()
+    before = [p.detach().clone() for p in learner.policy.token_parameters()]
     stats = learner.update(batch)
     assert all(np.isfinite(v) for v in stats.losses.values())
-    assert not torch.equal(before, learner.policy.recurrent.weight_ih)
+    assert all(not torch.equal(a, b) for a, b in zip(before, learner.policy.token_parameters(), strict=True))
 
 
 
-def test_mappos_recurrent_actor_learns_from_the_stored_state() -> None:
+@pytest.mark.parametrize("agent_ids", [0, 4])
+def test_mappos_recurrent_actor_learns_from_the_stored_state(agent_ids: int) -> None:
     from learner.agent_nets import actor_logits
     from learner.baseline_config import MappoConfig
     from learner.mappo import MappoLearner
 
     none = GroupingConfig(mode=GroupingMode.NONE)
+    model = MODEL.replace(agent_ids=agent_ids)
     scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
-    world = WorldRollout(MODEL, none, scenario, n_envs=4, steps=7, seed=2)
-    learner = MappoLearner(Policy(MODEL, none, seed=0), MappoConfig(ppo_epochs=1), seed=1)
+    world = WorldRollout(model, none, scenario, n_envs=4, steps=7, seed=2)
+    learner = MappoLearner(Policy(model, none, seed=0), MappoConfig(ppo_epochs=1), seed=1)
     world.set_weights(learner.weights())
     world.next_batch()
     batch = world.next_batch()
@@ -111,37 +117,56 @@ def test_mappos_recurrent_actor_learns_from_the_stored_state() -> None:
     rows = torch.arange(batch.steps * batch.n_envs)
     with torch.no_grad():
         logits = actor_logits(learner.policy, data.grid[rows].flatten(0, 1), data.box_mask[rows].flatten(0, 1),
-                              data.recurrent[rows].flatten(0, 1))
+                              data.recurrent[rows].flatten(0, 1), torch.arange(batch.n_agents).repeat(len(rows)))
     recomputed = action_log_prob(logits, torch.from_numpy(batch.actions.reshape(-1)))
     assert torch.allclose(recomputed, torch.from_numpy(batch.log_prob.reshape(-1)), atol=1e-4)
-    before = learner.policy.recurrent.weight_ih.detach().clone()
+    before = [p.detach().clone() for p in learner.policy.token_parameters()]
     stats = learner.update(batch)
     assert all(np.isfinite(v) for v in stats.losses.values())
-    assert not torch.equal(before, learner.policy.recurrent.weight_ih)
+    assert all(not torch.equal(a, b) for a, b in zip(before, learner.policy.token_parameters(), strict=True))
 
 
-def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state() -> None:
+@pytest.mark.parametrize("agent_ids", [0, 4])
+def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state(agent_ids: int) -> None:
     from learner.agent_nets import agent_q
     from learner.baseline_config import QmixConfig
     from learner.qmix import QmixLearner
 
     none = GroupingConfig(mode=GroupingMode.NONE)
+    model = MODEL.replace(agent_ids=agent_ids)
     scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
-    world = WorldRollout(MODEL, none, scenario, n_envs=4, steps=7, seed=2)
-    learner = QmixLearner(Policy(MODEL, none, seed=0), QmixConfig(warmup_transitions=1, batch_rows=16), seed=1)
+    world = WorldRollout(model, none, scenario, n_envs=4, steps=7, seed=2)
+    learner = QmixLearner(Policy(model, none, seed=0), QmixConfig(warmup_transitions=1, batch_rows=16), seed=1)
     world.set_weights(learner.weights())
     world.next_batch()
     batch = world.next_batch()
     assert np.abs(batch.recurrent).max() > 0  # the epsilon-greedy acting carried the memory
     data = StateRows.of(batch)
     rows = torch.arange(batch.steps * batch.n_envs)
+    index = torch.arange(batch.n_agents).repeat(len(rows))
     with torch.no_grad():
         q = agent_q(learner.policy, data.grid[rows].flatten(0, 1), data.box_mask[rows].flatten(0, 1),
-                    data.recurrent[rows].flatten(0, 1))[0]
+                    data.recurrent[rows].flatten(0, 1), index)[0]
         blind = agent_q(learner.policy, data.grid[rows].flatten(0, 1), data.box_mask[rows].flatten(0, 1),
-                        torch.zeros_like(data.recurrent[rows].flatten(0, 1)))[0]
+                        torch.zeros_like(data.recurrent[rows].flatten(0, 1)), index)[0]
     assert not torch.allclose(q, blind)
-    before = learner.policy.recurrent.weight_ih.detach().clone()
+    before = [p.detach().clone() for p in learner.policy.token_parameters()]
     stats = learner.update(batch)
     assert np.isfinite(stats.losses["td"])
-    assert not torch.equal(before, learner.policy.recurrent.weight_ih)
+    assert len(before) == 4 + (agent_ids > 0)
+    assert all(not torch.equal(a, b) for a, b in zip(before, learner.policy.token_parameters(), strict=True))
+
+
+def test_agent_ids_tell_the_agents_apart_and_bound_the_team() -> None:
+    none = GroupingConfig(mode=GroupingMode.NONE)  # every agent decides alone: its inputs are its own
+    model = MODEL.replace(recurrent=False)
+    grid, box_mask, agent_pos = _observations(2, 4, seed=5)
+    swap = [1, 0, 2, 3]
+    for ids, tells_apart in ((0, False), (4, True)):
+        policy = Policy(model.replace(agent_ids=ids), none, seed=2)
+        first = policy.act(grid, box_mask, agent_pos, greedy=True).values
+        swapped = policy.act(grid[:, swap], box_mask[:, swap], agent_pos[:, swap], greedy=True).values
+        assert np.allclose(swapped[:, swap], first, atol=1e-6) is not tells_apart
+    policy = Policy(model.replace(agent_ids=3), none, seed=2)
+    with pytest.raises(ConfigError, match="knows 3 agent indices"):
+        policy.act(grid, box_mask, agent_pos)
