@@ -6,7 +6,10 @@ that decides the fix (more starts there, not more steps). For every box it print
 ``failed/started`` per start anchor (anchor = the box's top-left cell), then how the failed episodes end:
 the box never moved, the agents frozen for the episode's last 10 steps, or still moving, in how many the
 last joint move sends two agents into one cell (or swaps them), which the world refuses to both, and in how many
-a state repeats within the last 40 steps (a greedy policy of the state alone then loops until the end).
+a state repeats within the last 40 steps (a greedy policy of the state alone then loops until the end), the
+periods of those cycles, and how sure the policy is of its greedy moves there (the mean probability its sampling
+distribution gives them, against the same in the episodes it wins): a cycle the policy is unsure of is a
+tie that sampling breaks; a sure one is a habit that sampling repeats too.
 
     python benchmarks/failure_map.py --checkpoint policies/close-1b2a-10.safetensors [--episodes 500] [--json F]
     python benchmarks/failure_map.py --checkpoint P --pushers-in-place [--sample]
@@ -62,12 +65,14 @@ def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, gre
     last_pos = np.zeros((episodes, layout.n_agents, 2), np.int64)  # each episode's last joint move: from where
     last_act = np.zeros((episodes, layout.n_agents), np.int64)  # and which actions
     positions: list[np.ndarray] = []  # [T] of [E, N, 2]
+    confidence: list[np.ndarray] = []  # [T] of [E, N]: pi(a_t | ...) of each agent's chosen action
     box_path: list[np.ndarray] = []  # [T] of [E, M, 2], delivered boxes at (-1, -1)
     with torch.no_grad():
         while not done.all():
             obs, state = core.observe(), core.state()
             out = policy.act(obs.grid, obs.box_mask, state.agent_pos, hidden, greedy=greedy, with_values=False)
             positions.append(state.agent_pos.copy())
+            confidence.append(np.exp(out.log_prob))
             box_path.append(np.where(state.delivered[..., None], -1, state.box_pos))
             result = core.step(out.actions)
             hidden = out.hidden
@@ -85,21 +90,31 @@ def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, gre
         for e in range(episodes)
     ])
     boxes = np.stack(box_path)  # [T, E, M, 2]
-    cycled = np.array([_revisits(path[max(length[e] - CYCLE_STEPS, 0) : length[e], e],
-                                 boxes[max(length[e] - CYCLE_STEPS, 0) : length[e], e]) for e in range(episodes)])
+    period = np.array([_cycle_period(path[max(length[e] - CYCLE_STEPS, 0) : length[e], e],
+                                     boxes[max(length[e] - CYCLE_STEPS, 0) : length[e], e]) for e in range(episodes)])
+    sure = np.stack(confidence)  # [T, E, N]
+    tail = np.array([sure[max(length[e] - CYCLE_STEPS, 0) : length[e], e].mean() for e in range(episodes)])
+    whole = np.array([sure[: length[e], e].mean() for e in range(episodes)])
     # A last joint move in which two agents enter one cell or swap: the world stops both (ENVIRONMENT.md, rule 5).
     free = collision_free(torch.from_numpy(last_pos), torch.from_numpy(last_act),
                           torch.ones(last_act.shape, dtype=torch.bool))  # [E, N, A], every agent after the others
     chosen_free = free.gather(-1, torch.from_numpy(last_act)[..., None])[..., 0]  # [E, N]
     collided = (~chosen_free).any(dim=1).numpy()
     return {"box0": box0, "delivered": delivered, "length": length, "moves": moves, "frozen": frozen,
-            "collided": collided, "cycled": cycled}
+            "collided": collided, "cycled": period > 0, "period": period, "tail_confidence": tail,
+            "confidence": whole}
 
 
-def _revisits(agents: np.ndarray, boxes: np.ndarray) -> bool:
-    """Whether the states of a stretch of one episode (agents int [T, N, 2], boxes int [T, M, 2]) repeat."""
-    states = {agents[t].tobytes() + boxes[t].tobytes() for t in range(len(agents))}
-    return len(states) < len(agents)
+def _cycle_period(agents: np.ndarray, boxes: np.ndarray) -> int:
+    """The steps between the first repeat of a state in a stretch of one episode (agents int [T, N, 2], boxes
+    int [T, M, 2]) and its first visit; 0 when no state repeats."""
+    seen: dict[bytes, int] = {}
+    for t in range(len(agents)):
+        key = agents[t].tobytes() + boxes[t].tobytes()
+        if key in seen:
+            return t - seen[key]
+        seen[key] = t
+    return 0
 
 
 def from_pushers_in_place(checkpoint: Path, scenario_name: str, map_seed: int, copies: int,
@@ -201,6 +216,11 @@ def main(argv: list[str] | None = None) -> int:
           f"agents frozen over the last {FROZEN_STEPS} steps {frozen}, still moving {int(failed.sum()) - frozen}; "
           f"the last joint move sends two agents into one cell (or swaps them) in {collided}; "
           f"a state repeats within the last {CYCLE_STEPS} steps (a cycle, frozen ones included) in {cycled}")
+    periods = np.bincount(records["period"][failed], minlength=2)[1:]
+    sure_cycles = float(records["tail_confidence"][failed & records["cycled"]].mean()) if cycled else float("nan")
+    sure_wins = float(records["confidence"][success].mean()) if success.any() else float("nan")
+    print(f"cycle periods (1, 2, 3, ... steps): {periods.tolist()}; the policy's probability of its greedy moves, "
+          f"mean over the cycles' last {CYCLE_STEPS} steps {sure_cycles:.2f}, over the episodes it wins {sure_wins:.2f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
@@ -208,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
             "greedy": not args.sample, "success_rate": float(success.mean()),
             "failed_by_anchor": failed_at.tolist(), "started_by_anchor": started_at.tolist(),
             "failed": int(failed.sum()), "never_moved": never_moved, "frozen": frozen, "collided": collided,
-            "cycled": cycled,
+            "cycled": cycled, "cycle_periods": periods.tolist(), "cycle_confidence": sure_cycles,
+            "win_confidence": sure_wins,
         }, indent=1))
     return 0
 

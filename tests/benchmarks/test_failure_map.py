@@ -50,14 +50,20 @@ def test_play_flags_no_collision_for_a_team_that_only_walks_up(tmp_path: Path) -
     assert records["collided"].shape == (8,) and not records["collided"].any()
     # A team that only walks up ends against the wall, in one state for ever: every failure is a cycle.
     failed = ~records["delivered"].all(axis=1)
-    assert failed.any() and (records["cycled"][failed]).all()
+    assert failed.any() and (records["cycled"][failed]).all() and (records["period"][failed] == 1).all()
+    # Its head is sure of "up" (probability 1) until the wall masks it, then ties among the moves left: the
+    # cycle's end is less sure than the episode as a whole, and below one half.
+    assert (records["tail_confidence"][failed] < records["confidence"][failed]).all()
+    assert (records["tail_confidence"][failed] < 0.7).all()
 
 
-def test_a_state_that_repeats_is_a_revisit_and_a_walk_is_not() -> None:
+def test_a_state_that_repeats_is_a_cycle_of_its_period_and_a_walk_is_not() -> None:
     boxes = np.zeros((4, 1, 2), np.int64)
     walk = np.array([[[1, 1]], [[1, 2]], [[1, 3]], [[1, 4]]])  # [T, N=1, 2]
     loop = np.array([[[1, 1]], [[1, 2]], [[1, 1]], [[1, 2]]])
-    assert not failure_map._revisits(walk, boxes) and failure_map._revisits(loop, boxes)
+    stuck = np.array([[[1, 1]], [[1, 2]], [[1, 2]], [[1, 2]]])
+    assert failure_map._cycle_period(walk, boxes) == 0
+    assert failure_map._cycle_period(loop, boxes) == 2 and failure_map._cycle_period(stuck, boxes) == 1
     moved = boxes.copy()
     moved[2:] = 5  # the agent is back where it was but the box has moved: not the same state
-    assert not failure_map._revisits(np.array([[[1, 1]], [[1, 2]], [[1, 1]], [[1, 3]]]), moved)
+    assert failure_map._cycle_period(np.array([[[1, 1]], [[1, 2]], [[1, 1]], [[1, 3]]]), moved) == 0
