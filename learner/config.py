@@ -115,7 +115,8 @@ class ModelConfig(ConfigModel):
 
     recurrent: bool = False
     """A GRU cell over time before the group encoder (the memory of MAPPO's recurrent policy): each agent's
-    token is f_t + h_t, h_t = GRU(f_t, h_{t-1}), its state carried with the affect GRU's in the policy's hidden
+    token is f_t + g h_t, h_t = GRU(f_t, h_{t-1}), g a gate that starts at zero (``learner.networks.memory``),
+    its state carried with the affect GRU's in the policy's hidden
     array (acting, evaluation, the policy server) and stored per step in the trajectory batch. The learner
     trains it from the stored state, one step of gradient (R2D2's stored state without burn-in; docs/MODEL.md).
     A memoryless greedy team that enters a loop stays in it (``close-2b4a-14``: 241 of 243 greedy failures are

@@ -26,6 +26,7 @@ from learner.networks.action_mask import wall_moves_allowed
 from learner.networks.actor import SequentialActor
 from learner.networks.critic import GroupCritic, expected_q, taken_q
 from learner.networks.group_encoder import GroupEncoder
+from learner.networks.memory import RecurrentMemory
 from learner.networks.mixer import GroupMixer, group_states
 from learner.networks.obs_encoder import ObsEncoder
 from learner.networks.scoring import AffectScorer, RelatedScorer
@@ -109,8 +110,10 @@ class Policy(nn.Module):
             self.affect = AffectScorer(cfg)
             self.related = RelatedScorer(cfg)
             # Last, so that a model without it draws every other weight as before.
-            self.recurrent = nn.GRUCell(cfg.embed_dim, cfg.embed_dim) if cfg.recurrent else None
+            self.recurrent = RecurrentMemory(cfg) if cfg.recurrent else None
             self.agent_embed = nn.Embedding(cfg.agent_ids, cfg.embed_dim) if cfg.agent_ids else None
+            if self.agent_embed is not None:
+                nn.init.zeros_(self.agent_embed.weight)  # start as the id-free policy (the gradient is not zero)
         self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._generators: dict[torch.device, torch.Generator] = {}
@@ -171,15 +174,15 @@ class Policy(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """codes f_t [B, d], recurrent state h_{t-1} [B, Dr], each agent's index in its copy int64 [B] -> the
         group encoder's tokens [B, d] and h_t [B, Dr]. With ``ModelConfig.agent_ids`` f_t gains the index's
-        embedding first; with ``ModelConfig.recurrent`` the token is f_t + h_t, h_t = GRU(f_t, h_{t-1})."""
+        embedding first; with ``ModelConfig.recurrent`` the token is f_t + g h_t, h_t = GRU(f_t, h_{t-1})
+        (``learner.networks.memory``)."""
         if self.agent_embed is not None:
             if agent is None:
                 raise ValueError("model.agent_ids needs each agent's index")
             codes = codes + self.agent_embed(agent)
         if self.recurrent is None:
             return codes, recurrent
-        state = self.recurrent(codes, recurrent.to(codes.dtype))
-        return codes + state, state
+        return self.recurrent(codes, recurrent)
 
     def token_parameters(self) -> list[nn.Parameter]:
         """The weights of :meth:`tokens` (the recurrent GRU, the agent-index embedding; none by default)."""

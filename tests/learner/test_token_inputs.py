@@ -34,15 +34,40 @@ def test_the_option_adds_a_gru_and_draws_every_other_weight_as_before() -> None:
     plain, recurrent = Policy(MODEL.replace(recurrent=False), GROUPING, seed=4), Policy(MODEL, GROUPING, seed=4)
     theirs = recurrent.state_dict()
     assert {k for k in theirs if k not in plain.state_dict()} == {
-        f"recurrent.{name}" for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")}
+        *(f"recurrent.gru.{name}" for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")), "recurrent.gate"}
     for key, value in plain.state_dict().items():
         assert torch.equal(theirs[key], value), key
     assert plain.hidden_size == plain.affect.hidden_size and plain.recurrent_size == 0
     assert recurrent.hidden_size == recurrent.affect.hidden_size + MODEL.embed_dim
 
 
+def test_an_untrained_memory_or_id_embedding_leaves_the_decisions_as_they_were() -> None:
+    grid, box_mask, agent_pos = _observations(3, 4)
+    plain = Policy(MODEL.replace(recurrent=False), GROUPING, seed=1)
+    plain_first = plain.act(grid, box_mask, agent_pos, greedy=True)
+    plain_again = plain.act(grid, box_mask, agent_pos, plain_first.hidden, greedy=True)  # sigma moved on: the order
+    for model in (MODEL, MODEL.replace(recurrent=False, agent_ids=4), MODEL.replace(agent_ids=4)):
+        policy = Policy(model, GROUPING, seed=1)
+        first = policy.act(grid, box_mask, agent_pos, greedy=True)
+        again = policy.act(grid, box_mask, agent_pos, first.hidden, greedy=True)
+        # The gate and the embedding start at zero: the memoryless, id-free policy's decisions.
+        for out, expected in ((first, plain_first), (again, plain_again)):
+            assert np.array_equal(out.actions, expected.actions)
+            np.testing.assert_allclose(out.values, expected.values, rtol=1e-5, atol=1e-6)
+
+
+def _opened(policy: Policy) -> Policy:
+    """The policy with its memory's gate and its id embedding moved off zero (as training moves them)."""
+    with torch.no_grad():
+        if policy.recurrent is not None:
+            policy.recurrent.gate.fill_(1.0)
+        if policy.agent_embed is not None:
+            policy.agent_embed.weight.normal_(generator=torch.Generator().manual_seed(0))
+    return policy
+
+
 def test_the_recurrent_state_rides_in_the_hidden_array_and_changes_the_decision() -> None:
-    policy = Policy(MODEL, GROUPING, seed=1)
+    policy = _opened(Policy(MODEL, GROUPING, seed=1))
     grid, box_mask, agent_pos = _observations(3, 4)
     first = policy.act(grid, box_mask, agent_pos, greedy=True)  # greedy: the values read the decided actions
     assert first.hidden.shape == (3, 4, policy.hidden_size)
@@ -65,7 +90,8 @@ def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state(ag
     scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
     world = WorldRollout(model, GROUPING, scenario, n_envs=4, steps=7, seed=2)
     policy = Policy(model, GROUPING, seed=0)
-    learner = Learner(Policy(model, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), LossConfig(), seed=3)
+    learner = Learner(_opened(Policy(model, GROUPING, seed=0)), LearnerConfig(epochs=1, minibatches=1), LossConfig(),
+                      seed=3)
     world.set_weights(learner.weights())
     policy.load_state_dict(learner.policy.state_dict())
     world.next_batch()  # the second batch starts inside episodes: its first rows carry a state
@@ -109,7 +135,7 @@ def test_mappos_recurrent_actor_learns_from_the_stored_state(agent_ids: int) -> 
     model = MODEL.replace(agent_ids=agent_ids)
     scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
     world = WorldRollout(model, none, scenario, n_envs=4, steps=7, seed=2)
-    learner = MappoLearner(Policy(model, none, seed=0), MappoConfig(ppo_epochs=1), seed=1)
+    learner = MappoLearner(_opened(Policy(model, none, seed=0)), MappoConfig(ppo_epochs=1), seed=1)
     world.set_weights(learner.weights())
     world.next_batch()
     batch = world.next_batch()
@@ -136,7 +162,8 @@ def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state(agent_ids: 
     model = MODEL.replace(agent_ids=agent_ids)
     scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
     world = WorldRollout(model, none, scenario, n_envs=4, steps=7, seed=2)
-    learner = QmixLearner(Policy(model, none, seed=0), QmixConfig(warmup_transitions=1, batch_rows=16), seed=1)
+    learner = QmixLearner(_opened(Policy(model, none, seed=0)), QmixConfig(warmup_transitions=1, batch_rows=16),
+                          seed=1)
     world.set_weights(learner.weights())
     world.next_batch()
     batch = world.next_batch()
@@ -153,7 +180,7 @@ def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state(agent_ids: 
     before = [p.detach().clone() for p in learner.policy.token_parameters()]
     stats = learner.update(batch)
     assert np.isfinite(stats.losses["td"])
-    assert len(before) == 4 + (agent_ids > 0)
+    assert len(before) == 5 + (agent_ids > 0)
     assert all(not torch.equal(a, b) for a, b in zip(before, learner.policy.token_parameters(), strict=True))
 
 
@@ -163,7 +190,7 @@ def test_agent_ids_tell_the_agents_apart_and_bound_the_team() -> None:
     grid, box_mask, agent_pos = _observations(2, 4, seed=5)
     swap = [1, 0, 2, 3]
     for ids, tells_apart in ((0, False), (4, True)):
-        policy = Policy(model.replace(agent_ids=ids), none, seed=2)
+        policy = _opened(Policy(model.replace(agent_ids=ids), none, seed=2))
         first = policy.act(grid, box_mask, agent_pos, greedy=True).values
         swapped = policy.act(grid[:, swap], box_mask[:, swap], agent_pos[:, swap], greedy=True).values
         assert np.allclose(swapped[:, swap], first, atol=1e-6) is not tells_apart
