@@ -4,9 +4,8 @@ token_t = f_t + g * h_t, h_t = GRU(f_t, h_{t-1}), with a per-dimension gate g th
 GRU's output (tanh-bounded, of the size of the LayerNorm'd codes) would otherwise perturb every token from the
 first update and slow the early learning of the memoryless features (a first run without the gate reached level 3
 of the ``close-2b4a-14`` curriculum after 612 updates, the memoryless recipe after 395). With g = 0 the policy
-starts as the
-memoryless one; g's gradient (h_t times the token's) is not zero, so the memory comes in as it helps (ReZero,
-Bachlechner et al. 2020, on a residual branch).
+starts as the memoryless one; g's gradient (h_t times the token's) is not zero, so the memory comes in as it
+helps (ReZero, Bachlechner et al. 2020, on a residual branch).
 """
 
 from __future__ import annotations
