@@ -59,6 +59,16 @@ class LearnerConfig(ConfigModel):
     batch of the scenario's own starts) instead of from the first update, so that the learning rate falls once
     the start curriculum is done, not while it runs (a decay from the start slowed the curriculum: docs/LEARNING.md,
     the ablation table; the late collapses come after it: docs/LEARNING.md, sixth session)."""
+    kl_target: float = Field(0.0, ge=0)
+    """Adapt the learning rate to the policy's pace (0 = off): after each update whose mean approximate KL
+    (the ``kl`` loss figure: the PPO minibatches' KL between the behaviour and the current policy) exceeds
+    twice this, the rate's scale is divided by ``kl_adapt_factor``, and after one below half of it multiplied,
+    within [``lr_final_fraction``, 1] of the schedule's rate (``lr_at``): the adaptive schedule of rl_games'
+    PPO (and Schulman et al. 2017's adaptive KL penalty, applied to the step size). Why: with the rate held,
+    ``close-2b4a-14``'s team reached 90% of its training episodes and then lost them within 60 updates, after
+    updates of KL 0.3-0.5 where most are below 0.03 (docs/LEARNING.md)."""
+    kl_adapt_factor: float = Field(1.5, gt=1)
+    """The factor of each adaptation step of ``kl_target``."""
     ema_decay: float = Field(0.0, ge=0, lt=1)
     """Decay of the moving average of the policy's weights that evaluation, the best policy and the final
     policy file use (``learner.policy_average``; rollouts act with the newest weights). 0 = off: they use the
@@ -126,6 +136,16 @@ class LearnerConfig(ConfigModel):
     replay_trains_encoder: bool = True
     """The replay's critic-only steps move the shared encoders too (with ``critic_trains_encoder``); False:
     they train the critic and the mixer only, so the actor's policy changes only in its own PPO steps."""
+
+    def adapt_lr_scale(self, scale: float, kl: float) -> float:
+        """The learning rate's scale after an update of mean approximate KL ``kl`` (``kl_target``)."""
+        if self.kl_target <= 0:
+            return scale
+        if kl > 2.0 * self.kl_target:
+            scale /= self.kl_adapt_factor
+        elif kl < 0.5 * self.kl_target:
+            scale *= self.kl_adapt_factor
+        return min(1.0, max(self.lr_final_fraction, scale))
 
     def lr_at(self, updates: int) -> float:
         """The main optimiser's learning rate at update number ``updates`` (the linear decay above)."""

@@ -126,6 +126,7 @@ class Learner:
         self.version = 0
         self.updates = 0
         self.schedule_updates = 0  # updates the entropy schedule has counted (LossConfig.entropy_weight)
+        self.lr_scale = 1.0  # the learning rate's scale (LearnerConfig.kl_target; 1 without it)
         self.rng = np.random.default_rng(seed)
         self.replay = CriticReplay(config.replay_batches, stream_seed(seed, Stream.CRITIC_REPLAY)) if config.replay_batches else None
 
@@ -155,7 +156,7 @@ class Learner:
             clock.lap("pre_pass")
         clock_updates = self.schedule_updates if self.config.lr_decay_after_curriculum else self.updates
         for group in self.optimizer.param_groups:
-            group["lr"] = self.config.lr_at(clock_updates)
+            group["lr"] = self.config.lr_at(clock_updates) * self.lr_scale
 
         totals: dict[str, float] = {}
         count = 0
@@ -170,6 +171,7 @@ class Learner:
                     totals[name] = totals.get(name, 0.0) + float(value.detach())
                 count += 1
         losses = {name: value / count for name, value in totals.items()}
+        self.lr_scale = self.config.adapt_lr_scale(self.lr_scale, losses["kl"])  # the next update's step size
         clock.lap("epochs")
         if replayed:
             replay_losses: dict[str, float] = {}
@@ -328,6 +330,7 @@ class Learner:
             "version": self.version,
             "updates": self.updates,
             "schedule_updates": self.schedule_updates,
+            "lr_scale": self.lr_scale,
             "rng": _rng_state(self.rng),
             "torch_rng": torch.get_rng_state(),
         }
@@ -341,6 +344,7 @@ class Learner:
         self.updates = int(state["updates"])  # type: ignore[arg-type]
         # Checkpoints written before the curriculum-aware schedule counted it from the first update.
         self.schedule_updates = int(state.get("schedule_updates", self.updates))  # type: ignore[arg-type]
+        self.lr_scale = float(state.get("lr_scale", 1.0))  # type: ignore[arg-type]  # absent before learner.kl_target
         self.rng = _rng_from_state(state["rng"])  # type: ignore[arg-type]
         torch.set_rng_state(state["torch_rng"])  # type: ignore[arg-type]
 

@@ -236,6 +236,30 @@ def test_learning_rate_decay_after_the_curriculum_waits_for_the_scenarios_own_st
     assert used == pytest.approx([1e-3, 1e-3, 1e-3, 7.5e-4, 5e-4])
 
 
+def test_the_kl_target_shrinks_the_step_after_a_fast_update_and_grows_it_back_within_bounds() -> None:
+    config = LearnerConfig(kl_target=0.02, kl_adapt_factor=2.0, lr_final_fraction=0.25)
+    assert config.adapt_lr_scale(1.0, 0.041) == 0.5 and config.adapt_lr_scale(0.5, 0.05) == 0.25
+    assert config.adapt_lr_scale(0.25, 1.0) == 0.25  # the floor: lr_final_fraction of the schedule's rate
+    assert config.adapt_lr_scale(0.5, 0.02) == 0.5 and config.adapt_lr_scale(0.5, 0.039) == 0.5  # the band holds
+    assert config.adapt_lr_scale(0.25, 0.009) == 0.5 and config.adapt_lr_scale(0.75, 0.0) == 1.0  # the ceiling: 1
+    assert LearnerConfig().adapt_lr_scale(0.7, 5.0) == 0.7  # off by default
+    # In the learner: every update moves the policy by more than twice a tiny target, so each next rate is
+    # the previous one over the factor, down to the floor, and a resumed learner keeps its scale.
+    learner = _learner(lr=1e-3, kl_target=1e-9, kl_adapt_factor=2.0, lr_final_fraction=0.25)
+    world = _world()
+    used = []
+    for _ in range(4):
+        world.set_weights(learner.weights())
+        stats = learner.update(world.next_batch())
+        assert stats.losses["kl"] > 2e-9
+        used.append(stats.losses["lr"])
+    assert used == pytest.approx([1e-3, 5e-4, 2.5e-4, 2.5e-4])
+    fresh = _learner(lr=1e-3, kl_target=1e-9, kl_adapt_factor=2.0, lr_final_fraction=0.25)
+    fresh.load_state_dict(learner.state_dict())
+    world.set_weights(fresh.weights())
+    assert fresh.update(world.next_batch()).losses["lr"] == pytest.approx(2.5e-4)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (cluster.learner_num_gpus: 1)")
 def test_update_runs_on_the_learners_device() -> None:
     torch.manual_seed(0)
