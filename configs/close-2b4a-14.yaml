@@ -1,8 +1,11 @@
 # The recipe of the 14x14 room with two boxes and four agents (picked up by `sosmarl train --scenario close-2b4a-14`).
 # The room recipe of configs/close-1b2a-10.yaml, and for four agents (docs/LEARNING.md, "close-2b4a-14 read against
-# hand checks"): groups by distance, short curriculum episodes, the entropy weight lowered while the curriculum runs.
-# Not yet at the issue's target: one seed measured.
+# hand checks" and "the learning rate held, and a memory"): groups by distance, short curriculum episodes, the
+# entropy weight lowered while the curriculum runs, a recurrent memory, the learning rate held after the curriculum.
+# Not yet at the issue's target: seed 1 scores 88.6% greedy (94.4% sampled) at 3.07M env steps.
 scenario: close-2b4a-14
+model:
+  recurrent: true     # a memory: a memoryless greedy team caught in a two-step cycle stays in it (25.6% -> 88.6%)
 grouping:
   mode: distance      # each box's pushers decide in sequence, the other pair apart (auto needs trained scorers: issue 23)
   order: index        # no probe workers train sigma: a fixed order, not one that flips with sigma's noise
@@ -12,8 +15,8 @@ rollout:
   num_workers: 1      # one worker, the learner on the other core
 learner:
   ema_decay: 0.98     # evaluate and ship a moving average of the weights
-  lr_decay_updates: 400            # 5e-4 -> 5e-5 over the 400 updates after the curriculum's end, then held
-  lr_decay_after_curriculum: true
+  lr_decay_updates: 0  # 5e-4 throughout: the room recipe's decay (to 5e-5 over 400 updates) stopped the
+                       # four-agent team at 21-41% greedy from the update it ended
 explore:
   hard_start_fraction: 0.5  # after the curriculum, half the starts go where the team fails
   curriculum_horizon: 8     # a level-R curriculum start gets 8 + 6R steps (T = 100 held ten level-0 starts per batch)
