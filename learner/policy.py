@@ -347,8 +347,10 @@ class Policy(nn.Module):
     def prepare(self, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
                 agent: torch.Tensor | None = None) -> AgentObservations:
         """The weight-free part of every pass: grid [B, C, 11, 11], box_mask [B, x], the recurrent state each
-        agent acted with [B, Dr] (None: zeros, a fresh episode), each agent's index in its copy [B] (None:
-        zeros) -> prepared observations."""
+        agent acted with [B, Dr] (None: zeros, a fresh episode), each agent's index in its copy [B] (None: zeros,
+        which a policy with ``model.agent_ids`` refuses) -> prepared observations."""
+        if agent is None and self.agent_embed is not None:
+            raise ValueError("model.agent_ids needs each agent's index: prepare(..., agent=)")
         if recurrent is None:
             recurrent = torch.zeros(grid.shape[0], self.recurrent_size, device=grid.device)
         return prepare_observations(self.obs_encoder, grid, box_mask, self.model_config.mask_wall_moves, recurrent,

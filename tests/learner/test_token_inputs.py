@@ -197,3 +197,6 @@ def test_agent_ids_tell_the_agents_apart_and_bound_the_team() -> None:
     policy = Policy(model.replace(agent_ids=3), none, seed=2)
     with pytest.raises(ConfigError, match="knows 3 agent indices"):
         policy.act(grid, box_mask, agent_pos)
+    flat_grid = torch.from_numpy(grid.reshape(-1, *grid.shape[2:]))
+    with pytest.raises(ValueError, match="needs each agent's index"):
+        policy.prepare(flat_grid, torch.from_numpy(box_mask.reshape(-1, 3)))
