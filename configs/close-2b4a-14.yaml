@@ -2,7 +2,7 @@
 # The room recipe of configs/close-1b2a-10.yaml, and for four agents (docs/LEARNING.md, "close-2b4a-14 read against
 # hand checks" and "the learning rate held, and a memory"): groups by distance, short curriculum episodes, the
 # entropy weight lowered while the curriculum runs, a recurrent memory, the learning rate held after the curriculum.
-# Not yet at the issue's target: seed 1 scores 88.6% greedy (94.4% sampled) at 3.07M env steps.
+# Not yet at the issue's target: seeds 1 and 2 score 88.6% and 87.0% greedy (94.4%, 92.0% sampled) at 3.07M env steps.
 scenario: close-2b4a-14
 model:
   recurrent: true     # a memory: a memoryless greedy team caught in a two-step cycle stays in it (25.6% -> 88.6%)
