@@ -43,15 +43,14 @@ class AgentNetworks(Protocol):
 def agent_encodings(
     policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
     agent: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """grid uint8 [B, C, 11, 11], box_mask bool [B, x], the recurrent state each agent acts with [B, Dr] (None:
-    none; ``model.recurrent``), each agent's index in its copy int64 [B] (``model.agent_ids``) -> encodings
-    [B, 1, d], the all-true mask [B, 1] and the next recurrent state [B, Dr] (None without ``recurrent``)."""
+    width 0; ``model.recurrent``), each agent's index in its copy int64 [B] (``model.agent_ids``) -> encodings
+    [B, 1, d], the all-true mask [B, 1] and the next recurrent state [B, Dr]."""
     codes = policy.obs_encoder(grid, box_mask)  # [B, d]
-    state = None
-    if recurrent is not None or agent is not None:
-        empty = torch.zeros(codes.shape[0], 0, device=codes.device)
-        codes, state = policy.tokens(codes, empty if recurrent is None else recurrent, agent)
+    if recurrent is None:
+        recurrent = torch.zeros(codes.shape[0], 0, device=codes.device)
+    codes, state = policy.tokens(codes, recurrent, agent)
     mask = torch.ones(codes.shape[0], 1, dtype=torch.bool, device=codes.device)
     return policy.group_encoder(codes[:, None], mask), mask, state
 
@@ -76,7 +75,7 @@ def actor_logits(
 def agent_q(
     policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
     agent: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor]:
     """Per-agent Q(o_i, .) [B, A], the encodings [B, 1, d] (the mixer's group states), the available actions
     [B, A] (None: all) and the next recurrent state [B, Dr] (``recurrent``, ``agent`` as in
     :func:`agent_encodings`)."""

@@ -55,6 +55,11 @@ class AgentObservations:
                                  allowed, torch.cat([p.recurrent for p in parts]), torch.cat([p.agent for p in parts]))
 
 
+def agent_indices(n_rows: int, n_agents: int, device: torch.device) -> torch.Tensor:
+    """int64 [R * N]: each agent's index in its copy, in the flat agent layout b = r * N + i."""
+    return torch.arange(n_agents, device=device).repeat(n_rows)
+
+
 def prepare_observations(
     encoder: ObsEncoder, grid: torch.Tensor, box_mask: torch.Tensor, mask_wall_moves: bool,
     recurrent: torch.Tensor | None = None, agent: torch.Tensor | None = None,

@@ -31,7 +31,7 @@ from learner.networks.mixer import GroupMixer, group_states
 from learner.networks.obs_encoder import ObsEncoder
 from learner.networks.scoring import AffectScorer, RelatedScorer
 from learner.networks.state_encoder import GlobalStateEncoder
-from learner.observations import AgentObservations, prepare_observations
+from learner.observations import AgentObservations, agent_indices, prepare_observations
 from learner.precision import float32
 from learner.state_features import EntitySets
 
@@ -169,6 +169,11 @@ class Policy(nn.Module):
         hs = self.affect.hidden_size
         return hidden[..., :hs], hidden[..., hs:]
 
+    def _hidden_tensors(self, hidden: np.ndarray, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """hidden float32 [E, N, H] -> the affect GRU's state [B, Hs] and the recurrent state [B, Dr], on the device."""
+        return tuple(_as_tensor(np.ascontiguousarray(h, np.float32), self.device).reshape(batch, -1)
+                     for h in self.split_hidden(np.asarray(hidden)))  # type: ignore[return-value]
+
     def tokens(
         self, codes: torch.Tensor, recurrent: torch.Tensor, agent: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -303,12 +308,10 @@ class Policy(nn.Module):
         batch = agent_pos.shape[0] * agent_pos.shape[1]
         encoder = self._inference_forwards.get("obs_encoder", self.obs_encoder)
         codes = encoder(grid.reshape(batch, *grid.shape[-3:]), box_mask.reshape(batch, -1))  # [B, d]
-        affect_t, recurrent_t = (_as_tensor(np.ascontiguousarray(h), self.device).reshape(batch, -1)
-                                 for h in self.split_hidden(np.asarray(hidden)))
+        affect_t, recurrent_t = self._hidden_tensors(hidden, batch)
         # The scorers read the codes themselves (they are trained on them, learner.scoring_update).
         sigma, pairs, w, new_affect = self._score(codes, affect_t, agent_pos)
-        agent = torch.arange(agent_pos.shape[1], device=self.device).repeat(agent_pos.shape[0])  # [B]
-        tokens, new_recurrent = self.tokens(codes, recurrent_t, agent)
+        tokens, new_recurrent = self.tokens(codes, recurrent_t, agent_indices(*agent_pos.shape[:2], self.device))
         new_hidden = torch.cat([new_affect, new_recurrent.to(new_affect.dtype)], dim=-1)  # [B, H]
         return tokens, group_agents(self.grouping_config, agent_pos, sigma, pairs, w), new_hidden
 
@@ -330,11 +333,9 @@ class Policy(nn.Module):
         from learner.agent_nets import agent_q
         from learner.q_acting import epsilon_greedy, single_groups
 
-        affect, memory = (torch.from_numpy(np.ascontiguousarray(h)).reshape(grid.shape[0], -1)
-                          for h in self.split_hidden(np.asarray(hidden, np.float32)))
-        agent = torch.arange(n_agents, device=self.device).repeat(n_envs)  # [B]
-        q, _, allowed, state = agent_q(self, grid, box_mask, memory.to(self.device), agent)  # [B, A]
-        hidden = torch.cat([affect, state.float().cpu()], dim=-1).numpy().reshape(n_envs, n_agents, -1)
+        affect, memory = self._hidden_tensors(hidden, grid.shape[0])
+        q, _, allowed, state = agent_q(self, grid, box_mask, memory, agent_indices(n_envs, n_agents, self.device))
+        hidden = torch.cat([affect, state.to(affect.dtype)], dim=-1).cpu().numpy().reshape(n_envs, n_agents, -1)
         assert self.q_epsilon is not None
         actions, log_prob = epsilon_greedy(q, allowed, self.q_epsilon, greedy, self._generator(self.device))
         shape = (n_envs, n_agents)

@@ -21,7 +21,7 @@ from learner.batch import TrajectoryBatch
 from learner.grouping import GroupAssignment, GroupIndex, build_group_index
 from learner.networks.action_mask import mask_logits
 from learner.networks.critic import expected_q, group_q, taken_q
-from learner.observations import AgentObservations
+from learner.observations import AgentObservations, agent_indices
 from learner.policy import Policy
 from learner.precision import Precision, autocast
 from learner.state_features import EntitySets, entity_sets, nearest_box_features
@@ -79,10 +79,8 @@ class StateRows:
             return torch.from_numpy(x if dtype is None else x.astype(dtype)).to(device)
 
         grid, box_mask, recurrent = put("grid"), put("box_mask"), put("recurrent")
-        n_rows, n_agents = grid.shape[:2]
-        agent = torch.arange(n_agents, device=device).repeat(n_rows)  # [R * N]: each flat agent's index
         obs = None if prepare is None else prepare(grid.flatten(0, 1), box_mask.flatten(0, 1), recurrent.flatten(0, 1),
-                                                   agent)
+                                                   agent_indices(*grid.shape[:2], device))
         return StateRows(
             grid=grid,
             box_mask=box_mask,
@@ -133,7 +131,8 @@ class StateRows:
             self, grid=self.grid[rows_t], box_mask=self.box_mask[rows_t], agent_pos=self.agent_pos[rows_t],
             last_action=self.last_action[rows_t], box_pos=self.box_pos[rows_t], delivered=self.delivered[rows_t],
             potential=self.potential[rows_t], group_id=self.group_id[rows], order=self.order[rows],
-            recurrent=self.recurrent[rows_t], obs=None if self.obs is None else self.obs.take(self.tensor(self.agent_ids(rows))),
+            recurrent=self.recurrent[rows_t],
+            obs=None if self.obs is None else self.obs.take(self.tensor(self.agent_ids(rows))),
         )
 
     @staticmethod

@@ -98,4 +98,3 @@ def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
                             hand_raised += [f"{where}:{line} ({node.name})" for line in raises]
     assert helpers == []
     assert hand_raised == []
-

@@ -5,6 +5,7 @@ recompute what the actor did) and ``model.agent_ids`` (an embedding of each agen
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,12 +13,13 @@ import torch
 
 from env_server.scenarios import get_scenario
 from learner.config import ConfigError, GroupingConfig, GroupingMode, LossConfig, ModelConfig
+from learner.batch import TrajectoryBatch
 from learner.networks.actor import action_log_prob
 from learner.policy import Policy
-from learner.rows import StateRows, forward
+from learner.rows import StateRows
 from learner.train_config import LearnerConfig
 from learner.update import Learner
-from tests.learner.world_batches import WorldRollout
+from tests.learner.world_batches import WorldRollout, recomputed_log_probs
 
 MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8,
                     state_dim=16, scoring_hidden=8, recurrent=True)
@@ -28,6 +30,30 @@ def _observations(n_envs: int, n_agents: int, seed: int = 0) -> tuple[np.ndarray
     rng = np.random.default_rng(seed)
     grid = (rng.random((n_envs, n_agents, 9, 11, 11)) < 0.15).astype(np.uint8)
     return grid, rng.random((n_envs, n_agents, 3)) < 0.6, rng.integers(0, 6, size=(n_envs, n_agents, 2))
+
+
+NONE = GroupingConfig(mode=GroupingMode.NONE)
+"""The baselines' grouping: every agent its own group."""
+
+
+def _second_batch(model: ModelConfig, grouping: GroupingConfig, weights: bytes) -> TrajectoryBatch:
+    """The second batch of a short-episode ``close-2b4a-14`` world with these weights (it starts inside episodes,
+    so its first rows carry a recurrent state)."""
+    scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
+    world = WorldRollout(model, grouping, scenario, n_envs=4, steps=7, seed=2)
+    world.set_weights(weights)
+    world.next_batch()
+    return world.next_batch()
+
+
+def _assert_the_update_moves_the_token_weights(learner: Any, batch: TrajectoryBatch) -> None:
+    """One update of ``learner`` (SOS-MARL's, MAPPO's or QMIX's) on ``batch`` is finite and moves every weight of
+    its policy's :meth:`Policy.tokens`."""
+    before = [p.detach().clone() for p in learner.policy.token_parameters()]
+    stats = learner.update(batch)
+    assert all(np.isfinite(v) for v in stats.losses.values())
+    after = learner.policy.token_parameters()
+    assert all(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
 
 
 def test_the_option_adds_a_gru_and_draws_every_other_weight_as_before() -> None:
@@ -87,15 +113,11 @@ def test_the_recurrent_state_rides_in_the_hidden_array_and_changes_the_decision(
 @pytest.mark.parametrize("agent_ids", [0, 4])
 def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state(agent_ids: int) -> None:
     model = MODEL.replace(agent_ids=agent_ids)
-    scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
-    world = WorldRollout(model, GROUPING, scenario, n_envs=4, steps=7, seed=2)
     policy = Policy(model, GROUPING, seed=0)
     learner = Learner(_opened(Policy(model, GROUPING, seed=0)), LearnerConfig(epochs=1, minibatches=1), LossConfig(),
                       seed=3)
-    world.set_weights(learner.weights())
     policy.load_state_dict(learner.policy.state_dict())
-    world.next_batch()  # the second batch starts inside episodes: its first rows carry a state
-    batch = world.next_batch()
+    batch = _second_batch(model, GROUPING, learner.weights())
     n_envs, n_agents = batch.n_envs, batch.n_agents
     assert batch.recurrent.shape == (batch.steps + 1, n_envs, n_agents, MODEL.embed_dim)
     assert batch.final.count > 0 and batch.final.recurrent.shape == (batch.final.count, n_agents, MODEL.embed_dim)
@@ -107,21 +129,12 @@ def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state(ag
     inside = np.argwhere(~ended)
     assert all(batch.recurrent[t + 1, e].any() for t, e in inside)
     data = StateRows.of(batch, policy.device, prepare=policy.prepare)
-    rows = np.arange(batch.steps * n_envs)
-    actions = data.tensor(batch.actions.reshape(-1).astype(np.int64))
-    with torch.no_grad():
-        fwd = forward(policy, data, rows, actions)
-        recomputed = action_log_prob(fwd.logits, fwd.actions)[fwd.mask]
-        behaviour = torch.from_numpy(batch.log_prob.reshape(-1))[fwd.index[fwd.mask]]
-        assert torch.allclose(recomputed, behaviour, atol=1e-4)
-        # Without the stored state (a fresh episode's zeros everywhere) the pass would not match.
-        stateless = dataclasses.replace(data, obs=dataclasses.replace(data.obs, recurrent=torch.zeros_like(data.obs.recurrent)))
-        blind = forward(policy, stateless, rows, actions)
-        assert not torch.allclose(action_log_prob(blind.logits, blind.actions)[blind.mask], behaviour, atol=1e-4)
-    before = [p.detach().clone() for p in learner.policy.token_parameters()]
-    stats = learner.update(batch)
-    assert all(np.isfinite(v) for v in stats.losses.values())
-    assert all(not torch.equal(a, b) for a, b in zip(before, learner.policy.token_parameters(), strict=True))
+    recomputed, behaviour = recomputed_log_probs(policy, data, batch)
+    assert torch.allclose(recomputed, behaviour, atol=1e-4)
+    # Without the stored state (a fresh episode's zeros everywhere) the pass would not match.
+    stateless = dataclasses.replace(data, obs=dataclasses.replace(data.obs, recurrent=torch.zeros_like(data.obs.recurrent)))
+    assert not torch.allclose(recomputed_log_probs(policy, stateless, batch)[0], behaviour, atol=1e-4)
+    _assert_the_update_moves_the_token_weights(learner, batch)
 
 
 
@@ -131,14 +144,9 @@ def test_mappos_recurrent_actor_learns_from_the_stored_state(agent_ids: int) -> 
     from learner.baseline_config import MappoConfig
     from learner.mappo import MappoLearner
 
-    none = GroupingConfig(mode=GroupingMode.NONE)
     model = MODEL.replace(agent_ids=agent_ids)
-    scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
-    world = WorldRollout(model, none, scenario, n_envs=4, steps=7, seed=2)
-    learner = MappoLearner(_opened(Policy(model, none, seed=0)), MappoConfig(ppo_epochs=1), seed=1)
-    world.set_weights(learner.weights())
-    world.next_batch()
-    batch = world.next_batch()
+    learner = MappoLearner(_opened(Policy(model, NONE, seed=0)), MappoConfig(ppo_epochs=1), seed=1)
+    batch = _second_batch(model, NONE, learner.weights())
     data = StateRows.of(batch)
     rows = torch.arange(batch.steps * batch.n_envs)
     with torch.no_grad():
@@ -146,10 +154,7 @@ def test_mappos_recurrent_actor_learns_from_the_stored_state(agent_ids: int) -> 
                               data.recurrent[rows].flatten(0, 1), torch.arange(batch.n_agents).repeat(len(rows)))
     recomputed = action_log_prob(logits, torch.from_numpy(batch.actions.reshape(-1)))
     assert torch.allclose(recomputed, torch.from_numpy(batch.log_prob.reshape(-1)), atol=1e-4)
-    before = [p.detach().clone() for p in learner.policy.token_parameters()]
-    stats = learner.update(batch)
-    assert all(np.isfinite(v) for v in stats.losses.values())
-    assert all(not torch.equal(a, b) for a, b in zip(before, learner.policy.token_parameters(), strict=True))
+    _assert_the_update_moves_the_token_weights(learner, batch)
 
 
 @pytest.mark.parametrize("agent_ids", [0, 4])
@@ -158,15 +163,10 @@ def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state(agent_ids: 
     from learner.baseline_config import QmixConfig
     from learner.qmix import QmixLearner
 
-    none = GroupingConfig(mode=GroupingMode.NONE)
     model = MODEL.replace(agent_ids=agent_ids)
-    scenario = dataclasses.replace(get_scenario("close-2b4a-14"), max_steps=5)
-    world = WorldRollout(model, none, scenario, n_envs=4, steps=7, seed=2)
-    learner = QmixLearner(_opened(Policy(model, none, seed=0)), QmixConfig(warmup_transitions=1, batch_rows=16),
+    learner = QmixLearner(_opened(Policy(model, NONE, seed=0)), QmixConfig(warmup_transitions=1, batch_rows=16),
                           seed=1)
-    world.set_weights(learner.weights())
-    world.next_batch()
-    batch = world.next_batch()
+    batch = _second_batch(model, NONE, learner.weights())
     assert np.abs(batch.recurrent).max() > 0  # the epsilon-greedy acting carried the memory
     data = StateRows.of(batch)
     rows = torch.arange(batch.steps * batch.n_envs)
@@ -177,24 +177,20 @@ def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state(agent_ids: 
         blind = agent_q(learner.policy, data.grid[rows].flatten(0, 1), data.box_mask[rows].flatten(0, 1),
                         torch.zeros_like(data.recurrent[rows].flatten(0, 1)), index)[0]
     assert not torch.allclose(q, blind)
-    before = [p.detach().clone() for p in learner.policy.token_parameters()]
-    stats = learner.update(batch)
-    assert np.isfinite(stats.losses["td"])
-    assert len(before) == 5 + (agent_ids > 0)
-    assert all(not torch.equal(a, b) for a, b in zip(before, learner.policy.token_parameters(), strict=True))
+    assert len(learner.policy.token_parameters()) == 5 + (agent_ids > 0)  # the GRU's four, its gate, the embedding
+    _assert_the_update_moves_the_token_weights(learner, batch)
 
 
 def test_agent_ids_tell_the_agents_apart_and_bound_the_team() -> None:
-    none = GroupingConfig(mode=GroupingMode.NONE)  # every agent decides alone: its inputs are its own
     model = MODEL.replace(recurrent=False)
     grid, box_mask, agent_pos = _observations(2, 4, seed=5)
     swap = [1, 0, 2, 3]
     for ids, tells_apart in ((0, False), (4, True)):
-        policy = _opened(Policy(model.replace(agent_ids=ids), none, seed=2))
+        policy = _opened(Policy(model.replace(agent_ids=ids), NONE, seed=2))  # alone: its inputs are its own
         first = policy.act(grid, box_mask, agent_pos, greedy=True).values
         swapped = policy.act(grid[:, swap], box_mask[:, swap], agent_pos[:, swap], greedy=True).values
         assert np.allclose(swapped[:, swap], first, atol=1e-6) is not tells_apart
-    policy = Policy(model.replace(agent_ids=3), none, seed=2)
+    policy = Policy(model.replace(agent_ids=3), NONE, seed=2)
     with pytest.raises(ConfigError, match="knows 3 agent indices"):
         policy.act(grid, box_mask, agent_pos)
     flat_grid = torch.from_numpy(grid.reshape(-1, *grid.shape[2:]))

@@ -13,7 +13,7 @@ from learner.config import GroupingConfig, GroupingMode, LossConfig, ModelConfig
 from learner.policy import Policy
 from learner.train_config import LearnerConfig, StalePolicy
 from learner.update import Learner
-from tests.learner.world_batches import WorldRollout
+from tests.learner.world_batches import WorldRollout, recomputed_log_probs
 
 MODEL = ModelConfig(embed_dim=16, num_heads=2, env_cnn_channels=(4, 8), box_cnn_channels=(4, 8), mixer_hidden=8, state_dim=16, scoring_hidden=8)
 GROUPING = GroupingConfig(mode=GroupingMode.SINGLE)
@@ -316,21 +316,15 @@ def test_replay_steps_move_the_shared_encoders_only_when_asked(trains_encoder: b
 
 
 def test_with_the_collision_mask_learning_recomputes_the_behaviour_log_probs() -> None:
-    from learner.networks.actor import action_log_prob
-    from learner.rows import StateRows, forward
+    from learner.rows import StateRows
 
     model = MODEL.replace(mask_collisions=True)
     policy = Policy(model, GROUPING, seed=0)
     world = WorldRollout(model, GROUPING, n_envs=8, steps=12, seed=2)
     world.set_weights(Learner(policy, LearnerConfig(), LossConfig(), seed=3).weights())
     batch = world.next_batch()
-    data = StateRows.of(batch, policy.device, prepare=policy.prepare)
-    rows = np.arange(batch.steps * batch.n_envs)
-    actions = data.tensor(batch.actions.reshape(-1).astype(np.int64))
-    with torch.no_grad():
-        fwd = forward(policy, data, rows, actions)
-        recomputed = action_log_prob(fwd.logits, fwd.actions)[fwd.mask]
-    behaviour = torch.from_numpy(batch.log_prob.reshape(-1))[fwd.index[fwd.mask]]
+    recomputed, behaviour = recomputed_log_probs(policy, StateRows.of(batch, policy.device, prepare=policy.prepare),
+                                                 batch)
     assert torch.allclose(recomputed, behaviour, atol=1e-4)
     learner = Learner(Policy(model, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), LossConfig(), seed=3)
     assert all(np.isfinite(v) for v in learner.update(batch).losses.values())

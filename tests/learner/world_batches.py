@@ -21,6 +21,7 @@ from env_server.scenarios import Scenario, build_layout, get_scenario
 from learner.batch import EpisodeStats, FinalStates, TrajectoryBatch
 from learner.config import GroupingConfig, ModelConfig
 from learner.policy import Policy, PolicyOutput
+from learner.rows import StateRows
 from learner.weights_io import load_weights
 
 ROW_FIELDS = {
@@ -112,3 +113,16 @@ class WorldRollout:
         final = FinalStates.concat(finals, {name: arrays[name][0] for name in ROW_FIELDS})
         return TrajectoryBatch(**arrays, policy_version=self.version, worker_id=0, height=core.layout.height,
                                width=core.layout.width, episodes=EpisodeStats.concat(finished), final=final)
+
+
+def recomputed_log_probs(policy: Policy, data: StateRows, batch: TrajectoryBatch) -> tuple[torch.Tensor, torch.Tensor]:
+    """The learner's teacher-forced log-probabilities of ``batch``'s actions over all its transition rows (``data``:
+    its rows, prepared by ``policy``) and the behaviour log-probabilities the rollout recorded for them."""
+    from learner.networks.actor import action_log_prob
+    from learner.rows import forward
+
+    rows = np.arange(batch.steps * batch.n_envs)
+    with torch.no_grad():
+        fwd = forward(policy, data, rows, data.tensor(batch.actions.reshape(-1).astype(np.int64)))
+        recomputed = action_log_prob(fwd.logits, fwd.actions)[fwd.mask]
+    return recomputed, torch.from_numpy(batch.log_prob.reshape(-1))[fwd.index[fwd.mask]]
