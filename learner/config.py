@@ -122,6 +122,14 @@ class ModelConfig(ConfigModel):
     A memoryless greedy team that enters a loop stays in it (``close-2b4a-14``: 241 of 243 greedy failures are
     state cycles, docs/LEARNING.md)."""
 
+    last_action: bool = False
+    """Add a learned embedding of each agent's own previous action (none at an episode's first step) to its code
+    (EPyMARL's ``obs_last_action``), zero-initialised so that an untrained one leaves the decisions as they were.
+    The one-hot rides after the recurrent state in the policy's hidden array (the policy writes the action it
+    decided), so the rollout stores it per row and the learner reads it back with the rest of the state. Why: a
+    greedy team's remaining failures on ``close-2b4a-14`` are two-step position cycles (docs/LEARNING.md), in
+    which an agent undoes its last move."""
+
     agent_ids: int = Field(0, ge=0)
     """Add a learned embedding of each agent's index (0 .. N - 1 in its copy) to its code, for up to this many
     agents (EPyMARL's ``obs_agent_id``: a one-hot through a linear layer): 0 = off, the agents are

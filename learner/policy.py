@@ -26,7 +26,7 @@ from learner.networks.action_mask import wall_moves_allowed
 from learner.networks.actor import SequentialActor
 from learner.networks.critic import GroupCritic, expected_q, taken_q
 from learner.networks.group_encoder import GroupEncoder
-from learner.networks.memory import RecurrentMemory
+from learner.networks.memory import LastActionInput, RecurrentMemory
 from learner.networks.mixer import GroupMixer, group_states
 from learner.networks.obs_encoder import ObsEncoder
 from learner.networks.scoring import AffectScorer, RelatedScorer
@@ -114,6 +114,7 @@ class Policy(nn.Module):
             self.agent_embed = nn.Embedding(cfg.agent_ids, cfg.embed_dim) if cfg.agent_ids else None
             if self.agent_embed is not None:
                 nn.init.zeros_(self.agent_embed.weight)  # start as the id-free policy (the gradient is not zero)
+            self.last_action = LastActionInput(cfg) if cfg.last_action else None
         self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._generators: dict[torch.device, torch.Generator] = {}
@@ -152,7 +153,12 @@ class Policy(nn.Module):
 
     @property
     def recurrent_size(self) -> int:
-        """Dr: width of the recurrent state (``ModelConfig.recurrent``; 0 without it)."""
+        """Dr: width of the recurrent state, the memory's GRU state (``ModelConfig.recurrent``) then the previous
+        action's one-hot (``ModelConfig.last_action``); 0 without either."""
+        return self._memory_size + (0 if self.last_action is None else self.last_action.width)
+
+    @property
+    def _memory_size(self) -> int:
         return 0 if self.recurrent is None else self.recurrent.hidden_size
 
     @property
@@ -179,19 +185,32 @@ class Policy(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """codes f_t [B, d], recurrent state h_{t-1} [B, Dr], each agent's index in its copy int64 [B] -> the
         group encoder's tokens [B, d] and h_t [B, Dr]. With ``ModelConfig.agent_ids`` f_t gains the index's
-        embedding first; with ``ModelConfig.recurrent`` the token is f_t + g h_t, h_t = GRU(f_t, h_{t-1})
-        (``learner.networks.memory``)."""
+        embedding first, with ``ModelConfig.last_action`` the previous action's (read off the state's last A
+        columns); with ``ModelConfig.recurrent`` the token is f_t + g h_t, h_t = GRU(f_t, h_{t-1})
+        (``learner.networks.memory``). h_t's action columns are h_{t-1}'s until :meth:`remember_actions` writes
+        the decided actions there."""
         if self.agent_embed is not None:
             if agent is None:
                 raise ValueError("model.agent_ids needs each agent's index")
             codes = codes + self.agent_embed(agent)
+        memory, previous = recurrent[:, :self._memory_size], recurrent[:, self._memory_size:]  # [B, Dg], [B, A]
+        if self.last_action is not None:
+            codes = codes + self.last_action(previous).to(codes.dtype)
         if self.recurrent is None:
             return codes, recurrent
-        return self.recurrent(codes, recurrent)
+        tokens, memory = self.recurrent(codes, memory)
+        return tokens, torch.cat([memory, previous.to(memory.dtype)], dim=-1)
+
+    def remember_actions(self, hidden: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """hidden [B, H] after a decision, the actions decided int64 [B] -> hidden with their one-hot in the
+        previous-action columns (``ModelConfig.last_action``; unchanged without it)."""
+        return hidden if self.last_action is None else self.last_action.remember(hidden, actions)
 
     def token_parameters(self) -> list[nn.Parameter]:
-        """The weights of :meth:`tokens` (the recurrent GRU, the agent-index embedding; none by default)."""
-        return [p for m in (self.recurrent, self.agent_embed) if m is not None for p in m.parameters()]
+        """The weights of :meth:`tokens` (the recurrent GRU, the agent-index and previous-action embeddings; none
+        by default)."""
+        return [p for m in (self.recurrent, self.agent_embed, self.last_action) if m is not None
+                for p in m.parameters()]
 
     def observation_codes(self, obs: AgentObservations) -> torch.Tensor:
         """The group encoder's tokens [B, d] of prepared observations (from their stored recurrent state)."""
@@ -213,10 +232,8 @@ class Policy(nn.Module):
             raise ConfigError(f"this policy knows {ids} agent indices (model.agent_ids) and cannot play {n_agents} agents")
         x = self.model_config.obs_boxes
         if box_mask.shape not in ((n_envs, n_agents, x), (n_envs * n_agents, x)):
-            raise ConfigError(
-                f"box_mask must have shape [E, N, x] or [E*N, x] with [E, N] = {(n_envs, n_agents)}, "
-                f"x = {x}, got {tuple(box_mask.shape)}"
-            )
+            raise ConfigError(f"box_mask must have shape [E, N, x] or [E*N, x] with [E, N] = {(n_envs, n_agents)}, "
+                              f"x = {x}, got {tuple(box_mask.shape)}")
         return n_envs, n_agents
 
     def _score(
@@ -268,9 +285,7 @@ class Policy(nn.Module):
         if hidden is None:
             hidden = self.initial_hidden(n_envs, n_agents)
         if hidden.shape != (n_envs, n_agents, self.hidden_size):
-            raise ConfigError(
-                f"hidden must have shape {(n_envs, n_agents, self.hidden_size)}, got {hidden.shape}"
-            )
+            raise ConfigError(f"hidden must have shape {(n_envs, n_agents, self.hidden_size)}, got {hidden.shape}")
         if self.q_epsilon is not None:
             return self._act_on_q(grid_t.reshape(batch, *grid_t.shape[-3:]), mask_t.reshape(batch, -1),
                                   n_envs, n_agents, hidden, greedy)
@@ -292,13 +307,14 @@ class Policy(nn.Module):
             probs = torch.softmax(decision.logits, dim=-1)
             values = expected_q(q_all, probs)[rows, cols].float().cpu().numpy().reshape(n_envs, n_agents)
             q_taken = taken_q(q_all, decision.actions)[rows, cols].float().cpu().numpy().reshape(n_envs, n_agents)
+        actions = decision.actions[rows, cols]  # [B]
         return PolicyOutput(
-            actions=decision.actions[rows, cols].cpu().numpy().reshape(n_envs, n_agents),
+            actions=actions.cpu().numpy().reshape(n_envs, n_agents),
             log_prob=decision.log_prob[rows, cols].float().cpu().numpy().reshape(n_envs, n_agents),
             groups=groups,
             values=values,
             q_taken=q_taken,
-            hidden=new_hidden.float().cpu().numpy().reshape(n_envs, n_agents, -1),
+            hidden=self.remember_actions(new_hidden, actions).float().cpu().numpy().reshape(n_envs, n_agents, -1),
         )
 
     def _encode_and_group(
@@ -335,9 +351,10 @@ class Policy(nn.Module):
 
         affect, memory = self._hidden_tensors(hidden, grid.shape[0])
         q, _, allowed, state = agent_q(self, grid, box_mask, memory, agent_indices(n_envs, n_agents, self.device))
-        hidden = torch.cat([affect, state.to(affect.dtype)], dim=-1).cpu().numpy().reshape(n_envs, n_agents, -1)
         assert self.q_epsilon is not None
         actions, log_prob = epsilon_greedy(q, allowed, self.q_epsilon, greedy, self._generator(self.device))
+        hidden = self.remember_actions(torch.cat([affect, state.to(affect.dtype)], dim=-1), actions)
+        hidden = hidden.cpu().numpy().reshape(n_envs, n_agents, -1)
         shape = (n_envs, n_agents)
         return PolicyOutput(
             actions=actions.cpu().numpy().reshape(shape), log_prob=log_prob.float().cpu().numpy().reshape(shape),

@@ -13,6 +13,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from env_server.constants import NUM_ACTIONS
 from learner.config import ModelConfig
 
 
@@ -31,3 +32,30 @@ class RecurrentMemory(nn.Module):
     def forward(self, codes: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         new_state = self.gru(codes, state.to(codes.dtype))
         return codes + self.gate.to(codes.dtype) * new_state, new_state
+
+
+class LastActionInput(nn.Module):
+    """An agent's previous action as a one-hot [B, A] (all zero: none, an episode's first step) -> its
+    embedding [B, d], added to the agent's code (``ModelConfig.last_action``). Zero-initialised, as the memory's
+    gate, so that the policy starts as the one without it."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.embed = nn.Linear(NUM_ACTIONS, config.embed_dim, bias=False)
+        nn.init.zeros_(self.embed.weight)
+
+    @property
+    def width(self) -> int:
+        return self.embed.in_features
+
+    def forward(self, previous: torch.Tensor) -> torch.Tensor:
+        if previous.shape[-1] != self.width:
+            raise ValueError(f"model.last_action needs the previous action's one-hot of width {self.width} after "
+                             f"the memory's state, got {previous.shape[-1]} columns")
+        return self.embed(previous.to(self.embed.weight.dtype))
+
+    def remember(self, hidden: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """hidden [B, H] ending in the previous-action columns, the actions decided int64 [B] -> hidden with
+        their one-hot there."""
+        one_hot = nn.functional.one_hot(actions, self.width).to(hidden.dtype)  # [B, A]
+        return torch.cat([hidden[:, :-self.width], one_hot], dim=-1)

@@ -1,6 +1,7 @@
 """What the group encoder's tokens add to the codes: ``model.recurrent`` (a GRU over each agent's codes, its state
 carried in the policy's hidden array by the caller and stored per row in the batch, from which the learner's passes
-recompute what the actor did) and ``model.agent_ids`` (an embedding of each agent's index)."""
+recompute what the actor did), ``model.last_action`` (an embedding of each agent's previous action, whose one-hot
+rides in the same array) and ``model.agent_ids`` (an embedding of each agent's index)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import torch
 
 from env_server.scenarios import get_scenario
 from learner.config import ConfigError, GroupingConfig, GroupingMode, LossConfig, ModelConfig
+from env_server.constants import NUM_ACTIONS
 from learner.batch import TrajectoryBatch
 from learner.networks.actor import action_log_prob
 from learner.policy import Policy
@@ -65,6 +67,9 @@ def test_the_option_adds_a_gru_and_draws_every_other_weight_as_before() -> None:
         assert torch.equal(theirs[key], value), key
     assert plain.hidden_size == plain.affect.hidden_size and plain.recurrent_size == 0
     assert recurrent.hidden_size == recurrent.affect.hidden_size + MODEL.embed_dim
+    both = Policy(MODEL.replace(last_action=True), GROUPING, seed=4).state_dict()
+    assert {k for k in both if k not in theirs} == {"last_action.embed.weight"}
+    assert all(torch.equal(both[key], value) for key, value in theirs.items())
 
 
 def test_an_untrained_memory_or_id_embedding_leaves_the_decisions_as_they_were() -> None:
@@ -72,7 +77,8 @@ def test_an_untrained_memory_or_id_embedding_leaves_the_decisions_as_they_were()
     plain = Policy(MODEL.replace(recurrent=False), GROUPING, seed=1)
     plain_first = plain.act(grid, box_mask, agent_pos, greedy=True)
     plain_again = plain.act(grid, box_mask, agent_pos, plain_first.hidden, greedy=True)  # sigma moved on: the order
-    for model in (MODEL, MODEL.replace(recurrent=False, agent_ids=4), MODEL.replace(agent_ids=4)):
+    for model in (MODEL, MODEL.replace(recurrent=False, agent_ids=4), MODEL.replace(agent_ids=4),
+                  MODEL.replace(recurrent=False, last_action=True), MODEL.replace(last_action=True, agent_ids=4)):
         policy = Policy(model, GROUPING, seed=1)
         first = policy.act(grid, box_mask, agent_pos, greedy=True)
         again = policy.act(grid, box_mask, agent_pos, first.hidden, greedy=True)
@@ -89,6 +95,8 @@ def _opened(policy: Policy) -> Policy:
             policy.recurrent.gate.fill_(1.0)
         if policy.agent_embed is not None:
             policy.agent_embed.weight.normal_(generator=torch.Generator().manual_seed(0))
+        if policy.last_action is not None:
+            policy.last_action.embed.weight.normal_(generator=torch.Generator().manual_seed(1))
     return policy
 
 
@@ -110,17 +118,43 @@ def test_the_recurrent_state_rides_in_the_hidden_array_and_changes_the_decision(
     np.testing.assert_allclose(affect, plain_first.hidden, rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("agent_ids", [0, 4])
-def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state(agent_ids: int) -> None:
-    model = MODEL.replace(agent_ids=agent_ids)
+def test_the_previous_action_rides_in_the_hidden_array_and_changes_the_decision() -> None:
+    model = MODEL.replace(recurrent=False, last_action=True)
+    policy = _opened(Policy(model, GROUPING, seed=1))
+    assert policy.recurrent_size == NUM_ACTIONS and policy.hidden_size == policy.affect.hidden_size + NUM_ACTIONS
+    grid, box_mask, agent_pos = _observations(3, 4)
+    first = policy.act(grid, box_mask, agent_pos, greedy=True)
+    affect, previous = policy.split_hidden(first.hidden)
+    assert np.array_equal(previous, np.eye(NUM_ACTIONS, dtype=np.float32)[first.actions])  # the decided actions
+    # The same observations after other previous actions: other values; after none (a fresh episode): the same.
+    shifted = first.hidden.copy()
+    policy.split_hidden(shifted)[1][:] = np.eye(NUM_ACTIONS, dtype=np.float32)[(first.actions + 1) % NUM_ACTIONS]
+    assert not np.allclose(policy.act(grid, box_mask, agent_pos, shifted, greedy=True).values, first.values)
+    fresh = policy.act(grid, box_mask, agent_pos, np.zeros_like(first.hidden), greedy=True)
+    np.testing.assert_allclose(fresh.values, first.values, rtol=1e-5, atol=1e-6)
+    # With the memory too, the one-hot comes after the GRU's state, which it leaves as it was.
+    both = _opened(Policy(MODEL.replace(last_action=True), GROUPING, seed=1))
+    memory = _opened(Policy(MODEL, GROUPING, seed=1))
+    out = both.act(grid, box_mask, agent_pos, greedy=True)
+    np.testing.assert_allclose(out.hidden[..., :-NUM_ACTIONS], memory.act(grid, box_mask, agent_pos, greedy=True).hidden,
+                               rtol=1e-5, atol=1e-6)
+    assert np.array_equal(out.hidden[..., -NUM_ACTIONS:], np.eye(NUM_ACTIONS, dtype=np.float32)[out.actions])
+    with pytest.raises(ValueError, match="model.last_action needs the previous action's one-hot of width 5"):
+        both.tokens(torch.zeros(2, MODEL.embed_dim), torch.zeros(2, MODEL.embed_dim))
+
+
+@pytest.mark.parametrize(("agent_ids", "last_action"), [(0, False), (4, False), (0, True)])
+def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state(agent_ids: int, last_action: bool) -> None:
+    model = MODEL.replace(agent_ids=agent_ids, last_action=last_action)
     policy = Policy(model, GROUPING, seed=0)
     learner = Learner(_opened(Policy(model, GROUPING, seed=0)), LearnerConfig(epochs=1, minibatches=1), LossConfig(),
                       seed=3)
     policy.load_state_dict(learner.policy.state_dict())
     batch = _second_batch(model, GROUPING, learner.weights())
-    n_envs, n_agents = batch.n_envs, batch.n_agents
-    assert batch.recurrent.shape == (batch.steps + 1, n_envs, n_agents, MODEL.embed_dim)
-    assert batch.final.count > 0 and batch.final.recurrent.shape == (batch.final.count, n_agents, MODEL.embed_dim)
+    n_envs, n_agents, width = batch.n_envs, batch.n_agents, policy.recurrent_size
+    assert width == MODEL.embed_dim + (NUM_ACTIONS if last_action else 0)
+    assert batch.recurrent.shape == (batch.steps + 1, n_envs, n_agents, width)
+    assert batch.final.count > 0 and batch.final.recurrent.shape == (batch.final.count, n_agents, width)
     assert np.abs(batch.final.recurrent).max() > 0
     # A row right after an episode's end starts from the zero state, a row inside an episode does not.
     ended = batch.terminated | batch.truncated  # [T, E]
@@ -128,6 +162,10 @@ def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state(ag
     assert after.size and all(not batch.recurrent[t + 1, e].any() for t, e in after)
     inside = np.argwhere(~ended)
     assert all(batch.recurrent[t + 1, e].any() for t, e in inside)
+    if last_action:  # inside an episode, each row holds the actions of the row before
+        one_hot = np.eye(NUM_ACTIONS, dtype=np.float32)
+        assert all(np.array_equal(batch.recurrent[t + 1, e, :, -NUM_ACTIONS:], one_hot[batch.actions[t, e]])
+                   for t, e in inside)
     data = StateRows.of(batch, policy.device, prepare=policy.prepare)
     recomputed, behaviour = recomputed_log_probs(policy, data, batch)
     assert torch.allclose(recomputed, behaviour, atol=1e-4)
@@ -157,13 +195,13 @@ def test_mappos_recurrent_actor_learns_from_the_stored_state(agent_ids: int) -> 
     _assert_the_update_moves_the_token_weights(learner, batch)
 
 
-@pytest.mark.parametrize("agent_ids", [0, 4])
-def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state(agent_ids: int) -> None:
+@pytest.mark.parametrize(("agent_ids", "last_action"), [(0, False), (4, False), (0, True)])
+def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state(agent_ids: int, last_action: bool) -> None:
     from learner.agent_nets import agent_q
     from learner.baseline_config import QmixConfig
     from learner.qmix import QmixLearner
 
-    model = MODEL.replace(agent_ids=agent_ids)
+    model = MODEL.replace(agent_ids=agent_ids, last_action=last_action)
     learner = QmixLearner(_opened(Policy(model, NONE, seed=0)), QmixConfig(warmup_transitions=1, batch_rows=16),
                           seed=1)
     batch = _second_batch(model, NONE, learner.weights())
@@ -177,7 +215,12 @@ def test_qmixs_recurrent_agent_acts_and_learns_from_the_stored_state(agent_ids: 
         blind = agent_q(learner.policy, data.grid[rows].flatten(0, 1), data.box_mask[rows].flatten(0, 1),
                         torch.zeros_like(data.recurrent[rows].flatten(0, 1)), index)[0]
     assert not torch.allclose(q, blind)
-    assert len(learner.policy.token_parameters()) == 5 + (agent_ids > 0)  # the GRU's four, its gate, the embedding
+    # The GRU's four, its gate, the embeddings.
+    assert len(learner.policy.token_parameters()) == 5 + (agent_ids > 0) + last_action
+    if last_action:  # epsilon-greedy acting wrote the actions it took
+        inside = np.argwhere(~(batch.terminated | batch.truncated))
+        assert all(np.array_equal(batch.recurrent[t + 1, e, :, -NUM_ACTIONS:],
+                                  np.eye(NUM_ACTIONS, dtype=np.float32)[batch.actions[t, e]]) for t, e in inside)
     _assert_the_update_moves_the_token_weights(learner, batch)
 
 

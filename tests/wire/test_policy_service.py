@@ -129,14 +129,16 @@ def test_weights_and_version_come_from_one_read_of_a_file_replaced_meanwhile(
 
 def test_a_recurrent_policy_is_served_with_its_memory_in_the_hidden_state(tmp_path: Path) -> None:
     torch.manual_seed(3)
-    policy = Policy(TINY.replace(recurrent=True), GroupingConfig(mode=GroupingMode.DISTANCE), seed=0).eval()
+    policy = Policy(TINY.replace(recurrent=True, last_action=True), GroupingConfig(mode=GroupingMode.DISTANCE),
+                    seed=0).eval()
     save_policy(policy, tmp_path / "policy.safetensors", version=1)
     loaded, version = load_versioned(tmp_path)
     server = PolicyServer(TransportConfig(), ServedPolicy(loaded, version, str(tmp_path)), max_agents=16)
     grid, mask, pos = _batch()
     try:
         with PolicyClient(f"127.0.0.1:{server.port}") as client:
-            assert client.config().hidden_size == policy.affect.hidden_size + TINY.embed_dim == policy.hidden_size
+            # The affect GRU's state, the memory's, the previous action's one-hot.
+            assert client.config().hidden_size == policy.affect.hidden_size + TINY.embed_dim + 5 == policy.hidden_size
             hidden = None
             for _ in range(3):  # the memory goes out with each reply and changes the next decision's inputs
                 reply = client.act(ActInput(grid, mask, pos, hidden, greedy=True))
