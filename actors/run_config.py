@@ -244,6 +244,18 @@ class RunConfig(ConfigModel):
             f"algorithm {self.algorithm.value} acts per agent: it needs grouping.mode=none and probe.num_workers=0 "
             f"(got {self.grouping.mode.value} and {self.probe.num_workers}; `sosmarl train --algo` sets both)",
         )
+        length = self.learner.sequence_length
+        if length:
+            require(self.model.recurrent, "learner.sequence_length needs model.recurrent=true: only the memory "
+                    "is trained along sequences")
+            require(self.rollout.length % length == 0,
+                    f"learner.sequence_length ({length}) must divide rollout.length ({self.rollout.length})")
+            windows = self.rollout.length // length * self.rollout.envs_per_worker
+            require(windows >= self.learner.minibatches,
+                    f"learner.minibatches ({self.learner.minibatches}) must not exceed the {windows} windows of a batch "
+                    "(rollout.length / learner.sequence_length x rollout.envs_per_worker)")
+            require(self.algorithm is Algorithm.SOS, f"learner.sequence_length is SOS-MARL's learner's; algorithm "
+                    f"{self.algorithm.value} trains its memory from the stored states")
         return self
 
 

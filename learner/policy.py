@@ -31,8 +31,9 @@ from learner.networks.mixer import GroupMixer, group_states
 from learner.networks.obs_encoder import ObsEncoder
 from learner.networks.scoring import AffectScorer, RelatedScorer
 from learner.networks.state_encoder import GlobalStateEncoder
-from learner.observations import AgentObservations, agent_indices, prepare_observations
+from learner.observations import AgentObservations, agent_indices, check_act_inputs, prepare_observations
 from learner.precision import float32
+from learner.sequences import scan_tokens
 from learner.state_features import EntitySets
 
 
@@ -155,10 +156,11 @@ class Policy(nn.Module):
     def recurrent_size(self) -> int:
         """Dr: width of the recurrent state, the memory's GRU state (``ModelConfig.recurrent``) then the previous
         action's one-hot (``ModelConfig.last_action``); 0 without either."""
-        return self._memory_size + (0 if self.last_action is None else self.last_action.width)
+        return self.memory_size + (0 if self.last_action is None else self.last_action.width)
 
     @property
-    def _memory_size(self) -> int:
+    def memory_size(self) -> int:
+        """Dg: the memory's part of the recurrent state (its first columns; 0 without ``model.recurrent``)."""
         return 0 if self.recurrent is None else self.recurrent.hidden_size
 
     @property
@@ -193,7 +195,7 @@ class Policy(nn.Module):
             if agent is None:
                 raise ValueError("model.agent_ids needs each agent's index")
             codes = codes + self.agent_embed(agent)
-        memory, previous = recurrent[:, :self._memory_size], recurrent[:, self._memory_size:]  # [B, Dg], [B, A]
+        memory, previous = recurrent[:, :self.memory_size], recurrent[:, self.memory_size:]  # [B, Dg], [B, A]
         if self.last_action is not None:
             codes = codes + self.last_action(previous).to(codes.dtype)
         if self.recurrent is None:
@@ -213,28 +215,12 @@ class Policy(nn.Module):
                 for p in m.parameters()]
 
     def observation_codes(self, obs: AgentObservations) -> torch.Tensor:
-        """The group encoder's tokens [B, d] of prepared observations (from their stored recurrent state)."""
-        return self.tokens(self.obs_encoder.encode(obs.patches, obs.box_mask), obs.recurrent, obs.agent)[0]
-
-    def _check_batch(self, grid: torch.Tensor, box_mask: torch.Tensor, agent_pos: np.ndarray) -> tuple[int, int]:
-        # grid [E, N, C, 11, 11] or flat [B = E*N, C, 11, 11] (docs/INTERFACES.md); E, N from agent_pos.
-        if agent_pos.ndim != 3 or agent_pos.shape[2] != 2:
-            raise ConfigError(f"agent_pos must have shape [E, N, 2], got {agent_pos.shape}")
-        n_envs, n_agents = agent_pos.shape[:2]
-        lead = grid.shape[:2] if grid.ndim == 5 else grid.shape[:1]
-        if grid.ndim not in (4, 5) or lead not in ((n_envs, n_agents), (n_envs * n_agents,)):
-            raise ConfigError(
-                f"grid must have shape [E, N, C, 11, 11] or [E*N, C, 11, 11] with [E, N] = {(n_envs, n_agents)} "
-                f"of agent_pos, got {tuple(grid.shape)}"
-            )
-        ids = self.model_config.agent_ids
-        if ids and n_agents > ids:
-            raise ConfigError(f"this policy knows {ids} agent indices (model.agent_ids) and cannot play {n_agents} agents")
-        x = self.model_config.obs_boxes
-        if box_mask.shape not in ((n_envs, n_agents, x), (n_envs * n_agents, x)):
-            raise ConfigError(f"box_mask must have shape [E, N, x] or [E*N, x] with [E, N] = {(n_envs, n_agents)}, "
-                              f"x = {x}, got {tuple(box_mask.shape)}")
-        return n_envs, n_agents
+        """The group encoder's tokens [B, d] of prepared observations (from their stored recurrent state, or with
+        ``obs.sequence`` the memory run along their steps: ``learner.sequences``)."""
+        codes = self.obs_encoder.encode(obs.patches, obs.box_mask)  # [B, d]
+        if obs.sequence:
+            return scan_tokens(self.tokens, self.memory_size, codes, obs)
+        return self.tokens(codes, obs.recurrent, obs.agent)[0]
 
     def _score(
         self, codes: torch.Tensor, hidden: torch.Tensor, agent_pos: np.ndarray
@@ -280,7 +266,7 @@ class Policy(nn.Module):
         grid_t = _as_tensor(grid, device)
         mask_t = _as_tensor(box_mask, device)
         agent_pos = np.asarray(agent_pos)
-        n_envs, n_agents = self._check_batch(grid_t, mask_t, agent_pos)
+        n_envs, n_agents = check_act_inputs(self.model_config, grid_t, mask_t, agent_pos)
         batch = n_envs * n_agents
         if hidden is None:
             hidden = self.initial_hidden(n_envs, n_agents)
@@ -339,7 +325,7 @@ class Policy(nn.Module):
         what a rollout records for the final state of a truncated episode (``learner.batch.FinalStates``)."""
         grid_t, mask_t = _as_tensor(grid, self.device), _as_tensor(box_mask, self.device)
         agent_pos = np.asarray(agent_pos)
-        self._check_batch(grid_t, mask_t, agent_pos)
+        check_act_inputs(self.model_config, grid_t, mask_t, agent_pos)
         return self._encode_and_group(grid_t, mask_t, agent_pos, hidden)[1]
 
     def _act_on_q(

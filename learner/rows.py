@@ -24,6 +24,7 @@ from learner.networks.critic import expected_q, group_q, taken_q
 from learner.observations import AgentObservations, agent_indices
 from learner.policy import Policy
 from learner.precision import Precision, autocast
+from learner.sequences import episode_starts, scan_memory
 from learner.state_features import EntitySets, entity_sets, nearest_box_features
 
 Prepare = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], AgentObservations]
@@ -56,6 +57,7 @@ class StateRows:
     group_id: np.ndarray  # int64 [R, N]
     order: np.ndarray  # int64 [R, N]
     recurrent: torch.Tensor  # float32 [R, N, Dr]: the recurrent state each agent acted with (Dr = 0 without it)
+    episode_start: torch.Tensor  # bool [R]: the row is an episode's first state (row 0 and the final states: False)
     height: int
     width: int
     device: torch.device = torch.device("cpu")
@@ -92,6 +94,8 @@ class StateRows:
             group_id=flat("group_id"),
             order=flat("order"),
             recurrent=recurrent,
+            episode_start=torch.from_numpy(np.concatenate([episode_starts(batch.terminated, batch.truncated).reshape(-1),
+                                                           np.zeros(batch.final.count, bool)])).to(device),
             height=batch.height,
             width=batch.width,
             device=device,
@@ -115,14 +119,18 @@ class StateRows:
         gid, order = self.group_id[rows], self.order[rows]
         return build_group_index(GroupAssignment(gid, order, np.zeros(gid.shape, np.float32)))
 
-    def inputs(self, rows: np.ndarray) -> RowInputs:
-        """What every pass over the agents of state ``rows`` starts from: groups and prepared observations."""
+    def inputs(self, rows: np.ndarray, sequence: int = 0) -> RowInputs:
+        """What every pass over the agents of state ``rows`` starts from: groups and prepared observations.
+        ``sequence`` L > 0: ``rows`` are windows of L consecutive steps, time-major [L, C] (``learner.sequences``),
+        and the memory runs along them."""
         if self.obs is None:
             raise ValueError("StateRows.inputs needs prepared observations: build it with StateRows.of(..., prepare=)")
         rows_t = self.tensor(rows)
         gi = self.groups(rows)
-        return RowInputs(rows=rows_t, gi=gi, index=self.tensor(gi.index), mask=self.tensor(gi.mask),
-                         obs=self.obs.take(self.tensor(self.agent_ids(rows))))
+        obs = self.obs.take(self.tensor(self.agent_ids(rows)))
+        if sequence:
+            obs = obs.as_sequence(sequence, self.episode_start[rows_t].repeat_interleave(self.n_agents))
+        return RowInputs(rows=rows_t, gi=gi, index=self.tensor(gi.index), mask=self.tensor(gi.mask), obs=obs)
 
     def select(self, rows: np.ndarray) -> StateRows:
         """The state rows ``rows`` alone, renumbered 0 .. len(rows) - 1."""
@@ -131,7 +139,7 @@ class StateRows:
             self, grid=self.grid[rows_t], box_mask=self.box_mask[rows_t], agent_pos=self.agent_pos[rows_t],
             last_action=self.last_action[rows_t], box_pos=self.box_pos[rows_t], delivered=self.delivered[rows_t],
             potential=self.potential[rows_t], group_id=self.group_id[rows], order=self.order[rows],
-            recurrent=self.recurrent[rows_t],
+            recurrent=self.recurrent[rows_t], episode_start=self.episode_start[rows_t],
             obs=None if self.obs is None else self.obs.take(self.tensor(self.agent_ids(rows))),
         )
 
@@ -149,8 +157,37 @@ class StateRows:
             last_action=join("last_action"), box_pos=join("box_pos"), delivered=join("delivered"),
             potential=join("potential"), group_id=np.concatenate([p.group_id for p in parts]),
             order=np.concatenate([p.order for p in parts]), recurrent=join("recurrent"),
+            episode_start=join("episode_start"),
             obs=None if any(o is None for o in obs) else AgentObservations.cat(obs),  # type: ignore[arg-type]
         )
+
+    @torch.no_grad()
+    def refreshed(self, policy: Policy, steps: int, final_step: np.ndarray, final_env: np.ndarray,
+                  precision: Precision = Precision.FP32) -> StateRows:
+        """These rows (a batch's T + 1 rows of E copies, then its F final states) with every row's recurrent state
+        replaced by the one the current weights give: the memory run along each copy from row 0's stored state
+        (``learner.sequences.scan_memory``). The final state of truncated episode j (transition ``final_step[j]``
+        of copy ``final_env[j]``) gets the memory that transition's row left, and keeps its stored previous
+        action."""
+        if self.obs is None:
+            raise ValueError("StateRows.refreshed needs prepared observations: build it with StateRows.of(prepare=)")
+        obs, n_agents, size = self.obs, self.n_agents, policy.memory_size
+        rows = len(self.group_id) - len(final_step)  # (T + 1) E
+        n_envs, agents = rows // (steps + 1), rows * n_agents
+        shape = (steps + 1, n_envs * n_agents)
+        with autocast(precision, self.device):
+            codes = policy.obs_encoder.encode(obs.patches[:agents], obs.box_mask[:agents])  # [(T+1) E N, d]
+            starts = self.episode_start[:rows].repeat_interleave(n_agents).reshape(shape)
+            _, read, left = scan_memory(policy.tokens, size, codes.reshape(*shape, -1),
+                                        obs.recurrent[:agents].reshape(*shape, -1), obs.agent[:agents].reshape(shape),
+                                        starts)
+        width = read.shape[-1]
+        left = left.reshape(steps + 1, n_envs, n_agents, width)[..., :size]
+        final_memory = left[self.tensor(final_step), self.tensor(final_env)]  # [F, N, Dg]
+        final = torch.cat([final_memory.reshape(-1, size), obs.recurrent[agents:, size:]], dim=-1)  # [F N, Dr]
+        recurrent = torch.cat([read.reshape(-1, width), final]).float()  # [((T+1) E + F) N, Dr]
+        return replace(self, obs=replace(obs, recurrent=recurrent),
+                       recurrent=recurrent.reshape(self.recurrent.shape).to(self.recurrent.dtype))
 
     def entities(self, rows: torch.Tensor) -> EntitySets:
         return entity_sets(
@@ -189,10 +226,11 @@ class Forward:
 
 def forward(
     policy: Policy, data: StateRows, rows: np.ndarray, actions_flat: torch.Tensor, critic_trains_encoder: bool = False,
-    precision: Precision = Precision.FP32,
+    precision: Precision = Precision.FP32, sequence: int = 0,
 ) -> Forward:
-    """Teacher-forced pass of ``policy`` over the agents of state ``rows`` with taken actions [len(rows)*N]."""
-    x = data.inputs(rows)
+    """Teacher-forced pass of ``policy`` over the agents of state ``rows`` with taken actions [len(rows)*N]
+    (``sequence``: as in :meth:`StateRows.inputs`)."""
+    x = data.inputs(rows, sequence)
     gi, index, mask = x.gi, x.index, x.mask
     actions = actions_flat[index].masked_fill(~mask, 0)  # [G, K]
     group_env = data.tensor(gi.group_env)

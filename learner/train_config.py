@@ -80,6 +80,14 @@ class LearnerConfig(ConfigModel):
     critic gets its extra passes from the replay instead, docs/LEARNING.md)."""
     minibatches: int = Field(2, ge=1)
     """Minibatches per pass (split by environment states, each holding whole groups)."""
+    sequence_length: int = Field(0, ge=0)
+    """Train the recurrent memory (``model.recurrent``) on sequences: 0 = off, every state row from the state
+    the rollout stored (one step of gradient through the GRU); L >= 1: each batch's stored states are first
+    refreshed by running the memory with the current weights along each copy, and the PPO minibatches are
+    windows of L consecutive steps of one copy, through which the memory runs with its gradient
+    (backpropagation through time, the state reset where an episode starts: ``learner.sequences``; MAPPO's
+    ``data_chunk_length``). ``rollout.length`` must be a multiple of it. The critic replay's rows and the
+    target pass read the refreshed states one row at a time."""
     max_grad_norm: float = Field(10.0, gt=0)
     """Gradient clipping (global L2 norm)."""
     target_update_rate: float = Field(0.02, gt=0, le=1)

@@ -56,6 +56,7 @@ from learner.phase_clock import PhaseClock
 from learner.policy import Policy
 from learner.precision import resolve
 from learner.rows import Forward, StateRows, forward, scatter_flat, state_values
+from learner.sequences import window_batch, window_rows
 from learner.state_features import aux_state_targets
 from learner.targets import TargetRequest, shared_target_pass
 from learner.train_config import DecompositionTarget, LearnerConfig, StalePolicy
@@ -139,6 +140,9 @@ class Learner:
             return UpdateStats(self.version, lag, True, clock.total(), batch.agent_steps)
         steps, n_envs, _ = batch.actions.shape
         data = StateRows.of(batch, self.policy.device, prepare=self.policy.prepare)
+        sequence = self.config.sequence_length
+        if sequence:  # every row's memory from the current weights, before any pass reads it
+            data = data.refreshed(self.policy, steps, batch.final.step, batch.final.env, self.precision)
         actions_flat = data.tensor(batch.actions.reshape(-1).astype(np.int64))  # [T*E*N]
         behaviour = data.tensor(batch.log_prob.reshape(-1))  # [T*E*N]
         replayed = self._sample_replay(batch, data)
@@ -162,9 +166,7 @@ class Learner:
         count = 0
         for epoch in range(self.config.passes):
             train_actor = epoch < self.config.epochs and self.updates >= self.config.actor_warmup_updates
-            order = self.rng.permutation(steps * n_envs)
-            for rows in np.array_split(order, self.config.minibatches):
-                rows = np.sort(rows)
+            for rows in self._minibatches(steps, n_envs):
                 parts = self._minibatch_loss(targets, rows, train_actor)
                 self._optimise(parts["total"])
                 for name, value in parts.items():
@@ -282,13 +284,24 @@ class Learner:
             return lambda_returns(reward, next_values, terminated, episode_end, cfg.gamma, cfg.td_lambda)
         return n_step_returns(reward, next_values, terminated, episode_end, cfg.gamma, cfg.n_step)
 
+    def _minibatches(self, steps: int, n_envs: int) -> list[np.ndarray]:
+        """One epoch's minibatches of state rows: ``minibatches`` random parts of the T * E rows, or with
+        ``sequence_length`` L of the (T / L) E windows, each part's rows time-major [L, C] (``learner.sequences``)."""
+        length = self.config.sequence_length
+        if not length:
+            return [np.sort(rows) for rows in np.array_split(self.rng.permutation(steps * n_envs), self.config.minibatches)]
+        windows = window_rows(steps, n_envs, length)  # [C, L]
+        return [window_batch(windows[np.sort(part)])
+                for part in np.array_split(self.rng.permutation(len(windows)), self.config.minibatches)]
+
     def _minibatch_loss(self, targets: BatchTargets, rows: np.ndarray, train_actor: bool = True) -> dict[str, torch.Tensor]:
-        """The SOS-MARL loss of the minibatch ``rows`` (state rows of the batch) and its parts."""
+        """The SOS-MARL loss of the minibatch ``rows`` (state rows of the batch; windows with ``sequence_length``)
+        and its parts."""
         t, data = targets, targets.data
         cfg = self.loss
         agents = data.tensor(data.agent_ids(rows))  # flat ids in batch
         fwd = forward(self.policy, data, rows, t.actions[agents], self.config.critic_trains_encoder,
-                      self.precision)
+                      self.precision, self.config.sequence_length)
         global_ids = agents[fwd.index]  # [G, K] ids into the whole batch
         mask = fwd.mask
         adv_critic, adv_gae = t.advantages[global_ids], t.gae_adv[global_ids]

@@ -98,3 +98,15 @@ def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
                             hand_raised += [f"{where}:{line} ({node.name})" for line in raises]
     assert helpers == []
     assert hand_raised == []
+
+
+@pytest.mark.parametrize(("settings", "message"), [
+    ({"learner": {"sequence_length": 8}}, "learner.sequence_length needs model.recurrent=true"),
+    ({"model": {"recurrent": True}, "learner": {"sequence_length": 5}},
+     r"learner.sequence_length \(5\) must divide rollout.length \(32\)"),
+    ({"model": {"recurrent": True}, "learner": {"sequence_length": 32, "minibatches": 8},
+      "rollout": {"envs_per_worker": 4}}, r"learner.minibatches \(8\) must not exceed the 4 windows"),
+])
+def test_sequence_training_settings_are_checked_early(settings: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        config_io.from_dict(RunConfig, settings)
