@@ -255,7 +255,16 @@ class RunConfig(ConfigModel):
                     f"learner.minibatches ({self.learner.minibatches}) must not exceed the {windows} windows of a batch "
                     "(rollout.length / learner.sequence_length x rollout.envs_per_worker)")
             require(self.algorithm is Algorithm.SOS, f"learner.sequence_length is SOS-MARL's learner's; algorithm "
-                    f"{self.algorithm.value} trains its memory from the stored states")
+                    f"{self.algorithm.value} has its own (MAPPO, IPPO: baselines.mappo.chunk_length)")
+        chunk = self.baselines.mappo.chunk_length
+        if chunk and self.algorithm in (Algorithm.MAPPO, Algorithm.IPPO):
+            require(self.model.recurrent, "baselines.mappo.chunk_length needs model.recurrent=true")
+            require(self.rollout.length % chunk == 0,
+                    f"baselines.mappo.chunk_length ({chunk}) must divide rollout.length ({self.rollout.length})")
+            chunks = self.rollout.length // chunk * self.rollout.envs_per_worker
+            require(chunks >= self.baselines.mappo.minibatches,
+                    f"baselines.mappo.minibatches ({self.baselines.mappo.minibatches}) must not exceed the {chunks} "
+                    "chunks of a batch")
         return self
 
 

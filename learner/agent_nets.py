@@ -17,6 +17,7 @@ from learner.networks.actor import SequentialActor
 from learner.networks.critic import GroupCritic
 from learner.networks.group_encoder import GroupEncoder
 from learner.networks.obs_encoder import ObsEncoder
+from learner.sequences import scan_memory
 
 
 class AgentNetworks(Protocol):
@@ -34,6 +35,10 @@ class AgentNetworks(Protocol):
     def available_actions(self, grid: torch.Tensor, index: torch.Tensor) -> torch.Tensor | None:
         """bool [G, K, A] available actions of the agents ``index`` [G, K] of grid [B, C, 11, 11] (None: all)."""
 
+    @property
+    def memory_size(self) -> int:
+        """Dg: the memory's part of the recurrent state."""
+
     def tokens(self, codes: torch.Tensor, recurrent: torch.Tensor, agent: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, torch.Tensor]:
         """codes [B, d], recurrent state [B, Dr], agent indices [B] -> the group encoder's tokens [B, d] and the
@@ -42,15 +47,26 @@ class AgentNetworks(Protocol):
 
 def agent_encodings(
     policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
-    agent: torch.Tensor | None = None,
+    agent: torch.Tensor | None = None, starts: torch.Tensor | None = None, sequence: int = 0,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """grid uint8 [B, C, 11, 11], box_mask bool [B, x], the recurrent state each agent acts with [B, Dr] (None:
     width 0; ``model.recurrent``), each agent's index in its copy int64 [B] (``model.agent_ids``) -> encodings
-    [B, 1, d], the all-true mask [B, 1] and the next recurrent state [B, Dr]."""
+    [B, 1, d], the all-true mask [B, 1] and the next recurrent state [B, Dr]. ``sequence`` L > 0: the B agents
+    are L consecutive steps of M agents, time-major [L, M], and the memory runs along them from step 0's state,
+    reset to the stored one where ``starts`` (bool [B]) marks an episode's start (``learner.sequences``)."""
     codes = policy.obs_encoder(grid, box_mask)  # [B, d]
     if recurrent is None:
         recurrent = torch.zeros(codes.shape[0], 0, device=codes.device)
-    codes, state = policy.tokens(codes, recurrent, agent)
+    if sequence:
+        if starts is None:
+            raise ValueError("a sequence needs its episode starts")
+        seq = (sequence, -1)
+        tokens, _, left = scan_memory(policy.tokens, policy.memory_size, codes.reshape(*seq, codes.shape[-1]),
+                                      recurrent.reshape(*seq, recurrent.shape[-1]), None if agent is None else agent.reshape(seq),
+                                      starts.reshape(seq))
+        codes, state = tokens.reshape(codes.shape), left.reshape(recurrent.shape)
+    else:
+        codes, state = policy.tokens(codes, recurrent, agent)
     mask = torch.ones(codes.shape[0], 1, dtype=torch.bool, device=codes.device)
     return policy.group_encoder(codes[:, None], mask), mask, state
 
@@ -63,11 +79,11 @@ def allowed_actions(policy: AgentNetworks, grid: torch.Tensor) -> torch.Tensor |
 
 def actor_logits(
     policy: AgentNetworks, grid: torch.Tensor, box_mask: torch.Tensor, recurrent: torch.Tensor | None = None,
-    agent: torch.Tensor | None = None,
+    agent: torch.Tensor | None = None, starts: torch.Tensor | None = None, sequence: int = 0,
 ) -> torch.Tensor:
-    """Per-agent actor logits [B, A] (unavailable actions masked; ``recurrent`` [B, Dr] and ``agent`` [B] as in
-    :func:`agent_encodings`)."""
-    encoded, mask, _ = agent_encodings(policy, grid, box_mask, recurrent, agent)
+    """Per-agent actor logits [B, A] (unavailable actions masked; ``recurrent`` [B, Dr], ``agent`` [B] and a
+    ``sequence`` with its ``starts`` as in :func:`agent_encodings`)."""
+    encoded, mask, _ = agent_encodings(policy, grid, box_mask, recurrent, agent, starts, sequence)
     start_only = torch.zeros(mask.shape, dtype=torch.long, device=grid.device)  # a group of one: no previous action
     return policy.actor(encoded, mask, start_only, allowed_actions(policy, grid))[:, 0]
 

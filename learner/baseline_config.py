@@ -52,6 +52,11 @@ class MappoConfig(ConfigModel):
     """Normalise the advantages to zero mean, unit std over the whole batch (on-policy's PPO trainer does)."""
     max_policy_lag: int = Field(4, ge=0)
     """Drop batches sampled by weights more than this many updates old (the service's asynchrony bound)."""
+    chunk_length: int = Field(0, ge=0)
+    """Train the actor's recurrent memory (``model.recurrent``) on chunks of this many consecutive steps of one
+    copy, each from the state stored at its first step, with backpropagation through the chunk and the state
+    reset where an episode starts (on-policy ``--data_chunk_length``, 10 there; here it must divide
+    ``rollout.length``); 0: every row from its own stored state (one step of gradient)."""
 
 
 class QmixConfig(ConfigModel):

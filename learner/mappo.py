@@ -35,6 +35,7 @@ from learner.policy import Policy
 from learner.state_features import EntitySets
 from learner.learner_state import counters_state, load_counters
 from learner.rows import StateRows as _Rows
+from learner.sequences import minibatch_rows
 from learner.update import UpdateStats
 from learner.weights_io import policy_bytes
 
@@ -212,8 +213,7 @@ class MappoLearner:
         totals: dict[str, float] = {}
         count = 0
         for _ in range(cfg.ppo_epochs):
-            for rows in np.array_split(self.rng.permutation(steps * n_envs), cfg.minibatches):
-                rows = np.sort(rows)
+            for rows in minibatch_rows(self.rng, steps, n_envs, self.config.minibatches, self.config.chunk_length):
                 agents = data.tensor((rows[:, None] * n_agents + np.arange(n_agents)).reshape(-1))
                 value_ids = data.tensor(rows) if self.centralised else agents
                 parts = self._minibatch(data, rows, agents, actions, behaviour, per_agent,
@@ -236,7 +236,8 @@ class MappoLearner:
         rows_t = data.tensor(rows)
         logits = actor_logits(self.policy, data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1),
                               data.recurrent[rows_t].flatten(0, 1),  # MAPPO's recurrent actor: from the stored state
-                              agents % data.n_agents)  # the agents' indices (model.agent_ids)
+                              agents % data.n_agents,  # the agents' indices (model.agent_ids)
+                              data.episode_start[rows_t].repeat_interleave(data.n_agents), cfg.chunk_length)
         mask = torch.ones(logits.shape[0], dtype=torch.bool, device=logits.device)
         log_prob = action_log_prob(logits, actions[agents])
         actor = ppo_clip_loss(log_prob, behaviour[agents], advantages[agents], mask, cfg.clip_eps)

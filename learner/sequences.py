@@ -26,7 +26,7 @@ import torch
 
 from learner.observations import AgentObservations
 
-TokenStep = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+TokenStep = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], tuple[torch.Tensor, torch.Tensor]]
 """codes f_t [M, d], state [M, Dr], agent index [M] -> tokens [M, d], next state [M, Dr] (``Policy.tokens``)."""
 
 
@@ -51,12 +51,23 @@ def window_batch(windows: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(windows.T).reshape(-1)
 
 
+def minibatch_rows(rng: np.random.Generator, steps: int, n_envs: int, minibatches: int, length: int = 0
+                   ) -> list[np.ndarray]:
+    """One epoch's minibatches of a batch's state rows: ``minibatches`` random parts of the T * E rows (each
+    sorted), or with ``length`` L > 0 of its (T / L) E windows (:func:`window_rows`), each part's rows
+    time-major [L, C] (:func:`window_batch`)."""
+    if not length:
+        return [np.sort(rows) for rows in np.array_split(rng.permutation(steps * n_envs), minibatches)]
+    windows = window_rows(steps, n_envs, length)  # [C, L]
+    return [window_batch(windows[np.sort(part)]) for part in np.array_split(rng.permutation(len(windows)), minibatches)]
+
+
 def scan_memory(
-    tokens: TokenStep, memory_size: int, codes: torch.Tensor, stored: torch.Tensor, agent: torch.Tensor,
+    tokens: TokenStep, memory_size: int, codes: torch.Tensor, stored: torch.Tensor, agent: torch.Tensor | None,
     starts: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Run the memory along L steps of M agents, time-major: codes [L, M, d], the stored states [L, M, Dr]
-    (the memory's first ``memory_size`` columns, then the previous action's one-hot), agent indices [L, M],
+    (the memory's first ``memory_size`` columns, then the previous action's one-hot), agent indices [L, M] (or None),
     starts bool [L, M] -> the tokens [L, M, d], the state each step read [L, M, Dr] and the one each step left
     [L, M, Dr]. Step 0 reads its stored state, and so does a step where an episode starts; every other step
     reads the memory its predecessor left. The previous-action columns are always the stored ones (they are
@@ -67,7 +78,7 @@ def scan_memory(
         if k:
             memory = torch.where(starts[k, :, None], stored[k, :, :memory_size], memory)
         state = torch.cat([memory.to(stored.dtype), stored[k, :, memory_size:]], dim=-1)  # [M, Dr]
-        token, after = tokens(codes[k], state, agent[k])
+        token, after = tokens(codes[k], state, None if agent is None else agent[k])
         memory = after[:, :memory_size]
         out_tokens.append(token)
         read.append(state)

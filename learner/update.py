@@ -56,7 +56,7 @@ from learner.phase_clock import PhaseClock
 from learner.policy import Policy
 from learner.precision import resolve
 from learner.rows import Forward, StateRows, forward, scatter_flat, state_values
-from learner.sequences import window_batch, window_rows
+from learner.sequences import minibatch_rows
 from learner.state_features import aux_state_targets
 from learner.targets import TargetRequest, shared_target_pass
 from learner.train_config import DecompositionTarget, LearnerConfig, StalePolicy
@@ -166,7 +166,7 @@ class Learner:
         count = 0
         for epoch in range(self.config.passes):
             train_actor = epoch < self.config.epochs and self.updates >= self.config.actor_warmup_updates
-            for rows in self._minibatches(steps, n_envs):
+            for rows in minibatch_rows(self.rng, steps, n_envs, self.config.minibatches, self.config.sequence_length):
                 parts = self._minibatch_loss(targets, rows, train_actor)
                 self._optimise(parts["total"])
                 for name, value in parts.items():
@@ -283,16 +283,6 @@ class Learner:
         if cfg.target is ReturnTarget.LAMBDA:
             return lambda_returns(reward, next_values, terminated, episode_end, cfg.gamma, cfg.td_lambda)
         return n_step_returns(reward, next_values, terminated, episode_end, cfg.gamma, cfg.n_step)
-
-    def _minibatches(self, steps: int, n_envs: int) -> list[np.ndarray]:
-        """One epoch's minibatches of state rows: ``minibatches`` random parts of the T * E rows, or with
-        ``sequence_length`` L of the (T / L) E windows, each part's rows time-major [L, C] (``learner.sequences``)."""
-        length = self.config.sequence_length
-        if not length:
-            return [np.sort(rows) for rows in np.array_split(self.rng.permutation(steps * n_envs), self.config.minibatches)]
-        windows = window_rows(steps, n_envs, length)  # [C, L]
-        return [window_batch(windows[np.sort(part)])
-                for part in np.array_split(self.rng.permutation(len(windows)), self.config.minibatches)]
 
     def _minibatch_loss(self, targets: BatchTargets, rows: np.ndarray, train_actor: bool = True) -> dict[str, torch.Tensor]:
         """The SOS-MARL loss of the minibatch ``rows`` (state rows of the batch; windows with ``sequence_length``)

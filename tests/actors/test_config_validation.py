@@ -106,6 +106,12 @@ def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
      r"learner.sequence_length \(5\) must divide rollout.length \(32\)"),
     ({"model": {"recurrent": True}, "learner": {"sequence_length": 32, "minibatches": 8},
       "rollout": {"envs_per_worker": 4}}, r"learner.minibatches \(8\) must not exceed the 4 windows"),
+    ({"algorithm": "mappo", "grouping": {"mode": "none"}, "probe": {"num_workers": 0}, "model": {"recurrent": True},
+      "learner": {"sequence_length": 8}}, "learner.sequence_length is SOS-MARL's learner's"),
+    ({"algorithm": "ippo", "grouping": {"mode": "none"}, "probe": {"num_workers": 0},
+      "baselines": {"mappo": {"chunk_length": 8}}}, "baselines.mappo.chunk_length needs model.recurrent=true"),
+    ({"algorithm": "mappo", "grouping": {"mode": "none"}, "probe": {"num_workers": 0}, "model": {"recurrent": True},
+      "baselines": {"mappo": {"chunk_length": 10}}}, r"baselines.mappo.chunk_length \(10\) must divide"),
 ])
 def test_sequence_training_settings_are_checked_early(settings: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message):

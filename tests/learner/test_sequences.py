@@ -11,11 +11,14 @@ import torch
 
 from env_server.scenarios import get_scenario
 from learner.batch import TrajectoryBatch
+from learner.agent_nets import agent_encodings
+from learner.baseline_config import MappoConfig
 from learner.config import GroupingConfig, GroupingMode, LossConfig, ModelConfig
 from learner.networks.actor import action_log_prob
+from learner.mappo import MappoLearner
 from learner.policy import Policy
 from learner.rows import StateRows, forward
-from learner.sequences import episode_starts, scan_memory, window_batch, window_rows
+from learner.sequences import episode_starts, minibatch_rows, scan_memory, window_batch, window_rows
 from learner.train_config import LearnerConfig
 from learner.update import Learner
 from tests.learner.world_batches import WorldRollout
@@ -48,6 +51,17 @@ def test_windows_tile_the_batch_and_are_laid_out_time_major() -> None:
     assert sorted(windows.reshape(-1).tolist()) == list(range(8))
     with pytest.raises(ValueError, match="windows of 3 steps do not tile 4 steps"):
         window_rows(4, 2, 3)
+
+
+def test_minibatches_cover_the_rows_once_as_rows_or_as_whole_windows() -> None:
+    rows = minibatch_rows(np.random.default_rng(0), steps=4, n_envs=3, minibatches=2)
+    expected = np.array_split(np.random.default_rng(0).permutation(12), 2)  # the draws of the row-wise learner
+    assert [r.tolist() for r in rows] == [sorted(e.tolist()) for e in expected]
+    parts = minibatch_rows(np.random.default_rng(0), steps=4, n_envs=3, minibatches=2, length=2)
+    assert sorted(np.concatenate(parts).tolist()) == list(range(12)) and [len(p) for p in parts] == [6, 6]
+    windows = {tuple(w) for w in window_rows(4, 3, 2).tolist()}
+    for part in parts:  # time-major [L, C]: column c is one window
+        assert all(tuple(col) in windows for col in part.reshape(2, -1).T.tolist())
 
 
 def _reference_scan(policy: Policy, codes: torch.Tensor, stored: torch.Tensor, agent: torch.Tensor,
@@ -174,3 +188,49 @@ def test_a_learner_trains_on_windows_and_moves_the_memory() -> None:
     stats = learner.update(batch)
     assert not stats.dropped and np.isfinite(list(stats.losses.values())).all()
     assert any(not torch.equal(before[k], v) for k, v in policy.recurrent.state_dict().items())
+
+
+# ---------------------------------------------------------------- the baselines' per-agent networks (MAPPO chunks)
+
+NONE = GroupingConfig(mode=GroupingMode.NONE)
+
+
+def test_a_per_agent_sequence_carries_the_memory_as_the_rollout_did() -> None:
+    world, batch = _world_batch()
+    policy = _opened(Policy(MODEL, NONE, seed=4))
+    data = StateRows.of(batch)
+    rows = window_batch(window_rows(batch.steps, batch.n_envs, 4)[[1, 4]])  # [L = 4, C = 2]
+    rows_t = data.tensor(rows)
+    grid, box_mask = data.grid[rows_t].flatten(0, 1), data.box_mask[rows_t].flatten(0, 1)
+    stored, agent = data.recurrent[rows_t].flatten(0, 1), torch.arange(batch.n_agents).repeat(len(rows))
+    starts = data.episode_start[rows_t].repeat_interleave(batch.n_agents)
+    with torch.no_grad():
+        encoded, _, left = agent_encodings(policy, grid, box_mask, stored, agent, starts, sequence=4)
+        # By hand: one step at a time, each step from what the one before left unless its episode starts.
+        memory, size, by_hand = stored[: 2 * batch.n_agents], policy.memory_size, []
+        for k in range(4):
+            part = slice(k * 2 * batch.n_agents, (k + 1) * 2 * batch.n_agents)
+            state = stored[part].clone()
+            if k:
+                keep = ~starts[part]
+                state[keep, :size] = memory[keep, :size]
+            step, _, memory = agent_encodings(policy, grid[part], box_mask[part], state, agent[part])
+            by_hand.append(step)
+    torch.testing.assert_close(encoded, torch.cat(by_hand))
+    assert left.shape == stored.shape
+    with pytest.raises(ValueError, match="a sequence needs its episode starts"):
+        agent_encodings(policy, grid, box_mask, stored, agent, sequence=4)
+
+
+@pytest.mark.parametrize("centralised", [True, False])
+def test_mappo_trains_its_memory_on_chunks(centralised: bool) -> None:
+    world = WorldRollout(MODEL, NONE, dataclasses.replace(get_scenario("close-1b2a-10"), max_steps=5), n_envs=3,
+                         steps=8, seed=3)
+    learner = MappoLearner(Policy(MODEL, NONE, seed=0), MappoConfig(ppo_epochs=2, minibatches=2, chunk_length=4),
+                           seed=1, centralised=centralised)
+    world.set_weights(learner.weights())
+    batch = world.next_batch()
+    before = {k: v.clone() for k, v in learner.policy.recurrent.state_dict().items()}
+    stats = learner.update(batch)
+    assert not stats.dropped and all(np.isfinite(list(stats.losses.values())))
+    assert any(not torch.equal(before[k], v) for k, v in learner.policy.recurrent.state_dict().items())
