@@ -3,9 +3,9 @@
 Without it every state row of a batch is its own sample: the memory's state h_{t-1} is the one the rollout
 stored, and the gradient goes through one step of the GRU (R2D2's stored state, no burn-in). With it:
 
-1. :meth:`learner.rows.StateRows.refreshed`: one pass of the current networks (no gradient) runs the memory along each copy
-   of the batch from its first row's stored state, zeroing it where an episode starts, and replaces every
-   row's stored state with the one the current weights give. Every later pass (the targets, the pre-pass,
+1. :meth:`learner.rows.StateRows.refreshed`: one pass of the current networks (no gradient) runs the memory
+   along each copy of the batch from its first row's stored state, zeroing it where an episode starts, and
+   replaces every row's stored state with the one the current weights give. Every later pass (the targets, the pre-pass,
    the critic replay's copy of the batch) reads these fresher states.
 2. The PPO epochs draw minibatches of whole windows of L consecutive steps of one copy (:func:`window_rows`),
    laid out time-major [L, C], and the memory runs along each window (:func:`scan_tokens`): backpropagation
@@ -13,7 +13,9 @@ stored, and the gradient goes through one step of the GRU (R2D2's stored state, 
    the stored one (zero) wherever an episode starts inside the window (:func:`episode_starts`).
 
 With the refreshed states a window's pass equals the row-wise pass at the update's first step (same weights,
-same states), so the pre-pass's log-probabilities stay the ratio's denominator. Shapes: rows r = t * E + e,
+same states), so the pre-pass's log-probabilities stay the ratio's denominator. MAPPO and IPPO
+(``baselines.mappo.chunk_length``) take step 2 alone, as the reference's recurrent policy trains: chunks from
+the states stored at their first steps. Shapes: rows r = t * E + e,
 agents r * N + i (``learner.rows``); a window's agents are [L, M], M = C * N.
 """
 
