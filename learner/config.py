@@ -99,6 +99,12 @@ class ModelConfig(ConfigModel):
     """Entity-set pooling of the global-state encoder."""
     scoring_hidden: int = Field(32, ge=1)
     """Hidden width of the affect GRU and of the related-score MLP."""
+    related_prior: float | None = Field(None, gt=0, lt=1)
+    """Start the related score at this value for every pair (its head's last layer: weights zero, bias
+    logit(prior)); None: the head's default initialisation, w = 0.40-0.54 by seed, below tau = 0.5 for every pair
+    in 4 of 5 seeds (issue 23). Above ``grouping.tau`` the learned grouping starts as the distance grouping
+    (every neighbour pair an edge) and prunes the pairs its labels say are not coupled, instead of waiting for
+    positives that no grouped play makes."""
     mask_wall_moves: bool = True
     """Mask moves into a wall out of the actor's choices and out of the critic's max over actions
     (``learner.networks.action_mask``): they are no-ops, and a greedy policy that picks one loops forever."""
@@ -227,6 +233,18 @@ class AdvantageForm(enum.Enum):
     its group, so the real returns teach it directly, in the batch that saw them."""
 
 
+class RelatedLoss(enum.Enum):
+    """How the related score w is fitted to the probe's pair labels (``learner.losses.related_loss``)."""
+
+    MSE = "mse"
+    """The paper's squared error: on rare positives it learns about their base rate (issue 23)."""
+    BCE = "bce"
+    """Binary cross-entropy against the (soft) labels."""
+    BALANCED_BCE = "balanced_bce"
+    """Binary cross-entropy in which the positive and the negative label mass of a minibatch weigh half each:
+    a pair that is coupled once in 15 counts as much as the 14 that are not."""
+
+
 class LossConfig(ConfigModel):
     """Coefficients and targets of the SOS-MARL losses (DESIGN.md 3.4)."""
 
@@ -275,7 +293,9 @@ class LossConfig(ConfigModel):
     affect_coef: float = Field(1.0, ge=0)
     """Weight of the affect-score MSE."""
     related_coef: float = Field(1.0, ge=0)
-    """Weight of the related-score MSE."""
+    """Weight of the related-score loss."""
+    related_loss: RelatedLoss = RelatedLoss.MSE
+    """How w is fitted to the pair labels (see RelatedLoss); the paper's MSE by default."""
     normalise_advantages: bool = False
     """Normalise each advantage (critic and GAE) to zero mean, unit std over the valid agents of a minibatch.
     Off by default: with a nearly flat critic, normalisation turns its small systematic preference for

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 
 from learner.advantages import masked_mean
+from learner.config import RelatedLoss
 
 
 def ppo_clip_loss(
@@ -92,6 +93,27 @@ def aux_state_loss(predicted: torch.Tensor, target: torch.Tensor, mask: torch.Te
     return masked_mean(error, mask)
 
 
+def related_loss(w: torch.Tensor, label: torch.Tensor, mask: torch.Tensor, kind: RelatedLoss = RelatedLoss.MSE,
+                 eps: float = 1e-6) -> torch.Tensor:
+    """The related score's loss: w [P] in (0, 1) against soft labels [P] in [0, 1] on the valid pairs ``mask``
+    [P]. MSE; BCE -[y log w + (1 - y) log(1 - w)] averaged; balanced BCE: the positive part
+    -sum(y log w) / sum(y) and the negative part -sum((1 - y) log(1 - w)) / sum(1 - y), half each (a part
+    without label mass is left out)."""
+    label = label.detach()
+    if kind is RelatedLoss.MSE:
+        return masked_mean((w - label) ** 2, mask)
+    w = w.clamp(eps, 1.0 - eps)
+    positive, negative = -label * torch.log(w), -(1.0 - label) * torch.log1p(-w)  # [P] each
+    if kind is RelatedLoss.BCE:
+        return masked_mean(positive + negative, mask)
+    m = mask.to(w.dtype)
+    pos_mass, neg_mass = (label * m).sum(), ((1.0 - label) * m).sum()
+    parts = [(positive * m).sum() / pos_mass.clamp(min=eps) * (pos_mass > 0),
+             (negative * m).sum() / neg_mass.clamp(min=eps) * (neg_mass > 0)]
+    present = (pos_mass > 0).to(w.dtype) + (neg_mass > 0).to(w.dtype)
+    return (parts[0] + parts[1]) / present.clamp(min=1.0)
+
+
 def scoring_losses(
     sigma: torch.Tensor,
     sigma_label: torch.Tensor,
@@ -99,8 +121,9 @@ def scoring_losses(
     w: torch.Tensor,
     w_label: torch.Tensor,
     w_mask: torch.Tensor,
+    related: RelatedLoss = RelatedLoss.MSE,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """MSE of the affect score (sigma [...] vs labels, mask) and the related score (w [P] vs labels, mask)."""
+    """MSE of the affect score (sigma [...] vs labels, mask) and :func:`related_loss` of the related score (w [P]
+    vs labels, mask)."""
     affect = masked_mean((sigma - sigma_label.detach()) ** 2, sigma_mask)
-    related = masked_mean((w - w_label.detach()) ** 2, w_mask)
-    return affect, related
+    return affect, related_loss(w, w_label, w_mask, related)

@@ -218,7 +218,8 @@ def scoring_step(
     """
     out = _forward(policy, batch)
     affect_loss, related_loss = scoring_losses(
-        out["sigma"], out["sigma_label"], out["sigma_mask"], out["w"], out["w_label"], out["w_mask"]
+        out["sigma"], out["sigma_label"], out["sigma_mask"], out["w"], out["w_label"], out["w_mask"],
+        loss_config.related_loss,
     )
     loss = loss_config.affect_coef * affect_loss + loss_config.related_coef * related_loss
     optimizer.zero_grad(set_to_none=True)

@@ -5,11 +5,13 @@ step while acting, the hidden state carried by the caller) and an MLP on its
 hidden state. RS scores a candidate pair from both agents' codes and
 histories and their relative position; it is symmetric by construction
 (w_ij = w_ji exactly): the pair enters only through u_i + u_j, u_i * u_j
-and |pos_i - pos_j|. Both take detached codes: their MSE losses train them
+and |pos_i - pos_j|. Both take detached codes: their losses train them
 without reshaping the policy's encoder.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -70,6 +72,10 @@ class RelatedScorer(nn.Module):
         hidden = config.scoring_hidden
         self.embed = nn.Sequential(nn.Linear(config.embed_dim + hidden, hidden), nn.ReLU())
         self.head = nn.Sequential(nn.Linear(2 * hidden + 3, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        if config.related_prior is not None:  # w = prior for every pair until the labels move it
+            last = self.head[-1]
+            nn.init.zeros_(last.weight)
+            nn.init.constant_(last.bias, math.log(config.related_prior / (1.0 - config.related_prior)))
 
     def agent_features(self, codes: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
         """u_i [B, Hs] from codes [B, d] and affect GRU states [B, Hs]."""

@@ -14,12 +14,14 @@ from learner.advantages import (
     normalise_advantages,
     sequential_advantages,
 )
+from learner.config import RelatedLoss
 from learner.losses import (
     approx_kl,
     aux_state_loss,
     entropy_bonus,
     ppo_clip_loss,
     recursive_decomposition_loss,
+    related_loss,
     scoring_losses,
     td_loss,
 )
@@ -222,6 +224,43 @@ def test_scoring_losses_match_loop() -> None:
     affect, related = scoring_losses(sigma, sigma_label, sigma_mask, w, w_label, w_mask)
     assert affect.item() == pytest.approx(sum(ref_a) / len(ref_a), rel=1e-5)
     assert related.item() == pytest.approx(sum(ref_r) / len(ref_r), rel=1e-5)
+
+
+@pytest.mark.parametrize("kind", list(RelatedLoss))
+def test_the_related_losses_match_loops(kind: RelatedLoss) -> None:
+    gen = _rng(8)
+    w = torch.rand(30, generator=gen) * 0.98 + 0.01
+    label = torch.where(torch.rand(30, generator=gen) < 0.2, torch.rand(30, generator=gen), torch.zeros(30))
+    mask = torch.rand(30, generator=gen) > 0.3
+    valid = [p for p in range(30) if mask[p]]
+    y, x = {p: float(label[p]) for p in valid}, {p: float(w[p]) for p in valid}
+    pos = {p: -y[p] * math.log(x[p]) for p in valid}
+    neg = {p: -(1 - y[p]) * math.log(1 - x[p]) for p in valid}
+    if kind is RelatedLoss.MSE:
+        expected = sum((x[p] - y[p]) ** 2 for p in valid) / len(valid)
+    elif kind is RelatedLoss.BCE:
+        expected = sum(pos[p] + neg[p] for p in valid) / len(valid)
+    else:
+        expected = 0.5 * (sum(pos.values()) / sum(y.values()) + sum(neg.values()) / sum(1 - v for v in y.values()))
+    assert related_loss(w, label, mask, kind).item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_the_balanced_related_loss_weighs_the_rare_positives_as_much_as_the_negatives() -> None:
+    w = torch.tensor([0.9, 0.2, 0.5])
+    both = related_loss(w, torch.tensor([1.0, 0.0, 0.0]), torch.ones(3, dtype=torch.bool), RelatedLoss.BALANCED_BCE)
+    assert both.item() == pytest.approx(0.5 * (-math.log(0.9) + 0.5 * (-math.log(0.8) - math.log(0.5))), rel=1e-6)
+    # A minibatch without positives: the negative part alone (no 0/0).
+    none = related_loss(w, torch.zeros(3), torch.ones(3, dtype=torch.bool), RelatedLoss.BALANCED_BCE)
+    assert none.item() == pytest.approx((-math.log(0.1) - math.log(0.8) - math.log(0.5)) / 3, rel=1e-6)
+    # One positive among 19 negatives: each class carries half the loss, so the positive's gradient is 10x the
+    # plain BCE's (-0.5 / w against -1 / (20 w)) and each negative's 10/19 of it.
+    w = torch.full((20,), 0.1, requires_grad=True)
+    label = torch.zeros(20)
+    label[0] = 1.0
+    related_loss(w, label, torch.ones(20, dtype=torch.bool), RelatedLoss.BALANCED_BCE).backward()
+    assert w.grad is not None
+    assert w.grad[0].item() == pytest.approx(-0.5 / 0.1, rel=1e-5)
+    torch.testing.assert_close(w.grad[1:], torch.full((19,), 0.5 / 19 / 0.9))
 
 
 def test_advantage_helpers_match_loop() -> None:

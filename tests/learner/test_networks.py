@@ -329,6 +329,13 @@ def test_related_score_is_symmetric_and_bounded() -> None:
     assert torch.all((w >= 0) & (w <= 1))
 
 
+def test_a_related_prior_starts_every_pair_at_it() -> None:
+    scorer = RelatedScorer(SMALL.replace(related_prior=0.9))
+    features = scorer.agent_features(torch.randn(6, SMALL.embed_dim), torch.randn(6, SMALL.scoring_hidden))
+    w = scorer(features, torch.randint(0, 10, (6, 2)), torch.tensor([[0, 1], [2, 5], [3, 4]]), 3.0)
+    torch.testing.assert_close(w, torch.full((3,), 0.9))
+
+
 def test_affect_sequence_equals_stepping_with_resets() -> None:
     scorer = AffectScorer(SMALL)
     codes = torch.randn(5, 3, SMALL.embed_dim)

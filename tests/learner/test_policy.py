@@ -254,3 +254,16 @@ def test_initial_weights_depend_on_the_seed_alone() -> None:
     torch.manual_seed(1)
     torch.rand(1000)
     assert torch.equal(torch.rand(1), after)  # building policies left the global generator where it was
+
+
+def test_with_a_related_prior_above_tau_the_untrained_learned_grouping_is_the_distance_grouping() -> None:
+    rng = np.random.default_rng(0)
+    grid = (rng.random((4, 5, 9, 11, 11)) < 0.15).astype(np.uint8)
+    box_mask, agent_pos = rng.random((4, 5, X)) < 0.6, rng.integers(0, 8, size=(4, 5, 2))
+    model = MODEL.replace(related_prior=0.9)
+    auto = Policy(model, GroupingConfig(mode=GroupingMode.AUTO), seed=5).act(grid, box_mask, agent_pos).groups
+    distance = Policy(model, GroupingConfig(mode=GroupingMode.DISTANCE), seed=5).act(grid, box_mask, agent_pos).groups
+    assert np.array_equal(auto.group_id, distance.group_id) and (auto.group_id != np.arange(5)).any()
+    # Without the prior this seed's untrained scorer puts every pair below tau and groups none (issue 23).
+    plain = Policy(MODEL, GroupingConfig(mode=GroupingMode.AUTO), seed=5).act(grid, box_mask, agent_pos).groups
+    assert (plain.group_id == np.arange(5)).all()
