@@ -22,7 +22,7 @@ import torch
 from learner.policy import Policy
 from learner.weights_io import policy_bytes
 
-__all__ = ["PolicyAverage"]
+__all__ = ["PolicyAverage", "uniform_average"]
 
 
 class PolicyAverage:
@@ -57,3 +57,23 @@ class PolicyAverage:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.averaged.load_state_dict(state)
+
+
+@torch.no_grad()
+def uniform_average(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """The uniform average of K policies' weights (state dicts of one architecture): every floating-point tensor
+    averaged, integer buffers taken from the last (stochastic weight averaging over checkpoints, Izmailov et al.
+    2018, where the EMA above weighs the recent updates most)."""
+    if not states:
+        raise ValueError("no weights to average")
+    names = list(states[-1])
+    if any(list(state) != names for state in states):
+        raise ValueError("the weights to average are not of one architecture (their tensors differ)")
+    out = {}
+    for name in names:
+        last = states[-1][name]
+        if last.dtype.is_floating_point:
+            out[name] = torch.stack([state[name].to(torch.float64) for state in states]).mean(0).to(last.dtype)
+        else:
+            out[name] = last.clone()
+    return out

@@ -7,7 +7,7 @@ import torch
 
 from learner.config import ConfigError, GroupingConfig, GroupingMode, LossConfig, ModelConfig
 from learner.policy import Policy
-from learner.policy_average import PolicyAverage
+from learner.policy_average import PolicyAverage, uniform_average
 from learner.train_config import LearnerConfig
 from learner.trainer import POLICY_AVERAGE_KEY, Trainer
 from learner.update import UpdateStats
@@ -105,3 +105,22 @@ def test_the_trainer_evaluates_the_average_acts_with_the_newest_and_checkpoints_
     fresh = Trainer(_PerturbingLearner(_policy(3)), LearnerConfig(ema_decay=0.5), LossConfig(), label_window=4)  # type: ignore[arg-type]
     fresh.load_state_dict(off.state_dict())
     torch.testing.assert_close(_first_weight(fresh.eval_weights()), _first_weight(off.weights()))
+
+
+def test_the_uniform_average_of_checkpoints_is_the_mean_of_each_weight() -> None:
+    policies = [Policy(TINY, GroupingConfig(mode=GroupingMode.SINGLE), seed=s) for s in range(3)]
+    states = [p.state_dict() for p in policies]
+    average = uniform_average(states)
+    for name, value in average.items():
+        if value.dtype.is_floating_point:
+            expected = (states[0][name] + states[1][name] + states[2][name]) / 3
+            torch.testing.assert_close(value, expected, rtol=1e-6, atol=1e-7)
+        else:
+            assert torch.equal(value, states[-1][name])
+    fresh = Policy(TINY, GroupingConfig(mode=GroupingMode.SINGLE), seed=9)
+    fresh.load_state_dict(average)  # a policy of the same architecture takes it
+    other = Policy(TINY.replace(recurrent=True), GroupingConfig(mode=GroupingMode.SINGLE)).state_dict()
+    with pytest.raises(ValueError, match="not of one architecture"):
+        uniform_average([states[0], other])
+    with pytest.raises(ValueError, match="no weights to average"):
+        uniform_average([])
