@@ -203,6 +203,11 @@ class GroupingConfig(ConfigModel):
     """v: only agents at Euclidean cell distance < v are candidate pairs."""
     max_group_size: int = Field(4, ge=1)
     """Cap on the size of a group in auto, random and distance modes (single mode ignores it)."""
+    keep_margin: float = Field(0.0, ge=0, le=1)
+    """Hysteresis of the learned grouping (auto mode): a pair that was in one group at the previous step stays
+    an edge while w > tau - keep_margin, and ranks above the new pairs, so that groups do not flicker with w's
+    noise around tau (issue 23); 0 = off. Each agent's previous group rides in the policy's hidden array (one
+    column after the affect GRU's state: group id + 1, 0 at an episode's start)."""
     order: DecisionOrder = DecisionOrder.AFFECT
     """The decision order inside a group (random mode draws sigma at random, so ``affect`` is a random order
     there); ``index`` where no probe workers train the affect scorer."""

@@ -293,6 +293,16 @@ def _group_kernel(
     return labels, _order_kernel(labels, sigma, n_envs, n)
 
 
+def kept_scores(pairs: np.ndarray, w: np.ndarray, previous: np.ndarray, margin: float) -> np.ndarray:
+    """Hysteresis (``GroupingConfig.keep_margin``): candidate pairs int64 [P, 2] (flat ids), their scores w [P]
+    and each agent's group at the previous step ``previous`` int [B] (id + 1; 0: none) -> w float32 [P] with
+    ``margin`` added where both ends were in one group (such a pair stays an edge while w > tau - margin and is
+    taken before the new pairs; pairs never cross copies, so equal ids mean one group)."""
+    ends = np.asarray(previous)[pairs]  # [P, 2]
+    kept = (ends[:, 0] == ends[:, 1]) & (ends[:, 0] > 0)
+    return (np.asarray(w, np.float32) + np.float32(margin) * kept).astype(np.float32)
+
+
 def random_scores(rng: np.random.Generator, n_envs: int, n_agents: int, n_pairs: int) -> tuple[np.ndarray, np.ndarray]:
     """Rand-group scores: sigma float32 [E, N] and w float32 [P], uniform in [0, 1]."""
     sigma = rng.random((n_envs, n_agents), dtype=np.float32)

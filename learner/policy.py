@@ -21,7 +21,8 @@ import torch
 from torch import nn
 
 from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig
-from learner.grouping import GroupAssignment, build_group_index, group_agents, neighbour_pairs, random_scores
+from learner.grouping import (GroupAssignment, build_group_index, group_agents, kept_scores, neighbour_pairs,
+                              random_scores)
 from learner.networks.action_mask import wall_moves_allowed
 from learner.networks.actor import SequentialActor
 from learner.networks.critic import GroupCritic, expected_q, taken_q
@@ -52,8 +53,8 @@ class PolicyOutput:
     q_taken: np.ndarray | None
     """float32 [E, N]: Q^m of each agent's action (None unless asked for)."""
     hidden: np.ndarray
-    """float32 [E, N, H]: the affect GRU's state and the recurrent state (``Policy.hidden_size``) to pass to the
-    next call (zero it where an episode restarts)."""
+    """float32 [E, N, H]: the affect GRU's state, the previous groups (``grouping.keep_margin``) and the recurrent
+    state (``Policy.hidden_size``) to pass to the next call (zero it where an episode restarts)."""
 
 
 @dataclass(frozen=True)
@@ -164,9 +165,16 @@ class Policy(nn.Module):
         return 0 if self.recurrent is None else self.recurrent.hidden_size
 
     @property
+    def _group_size(self) -> int:
+        """Dk: the previous step's group of each agent (1 column with ``grouping.keep_margin`` in auto mode)."""
+        cfg = self.grouping_config
+        return int(cfg.mode is GroupingMode.AUTO and cfg.keep_margin > 0)
+
+    @property
     def hidden_size(self) -> int:
-        """H: width of the hidden array the caller carries, the affect GRU's state then the recurrent state."""
-        return self.affect.hidden_size + self.recurrent_size
+        """H: width of the hidden array the caller carries: the affect GRU's state [Hs], the previous group [Dk],
+        the recurrent state [Dr]."""
+        return self.affect.hidden_size + self._group_size + self.recurrent_size
 
     def initial_hidden(self, n_envs: int, n_agents: int) -> np.ndarray:
         """Zero hidden state float32 [E, N, H] (a fresh episode)."""
@@ -175,7 +183,7 @@ class Policy(nn.Module):
     def split_hidden(self, hidden: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """hidden [..., H] -> the affect GRU's state [..., Hs] and the recurrent state [..., Dr] (views)."""
         hs = self.affect.hidden_size
-        return hidden[..., :hs], hidden[..., hs:]
+        return hidden[..., :hs], hidden[..., hs + self._group_size:]
 
     def _hidden_tensors(self, hidden: np.ndarray, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         """hidden float32 [E, N, H] -> the affect GRU's state [B, Hs] and the recurrent state [B, Dr], on the device."""
@@ -314,8 +322,13 @@ class Policy(nn.Module):
         # The scorers read the codes themselves (they are trained on them, learner.scoring_update).
         sigma, pairs, w, new_affect = self._score(codes, affect_t, agent_pos)
         tokens, new_recurrent = self.tokens(codes, recurrent_t, agent_indices(*agent_pos.shape[:2], self.device))
-        new_hidden = torch.cat([new_affect, new_recurrent.to(new_affect.dtype)], dim=-1)  # [B, H]
-        return tokens, group_agents(self.grouping_config, agent_pos, sigma, pairs, w), new_hidden
+        hs, kept = self.affect.hidden_size, self._group_size
+        if kept:  # hysteresis: the pairs grouped at the previous step keep their edges a while
+            w = kept_scores(pairs, w, np.asarray(hidden)[..., hs].reshape(-1), self.grouping_config.keep_margin)
+        groups = group_agents(self.grouping_config, agent_pos, sigma, pairs, w)
+        group_column = _as_tensor(groups.group_id.reshape(-1, 1)[:, :kept] + 1, self.device).to(new_affect.dtype)
+        new_hidden = torch.cat([new_affect, group_column, new_recurrent.to(new_affect.dtype)], dim=-1)  # [B, H]
+        return tokens, groups, new_hidden
 
     @torch.inference_mode()
     def form_groups(

@@ -69,12 +69,14 @@ def _assert_same_batch(ours: TrajectoryBatch, theirs: TrajectoryBatch) -> None:
             assert a == b, field.name
 
 
-@pytest.mark.parametrize(("mode", "memory"), [(GroupingMode.SINGLE, False), (GroupingMode.AUTO, False),
-                                              (GroupingMode.DISTANCE, True)])
-def test_the_learner_tests_world_batches_are_a_default_workers(mode: GroupingMode, memory: bool) -> None:
+@pytest.mark.parametrize(("mode", "memory", "keep"), [(GroupingMode.SINGLE, False, 0.0), (GroupingMode.AUTO, False, 0.0),
+                                                      (GroupingMode.DISTANCE, True, 0.0), (GroupingMode.AUTO, True, 0.2)])
+def test_the_learner_tests_world_batches_are_a_default_workers(mode: GroupingMode, memory: bool, keep: float) -> None:
     """Episodes of 9 steps end inside batches of 7, other weights arrive in between (with ``model.recurrent``
-    and ``model.last_action`` the stored recurrent states too)."""
-    grouping, scenario = GroupingConfig(mode=mode), dataclasses.replace(get_scenario("close-1b2a-10"), max_steps=9)
+    and ``model.last_action`` the stored recurrent states too; with ``grouping.keep_margin`` the previous groups
+    in the hidden array)."""
+    grouping = GroupingConfig(mode=mode, keep_margin=keep)
+    scenario = dataclasses.replace(get_scenario("close-1b2a-10"), max_steps=9)
     model = MODEL.replace(recurrent=memory, last_action=memory)
     torch.manual_seed(0)  # the initial weights of each one's policy
     worker = RolloutWorker(0, scenario, RolloutSettings(n_envs=4, rollout_length=7, seed=4, map_seed=0), model,

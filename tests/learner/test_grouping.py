@@ -11,6 +11,7 @@ from learner.grouping import (
     build_group_index,
     capped_components,
     group_agents,
+    kept_scores,
     neighbour_pairs,
     random_scores,
 )
@@ -164,6 +165,25 @@ def test_auto_mode_labels_and_decision_order() -> None:
     assert groups.order.tolist() == [[2, 0, 0, 1, 1]]
     assert groups.n_groups.tolist() == [2]
     np.testing.assert_array_equal(groups.sigma, sigma)
+
+
+def test_kept_pairs_stay_edges_within_the_margin() -> None:
+    pos = _single_env([(0, 0), (0, 1), (5, 5), (0, 2), (5, 6)])
+    pairs = neighbour_pairs(pos, 1.5)  # (0, 1), (1, 3), (2, 4)
+    w = np.array([0.45, 0.45, 0.45], np.float32)  # all just under tau = 0.5
+    previous = np.array([1, 1, 2, 3, 0])  # 0 and 1 were grouped; 1 and 3 were not; agent 4 had no group yet
+    kept = kept_scores(pairs, w, previous, 0.1)
+    np.testing.assert_allclose(kept, [0.55, 0.45, 0.45])
+    config = GroupingConfig(mode=GroupingMode.AUTO, tau=0.5)
+    sigma = np.zeros((1, 5), np.float32)
+    assert group_agents(config, pos, sigma, pairs, kept).group_id.tolist() == [[0, 0, 1, 2, 3]]
+    assert group_agents(config, pos, sigma, pairs, w).group_id.tolist() == [[0, 1, 2, 3, 4]]
+    # Slow reference: the margin goes exactly to the pairs whose two ends share a previous group id > 0.
+    rng = np.random.default_rng(0)
+    pairs = rng.integers(0, 12, (40, 2))
+    previous, w = rng.integers(0, 4, 12), rng.random(40).astype(np.float32)
+    expected = [w[p] + (0.2 if previous[a] == previous[b] and previous[a] > 0 else 0.0) for p, (a, b) in enumerate(pairs)]
+    np.testing.assert_allclose(kept_scores(pairs, w, previous, 0.2), expected, rtol=1e-6)
 
 
 def test_none_and_single_modes() -> None:

@@ -267,3 +267,25 @@ def test_with_a_related_prior_above_tau_the_untrained_learned_grouping_is_the_di
     # Without the prior this seed's untrained scorer puts every pair below tau and groups none (issue 23).
     plain = Policy(MODEL, GroupingConfig(mode=GroupingMode.AUTO), seed=5).act(grid, box_mask, agent_pos).groups
     assert (plain.group_id == np.arange(5)).all()
+
+
+def test_with_a_keep_margin_the_previous_groups_ride_in_the_hidden_array_and_hold_a_pair() -> None:
+    rng = np.random.default_rng(0)
+    grid = (rng.random((1, 2, 9, 11, 11)) < 0.15).astype(np.uint8)
+    box_mask, agent_pos = rng.random((1, 2, X)) < 0.6, np.array([[[3, 3], [3, 4]]])
+    grouping = GroupingConfig(mode=GroupingMode.AUTO, keep_margin=0.3)
+    policy = Policy(MODEL.replace(related_prior=0.45), grouping, seed=5)  # every pair at w = 0.45 < tau
+    plain = Policy(MODEL.replace(related_prior=0.45), GroupingConfig(mode=GroupingMode.AUTO), seed=5)
+    assert policy.hidden_size == plain.hidden_size + 1
+    first = policy.act(grid, box_mask, agent_pos)
+    assert first.groups.group_id.tolist() == [[0, 1]]  # w < tau: no group yet
+    affect, recurrent = policy.split_hidden(first.hidden)
+    np.testing.assert_array_equal(first.hidden[..., policy.affect.hidden_size], [[1, 2]])  # group id + 1
+    # Had the two been grouped at the previous step, the margin keeps them together at w = 0.45 > 0.5 - 0.3.
+    grouped = first.hidden.copy()
+    grouped[..., policy.affect.hidden_size] = 1
+    assert policy.act(grid, box_mask, agent_pos, grouped).groups.group_id.tolist() == [[0, 0]]
+    # The affect state and the recurrent state are where they were: the previous group sits between them.
+    np.testing.assert_allclose(affect, plain.split_hidden(plain.act(grid, box_mask, agent_pos).hidden)[0], rtol=1e-5,
+                               atol=1e-6)
+    assert recurrent.shape[-1] == policy.recurrent_size

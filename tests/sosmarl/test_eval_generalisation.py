@@ -38,7 +38,7 @@ def test_a_qmix_learner_checkpoint_acts_on_q(tmp_path: Path) -> None:
     from learner.config import to_dict
     from sosmarl.policy_files import load_policy
 
-    sets = [f"model.{k}={v}" for k, v in to_dict(TINY_MODEL).items()]
+    sets = [f"model.{k}={v}" for k, v in to_dict(TINY_MODEL).items() if v is not None]  # None: the default
     for algo in ("qmix", "mappo"):
         config = load_run_config(None, [*sets, f"algorithm={algo}", "grouping.mode=none", "probe.num_workers=0"])
         run_dir = RunDirectory(tmp_path / algo)
