@@ -17,7 +17,7 @@ from learner.networks.actor import SequentialActor
 from learner.networks.critic import GroupCritic
 from learner.networks.group_encoder import GroupEncoder
 from learner.networks.obs_encoder import ObsEncoder
-from learner.sequences import scan_memory
+from learner.sequences import scan_tokens
 
 
 class AgentNetworks(Protocol):
@@ -60,11 +60,7 @@ def agent_encodings(
     if sequence:
         if starts is None:
             raise ValueError("a sequence needs its episode starts")
-        seq = (sequence, -1)
-        tokens, _, left = scan_memory(policy.tokens, policy.memory_size, codes.reshape(*seq, codes.shape[-1]),
-                                      recurrent.reshape(*seq, recurrent.shape[-1]), None if agent is None else agent.reshape(seq),
-                                      starts.reshape(seq))
-        codes, state = tokens.reshape(codes.shape), left.reshape(recurrent.shape)
+        codes, state = scan_tokens(policy.tokens, policy.memory_size, sequence, codes, recurrent, agent, starts)
     else:
         codes, state = policy.tokens(codes, recurrent, agent)
     mask = torch.ones(codes.shape[0], 1, dtype=torch.bool, device=codes.device)

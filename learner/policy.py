@@ -227,7 +227,8 @@ class Policy(nn.Module):
         ``obs.sequence`` the memory run along their steps: ``learner.sequences``)."""
         codes = self.obs_encoder.encode(obs.patches, obs.box_mask)  # [B, d]
         if obs.sequence:
-            return scan_tokens(self.tokens, self.memory_size, codes, obs)
+            return scan_tokens(self.tokens, self.memory_size, obs.sequence, codes, obs.recurrent, obs.agent,
+                               obs.starts)[0]  # type: ignore[arg-type]  # set with sequence
         return self.tokens(codes, obs.recurrent, obs.agent)[0]
 
     def _score(

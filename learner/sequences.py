@@ -26,8 +26,6 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from learner.observations import AgentObservations
-
 TokenStep = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], tuple[torch.Tensor, torch.Tensor]]
 """codes f_t [M, d], state [M, Dr], agent index [M] -> tokens [M, d], next state [M, Dr] (``Policy.tokens``)."""
 
@@ -88,14 +86,15 @@ def scan_memory(
     return torch.stack(out_tokens), torch.stack(read), torch.stack(left)
 
 
-def scan_tokens(tokens: TokenStep, memory_size: int, codes: torch.Tensor, obs: AgentObservations) -> torch.Tensor:
-    """codes [B, d] of observations laid out as a sequence (``AgentObservations.sequence`` L, B = L * M) -> their
-    tokens [B, d], the memory run along each of the M agents' L steps (:func:`scan_memory`)."""
-    length = obs.sequence
-    assert obs.starts is not None
-    tokens_seq, _, _ = scan_memory(
-        tokens, memory_size, codes.reshape(length, -1, codes.shape[-1]),
-        obs.recurrent.reshape(length, -1, obs.recurrent.shape[-1]), obs.agent.reshape(length, -1),
-        obs.starts.reshape(length, -1),
-    )
-    return tokens_seq.reshape(codes.shape)
+def scan_tokens(
+    tokens: TokenStep, memory_size: int, length: int, codes: torch.Tensor, recurrent: torch.Tensor,
+    agent: torch.Tensor | None, starts: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`scan_memory` on a flat agent batch laid out as a sequence of ``length`` L steps (B = L * M,
+    time-major): codes [B, d], stored states [B, Dr], agent indices [B] (or None), starts bool [B] -> the tokens
+    [B, d] and the state each step left [B, Dr]."""
+    seq = (length, -1)
+    out, _, left = scan_memory(tokens, memory_size, codes.reshape(*seq, codes.shape[-1]),
+                               recurrent.reshape(*seq, recurrent.shape[-1]),
+                               None if agent is None else agent.reshape(seq), starts.reshape(seq))
+    return out.reshape(codes.shape), left.reshape(recurrent.shape)
