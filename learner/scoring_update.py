@@ -32,7 +32,7 @@ from learner.config import ConfigError, LossConfig
 from learner.label_batch import LabelBatch
 from learner.losses import scoring_losses
 
-__all__ = ["ScoringBatch", "ScoringReplay", "predict_scores", "score_separation", "scoring_step"]
+__all__ = ["ScoringBatch", "ScoringReplay", "labels_as_batch", "predict_scores", "score_separation", "scoring_step"]
 
 
 @dataclass(frozen=True)
@@ -59,6 +59,16 @@ class ScoringBatch:
     """float32 [P, W]: related targets."""
     w_valid: np.ndarray
     """bool [P, W]: where the related targets count."""
+
+
+def labels_as_batch(batch: LabelBatch) -> ScoringBatch:
+    """One probe reply as a minibatch (every window step valid, every agent an affect sample), to score it."""
+    s, w = batch.sigma.shape
+    return ScoringBatch(
+        obs=batch.obs, box_mask=batch.box_mask, pos=batch.pos, hidden0=batch.hidden0, sigma=batch.sigma,
+        step_valid=np.ones((s, w), np.bool_), affect_sample=np.ones(s, np.bool_), pair=batch.pair, w=batch.w,
+        w_valid=batch.w_valid,
+    )
 
 
 class ScoringReplay:

@@ -104,6 +104,13 @@ class LearnerConfig(ConfigModel):
     """Agent windows per scoring minibatch."""
     label_replay_capacity: int = Field(4096, ge=1)
     """Agent windows kept in the label replay."""
+    heldout_pairs: int = Field(4096, ge=1)
+    """Pair-steps of the newest probe replies kept, each scored by the related net before it is trained on, for
+    the held-out precision and recall of w at tau (``learner.score_calibration``; metrics ``w_heldout_*``)."""
+    tau_target_precision: float = Field(0.6, ge=0, le=1)
+    """The precision whose tau the held-out pair-steps report (``w_tau_at_precision``, with the recall kept there):
+    what grouping.tau would have to be for that share of grouped pairs to be coupled (issue 23). Reported only;
+    grouping.tau stays as configured."""
     threads: int = Field(1, ge=1)
     """torch intra-op threads of the learner process."""
     precision: Precision = Precision.AUTO

@@ -23,7 +23,8 @@ from learner.config import LossConfig
 from learner.label_batch import LabelBatch
 from learner.policy import Policy
 from learner.policy_average import PolicyAverage
-from learner.scoring_update import ScoringReplay, scoring_step
+from learner.score_calibration import HeldOutScores
+from learner.scoring_update import ScoringReplay, labels_as_batch, predict_scores, scoring_step
 from learner.train_config import LearnerConfig
 from learner.update import Learner, UpdateStats
 
@@ -56,6 +57,7 @@ class Trainer:
         capacity = learner_config.label_replay_capacity
         self.replay = ScoringReplay(capacity, capacity, label_window)
         self.scoring_rng = np.random.default_rng(stream_seed(seed, Stream.SCORING))
+        self.heldout = HeldOutScores(learner_config.heldout_pairs)
         self.average = PolicyAverage(learner.policy, learner_config.ema_decay) if learner_config.ema_decay > 0 else None
 
     @classmethod
@@ -70,8 +72,13 @@ class Trainer:
         return self.learner.version
 
     def add_labels(self, batches: Iterable[LabelBatch]) -> int:
-        """Labelled samples (late ones too) into the scoring replay; returns its size."""
+        """Labelled samples (late ones too) into the scoring replay, each reply's pair-steps first scored by the
+        related net as held-out labels (``learner.score_calibration``); returns the replay's size."""
         for label_batch in batches:
+            if isinstance(self.learner, Learner) and label_batch.n_pairs and label_batch.w_valid.any():
+                _, w = predict_scores(self.learner.policy, labels_as_batch(label_batch))  # [P, W]
+                valid = label_batch.w_valid
+                self.heldout.add(w[valid], label_batch.w[valid])
             self.replay.add(label_batch)
         return len(self.replay)
 
@@ -98,7 +105,8 @@ class Trainer:
             for name, value in scoring_step(self.learner.policy, self.learner.scoring_optimizer, sample,
                                             self.loss).items():
                 totals[name] = totals.get(name, 0.0) + value / cfg.scoring_steps
-        return totals
+        tau = self.learner.policy.grouping_config.tau
+        return {**totals, **self.heldout.report(tau, cfg.tau_target_precision)}
 
     def continue_versions_after(self, version: int) -> None:
         """Number the current weights after ``version``: a learner restored from an older checkpoint must not

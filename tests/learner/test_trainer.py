@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from learner.baseline_config import BaselineConfig
 from learner.config import LossConfig, ModelConfig
 from learner.policy import Policy
+from learner.score_calibration import precision_recall
+from learner.scoring_update import labels_as_batch, predict_scores
 from learner.train_config import LearnerConfig
 from learner.trainer import Trainer
 from learner.update import UpdateStats
@@ -54,3 +57,23 @@ def test_scoring_steps_train_the_scoring_nets_from_the_replay() -> None:
     trainer.add_labels([make_batch(np.random.default_rng(1), s=12, p=6, w=4, first_id=0)])
     losses = trainer.scoring_steps()
     assert {"affect_loss", "related_loss"} <= set(losses) and all(np.isfinite(v) for v in losses.values())
+
+
+def test_each_reply_is_scored_before_it_is_trained_on_and_the_report_rides_with_the_scoring_losses() -> None:
+    torch.manual_seed(0)
+    policy = Policy(ModelConfig(scoring_hidden=HS))
+    config = LearnerConfig(scoring_batch=8, scoring_steps=1, heldout_pairs=64, tau_target_precision=0.5)
+    trainer = Trainer.build("sos", policy, config, LossConfig(), BaselineConfig(), label_window=4, seed=3)
+    batch = make_batch(np.random.default_rng(1), s=12, p=6, w=4, first_id=0)
+    _, before = predict_scores(policy, labels_as_batch(batch))  # [P, W], with the untrained net
+    trainer.add_labels([batch])
+    assert len(trainer.heldout) == 24
+    losses = trainer.scoring_steps()
+    positive = batch.w[batch.w_valid] > 0  # make_batch's labels: the first end's id, so pair 0 is negative
+    precision, recall = precision_recall(before[batch.w_valid], positive, policy.grouping_config.tau)
+    expected = {"w_heldout_recall": recall, "w_heldout_positive_rate": float(positive.mean())}
+    if not np.isnan(precision):
+        expected["w_heldout_precision"] = precision
+    for name, value in expected.items():
+        assert losses[name] == pytest.approx(value, abs=1e-6)
+    assert 0.0 <= losses["w_tau_at_precision"] <= 1.0
