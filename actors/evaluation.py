@@ -102,12 +102,14 @@ def evaluate_policy(
     match it (``actors.group_report``: one counterfactual sweep per copy and step, so off in training)."""
     layout = build_layout(scenario, map_seed)
     core = BoxPushCore(layout, n_envs=episodes, mode=scenario.mode, max_steps=scenario.max_steps,
-                       obs_boxes=policy.model_config.obs_boxes, seed=seed, auto_reset=False)
+                       obs_boxes=policy.model_config.obs_boxes, seed=seed, auto_reset=False,
+                       far_boxes=policy.model_config.far_boxes)
     report = GroupReport(policy.grouping_config.mode.value) if group_report else None
     hook = None
     if report is not None:
         truth = ProbeWorker(layout, ProbeConfig(neighbour_distance=policy.grouping_config.neighbour_distance),
-                            mode=scenario.mode, obs_boxes=policy.model_config.obs_boxes)
+                            mode=scenario.mode, obs_boxes=policy.model_config.obs_boxes,
+                            far_boxes=policy.model_config.far_boxes)
         hook = partial(_record_groups, report, core, truth)
     played = play_episodes(core, policy, greedy, before_step=hook)
     return EvalResult(version, episodes, float(played.success.mean()), float(played.reach.mean()),

@@ -93,7 +93,8 @@ class LocalRunner:
                                      config.learner, config.loss, config.baselines, config.probe.window,
                                      seed=config.seed)
         self.probe = ProbeWorker(scenario, config.probe, layout_seed=config.map_seed,
-                                 obs_boxes=config.model.obs_boxes, seed=config.seed) if uses_scores else None
+                                 obs_boxes=config.model.obs_boxes, far_boxes=config.model.far_boxes,
+                                 seed=config.seed) if uses_scores else None
         self.env_steps, self.train_seconds, self.entropy = 0, 0.0, float("nan")
         self.last_losses: dict[str, float] = {}
         """The losses of the last update (``learner.update.UpdateStats.losses``)."""

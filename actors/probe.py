@@ -64,6 +64,7 @@ class ProbeWorker:
         layout_seed: int = 0,
         obs_boxes: int = 3,
         seed: int = 0,
+        far_boxes: bool = False,
     ) -> None:
         """world: a Layout (then ``mode`` is required), a Scenario or a registered scenario name (its
         layout built with ``layout_seed``, the rollout's map seed; ``mode`` defaults to the scenario's)."""
@@ -83,7 +84,7 @@ class ProbeWorker:
         self.config = config or ProbeConfig()
         self.layout = layout
         self.seed = int(seed)
-        self._core = BoxPushCore(layout, n_envs=1, mode=mode, obs_boxes=obs_boxes, seed=self.seed)
+        self._core = BoxPushCore(layout, n_envs=1, mode=mode, obs_boxes=obs_boxes, seed=self.seed, far_boxes=far_boxes)
 
     @property
     def mode(self) -> Mode:

@@ -25,7 +25,7 @@ from env_server.scenarios import Scenario, build_layout
 from env_server.state import StepResult
 from common.seeds import Stream, stream_seed
 from learner.batch import EpisodeStats, FinalStates, TrajectoryBatch
-from learner.config import GroupingConfig, ModelConfig
+from learner.config import ConfigError, GroupingConfig, ModelConfig
 from learner.phase_clock import PhaseClock
 from learner.policy import Policy, PolicyOutput
 from learner.weights_io import load_weights
@@ -61,16 +61,17 @@ class RolloutSettings:
     """CA certificate (PEM file) for a TLS env server; empty = plaintext."""
 
 
-def _make_core(scenario: Scenario, settings: RolloutSettings, obs_boxes: int) -> BoxPushCore | EnvClient:
+def _make_core(scenario: Scenario, settings: RolloutSettings, obs_boxes: int, far_boxes: bool) -> BoxPushCore | EnvClient:
     """The worker's E copies: in this process, or on the env server ``settings.env_address`` (same map, same
     seeds: the remote copies step exactly as the local ones would)."""
     # the worker resets finished copies itself, after reading their final state: no auto-reset
     if settings.env_address:
         spec = spec_for_scenario(scenario, n_envs=settings.n_envs, seed=settings.seed, map_seed=settings.map_seed,
-                                 obs_boxes=obs_boxes, auto_reset=False)
+                                 obs_boxes=obs_boxes, auto_reset=False, far_boxes=far_boxes)
         return EnvClient(settings.env_address, spec, auth=ClientAuth(tls_ca=settings.env_tls_ca))
     return BoxPushCore(build_layout(scenario, settings.map_seed), n_envs=settings.n_envs, mode=scenario.mode,
-                       max_steps=scenario.max_steps, obs_boxes=obs_boxes, seed=settings.seed, auto_reset=False)
+                       max_steps=scenario.max_steps, obs_boxes=obs_boxes, seed=settings.seed, auto_reset=False,
+                       far_boxes=far_boxes)
 
 
 class RolloutWorker:
@@ -87,7 +88,10 @@ class RolloutWorker:
         torch.set_num_threads(settings.threads)
         self.worker_id = worker_id
         self.settings = settings
-        self.core = _make_core(scenario, settings, model.obs_boxes)
+        self.core = _make_core(scenario, settings, model.obs_boxes, model.far_boxes)
+        if self.core.far_boxes != model.far_boxes:  # a server that predates the field hosts the window only
+            raise ConfigError(f"model.far_boxes is {model.far_boxes} but the env server at {settings.env_address} "
+                              f"hosts far_boxes={self.core.far_boxes} (an older server?)")
         layout = self.core.layout
         explore = settings.exploration
         self.shaping = (

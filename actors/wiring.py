@@ -207,6 +207,7 @@ def probe_pool(config: RunConfig, scenario: Scenario, names: ActorNames) -> Prob
     return ProbePool(
         lambda slot: probe_cls.options(name=f"{names.probe(slot)}@{time.monotonic_ns()}").remote(
             scenario, config.probe, layout_seed=config.map_seed, obs_boxes=config.model.obs_boxes,
+            far_boxes=config.model.far_boxes,
             seed=stream_seed(config.seed, Stream.PROBE, slot),
         ),
         config.probe,

@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     scenario = get_scenario(args.scenario)
     core = BoxPushCore(build_layout(scenario, config.map_seed), n_envs=args.envs, mode=scenario.mode,
                        max_steps=scenario.max_steps, obs_boxes=config.model.obs_boxes, seed=args.seed + 5,
-                       auto_reset=True)
+                       auto_reset=True, far_boxes=config.model.far_boxes)
     rng = np.random.default_rng(args.seed)
     n = core.n_agents
 

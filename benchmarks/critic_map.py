@@ -67,7 +67,8 @@ def measure(policy, scenario_name: str, map_seed: int, box: tuple[int, int], fix
         raise SystemExit(f"error: the fixed agent's cell {fixed} is a wall or under the box")
     n = len(cells) * copies
     core = BoxPushCore(layout, n_envs=n, mode=scenario.mode, max_steps=scenario.max_steps,
-                       obs_boxes=policy.model_config.obs_boxes, seed=EVAL_SEED, auto_reset=False)
+                       obs_boxes=policy.model_config.obs_boxes, seed=EVAL_SEED, auto_reset=False,
+                       far_boxes=policy.model_config.far_boxes)
     for e in range(n):
         agents = [cells[e // copies], fixed] if moving == 0 else [fixed, cells[e // copies]]
         core.restore(e, EnvState(np.array(agents, np.int16), np.array([box], np.int16), np.zeros(1, bool),

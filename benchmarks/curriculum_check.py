@@ -29,11 +29,12 @@ from env_server.scenarios import build_layout, get_scenario  # noqa: E402
 
 
 def curriculum_starts(scenario_name: str, map_seed: int, level: int, starts: int, horizon: int, obs_boxes: int,
-                      seed: int) -> BoxPushCore:
+                      seed: int, far_boxes: bool = False) -> BoxPushCore:
     """A core of ``starts`` copies, each at a curriculum start of ``level`` (``horizon``: its step limit, 0 = T)."""
     scenario = get_scenario(scenario_name)
     core = BoxPushCore(build_layout(scenario, map_seed), n_envs=starts, mode=scenario.mode,
-                       max_steps=scenario.max_steps, obs_boxes=obs_boxes, seed=seed, auto_reset=False)
+                       max_steps=scenario.max_steps, obs_boxes=obs_boxes, seed=seed, auto_reset=False,
+                       far_boxes=far_boxes)
     config = ExplorationConfig(scenario_fraction=0.0, start_radius=level, curriculum_horizon=horizon)
     StartCurriculum(config, core, seed=seed).restart(np.arange(starts))
     return core
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     policy = load_policy(args.checkpoint)
     for greedy in (True, False):
         core = curriculum_starts(args.scenario, args.map_seed, args.level, args.starts, args.horizon,
-                                 policy.model_config.obs_boxes, args.seed)
+                                 policy.model_config.obs_boxes, args.seed, policy.model_config.far_boxes)
         pushes, walk, _ = push_plan(core)
         played = play_episodes(core, policy, greedy)
         delivered = core.state().delivered

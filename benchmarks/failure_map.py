@@ -54,7 +54,8 @@ def play(checkpoint: Path, scenario_name: str, map_seed: int, episodes: int, gre
     scenario = get_scenario(scenario_name)
     layout = build_layout(scenario, map_seed)
     core = BoxPushCore(layout, n_envs=episodes, mode=scenario.mode, max_steps=scenario.max_steps,
-                       obs_boxes=policy.model_config.obs_boxes, seed=EVAL_SEED, auto_reset=False)
+                       obs_boxes=policy.model_config.obs_boxes, seed=EVAL_SEED, auto_reset=False,
+                       far_boxes=policy.model_config.far_boxes)
     start = core.state()
     box0 = start.box_pos.copy()  # [E, M, 2]
     hidden = policy.initial_hidden(episodes, layout.n_agents)
@@ -139,7 +140,8 @@ def from_pushers_in_place(checkpoint: Path, scenario_name: str, map_seed: int, c
             starts.append(((int(r), int(c)), [(r1, c1), (r2, c2)]))
     # All anchors' copies in one batch: [anchors * copies] episodes, stepped together.
     core = BoxPushCore(layout, n_envs=len(starts) * copies, mode=scenario.mode, max_steps=scenario.max_steps,
-                       obs_boxes=policy.model_config.obs_boxes, seed=EVAL_SEED, auto_reset=False)
+                       obs_boxes=policy.model_config.obs_boxes, seed=EVAL_SEED, auto_reset=False,
+                       far_boxes=policy.model_config.far_boxes)
     for a, (anchor, cells) in enumerate(starts):
         for k in range(copies):
             agents = cells if k % 2 == 0 else cells[::-1]

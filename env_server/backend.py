@@ -46,6 +46,10 @@ class EnvBackend(Protocol):
         """x, the box slots of an observation."""
 
     @property
+    def far_boxes(self) -> bool:
+        """Whether free box slots show the nearest boxes beyond the window, clamped onto its edge."""
+
+    @property
     def n_channels(self) -> int:
         """C = 3 + 2x, the channels of an observation window."""
 

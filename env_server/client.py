@@ -132,6 +132,10 @@ class EnvClient:
         return self.info.obs_boxes
 
     @property
+    def far_boxes(self) -> bool:
+        return self.info.far_boxes
+
+    @property
     def n_channels(self) -> int:
         return 3 + 2 * self.info.obs_boxes
 
@@ -270,7 +274,8 @@ def remote_parallel_env(target: str, spec: EnvSpec, *, auth: ClientAuth | None =
         raise BoxPushError(f"a PettingZoo env steps one copy; the spec asks for n_envs={spec.n_envs}")
     client = EnvClient(target, spec, auth=auth)
     return BoxPushParallelEnv(client.layout, mode=client.mode, max_steps=client.max_steps,
-                              obs_boxes=client.obs_boxes, name=client.info.scenario, core=client)
+                              obs_boxes=client.obs_boxes, name=client.info.scenario, core=client,
+                              far_boxes=client.far_boxes)
 
 
 def check_env_server(target: str, tls_ca: str = "", timeout: float = 5.0) -> None:

@@ -48,6 +48,7 @@ class BoxPushCore:
         obs_boxes: int = 3,
         seed: int | None = 0,
         auto_reset: bool = False,
+        far_boxes: bool = False,
     ) -> None:
         if not isinstance(layout, Layout):
             raise BoxPushError(f"layout must be an env_server.layout.Layout, got {type(layout).__name__}")
@@ -57,6 +58,11 @@ class BoxPushCore:
         self.max_steps = check_int("max_steps", max_steps, 1)
         self.obs_boxes = check_int("obs_boxes", obs_boxes, 0)
         self.auto_reset = bool(auto_reset)
+        if not isinstance(far_boxes, (bool, np.bool_)):
+            raise BoxPushError(f"far_boxes must be True or False, got {far_boxes!r}")
+        self.far_boxes = bool(far_boxes)
+        """Box slots the window leaves free show the nearest boxes beyond it, clamped onto its edge
+        (``env_server.window.observe_batch``; docs/INTERFACES.md, "Observation")."""
         if max(layout.height, layout.width) > np.iinfo(np.int16).max - 2 * _PAD:
             raise BoxPushError(f"map of {layout.height}x{layout.width} cells is too large for int16 positions")
         n, m, e = layout.n_agents, layout.n_boxes, self.n_envs
@@ -230,7 +236,7 @@ class BoxPushCore:
             )
         observe_batch(
             *self._grids.args, self._agent_pos, self._box_pos, self._walls_pad, self._goals_pad, self._goal_rows,
-            self._best_dir, out.grid, out.box_mask,
+            self._best_dir, out.grid, out.box_mask, self._delivered, self.far_boxes,
         )
         return out
 

@@ -47,8 +47,10 @@ def env_from_scenario(
     seed: int | None = None,
     render_mode: str | None = None,
     obs_boxes: int = DEFAULT_OBS_BOXES,
+    far_boxes: bool = False,
 ) -> BoxPushParallelEnv:
-    """A ParallelEnv of ``scenario``: the map from ``seed`` (0 when None), placements seeded by ``seed``."""
+    """A ParallelEnv of ``scenario``: the map from ``seed`` (0 when None), placements seeded by ``seed``; with
+    ``far_boxes`` free box slots show the boxes beyond the window (``model.far_boxes``)."""
     layout = build_layout(scenario, 0 if seed is None else seed)
     return BoxPushParallelEnv(
         layout,
@@ -58,6 +60,7 @@ def env_from_scenario(
         seed=seed,
         render_mode=render_mode,
         name=scenario.name,
+        far_boxes=far_boxes,
     )
 
 

@@ -136,7 +136,7 @@ class EnvRegistry:
             layout = build_layout(scenario, spec.map_seed)
             core = BoxPushCore(layout, n_envs=spec.n_envs, mode=scenario.mode, max_steps=scenario.max_steps,
                                obs_boxes=spec.obs_boxes or DEFAULT_OBS_BOXES, seed=spec.seed,
-                               auto_reset=spec.auto_reset)
+                               auto_reset=spec.auto_reset, far_boxes=spec.far_boxes)
         except BaseException:
             with self._lock:
                 self._slots -= slots
@@ -145,7 +145,7 @@ class EnvRegistry:
         env_id = secrets.token_hex(8)  # unguessable: one client cannot address another's environment by luck
         info = EnvInfo(env_id=env_id, scenario=scenario.name, mode=core.mode.value, max_steps=core.max_steps,
                        n_envs=core.n_envs, obs_boxes=core.obs_boxes, auto_reset=core.auto_reset, layout=layout,
-                       potential=core.potential, best_push_dir=core.best_push_dir)
+                       potential=core.potential, best_push_dir=core.best_push_dir, far_boxes=core.far_boxes)
         hosted = HostedEnv(info=info, core=core, last_used=self._clock())
         with self._lock:
             self._envs[env_id] = hosted

@@ -50,6 +50,7 @@ class BoxPushParallelEnv(ParallelEnv[str, AgentObs, int]):
         render_mode: str | None = None,
         name: str = "boxpush",
         core: EnvBackend | None = None,
+        far_boxes: bool = False,
     ) -> None:
         if isinstance(obs_boxes, int) and obs_boxes < 1:  # other bad values are the core's to reject
             raise BoxPushError(f"obs_boxes must be >= 1 for the PettingZoo env (box_mask is MultiBinary(x)), got {obs_boxes}")
@@ -61,7 +62,7 @@ class BoxPushParallelEnv(ParallelEnv[str, AgentObs, int]):
         self.render_mode = render_mode
         # ``core``: another world of one copy, e.g. a remote one (``env_server.client.remote_parallel_env``)
         self.core: EnvBackend = core if core is not None else BoxPushCore(
-            layout, n_envs=1, mode=mode, max_steps=max_steps, obs_boxes=obs_boxes, seed=seed
+            layout, n_envs=1, mode=mode, max_steps=max_steps, obs_boxes=obs_boxes, seed=seed, far_boxes=far_boxes
         )
         n, m = layout.n_agents, layout.n_boxes
         channels = 3 + 2 * obs_boxes

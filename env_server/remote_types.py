@@ -42,6 +42,8 @@ class EnvSpec:
     """Copies that finish an episode start the next one right after the step."""
     overrides: tuple[str, ...] = ()
     """Further scenario fields as ``key=value`` strings (``n_agents=6``), as ``--set`` takes them."""
+    far_boxes: bool = False
+    """Free box slots show the nearest boxes beyond the window, clamped onto its edge (``model.far_boxes``)."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,8 @@ class EnvInfo:
     """int32 [H, W] box potential of every anchor."""
     best_push_dir: np.ndarray
     """int8 [H, W] direction of each anchor's best push, -1 where none."""
+    far_boxes: bool = False
+    """Whether free box slots show the boxes beyond the window (``BoxPushCore.far_boxes``)."""
 
 
 @dataclass(frozen=True)

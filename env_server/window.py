@@ -88,6 +88,30 @@ def _any_in_row(typingctx, src, off):  # noqa: ANN001, ANN202 (numba intrinsic s
     return sig, codegen
 
 
+@numba.njit(cache=True, inline="always")
+def _box_key(box_pos: np.ndarray, e: int, b: int, ar: int, ac: int) -> np.int64:
+    """The rank of box b of copy e for the agent at (ar, ac): (Chebyshev distance to its footprint, box id)."""
+    br = box_pos[e, b, 0]
+    bc = box_pos[e, b, 1]
+    dist = max(max(br - ar, ar - br - 1), max(bc - ac, ac - bc - 1), 0)
+    return (np.int64(dist) << 32) | b
+
+
+@numba.njit(cache=True, inline="always")
+def _insert_nearest(sel_box: np.ndarray, sel_key: np.ndarray, n_sel: int, x: int, b: int, key: np.int64) -> int:
+    """Box b of rank ``key`` (``_box_key``) into the sorted top-x; returns the new count."""
+    if n_sel == x and key >= sel_key[x - 1]:
+        return n_sel
+    s = n_sel if n_sel < x else x - 1
+    while s > 0 and sel_key[s - 1] > key:
+        sel_key[s] = sel_key[s - 1]
+        sel_box[s] = sel_box[s - 1]
+        s -= 1
+    sel_key[s] = key
+    sel_box[s] = b
+    return n_sel + 1 if n_sel < x else n_sel
+
+
 @numba.njit(cache=True)
 def observe_batch(
     occ: np.ndarray,
@@ -101,6 +125,8 @@ def observe_batch(
     best_dir: np.ndarray,
     grid: np.ndarray,
     box_mask: np.ndarray,
+    delivered: np.ndarray,
+    far: bool,
 ) -> None:
     """Write the observation of every agent of every copy.
 
@@ -109,7 +135,15 @@ def observe_batch(
     walls_pad, goals_pad uint8 [Hp, Wp] (1 on walls and padding / on goal
     cells); goal_rows uint8 [Hp] (1 on rows holding a goal); best_dir int8
     [H, W] from ``best_push_directions``; outputs grid uint8 [E, N, 3 + 2x,
-    11, 11] (C-contiguous) and box_mask bool [E, N, x].
+    11, 11] (C-contiguous) and box_mask bool [E, N, x]; delivered bool
+    [E, M].
+
+    ``far`` (the far-box observation, ``model.far_boxes``): slots the boxes in
+    the window leave free go to the nearest live boxes beyond it (O(M) per
+    such agent), each drawn as its footprint clamped onto the window's edge
+    (the side, or the corner, it lies beyond), with its best next anchor as
+    that clamped footprint moved one cell along the push: a direction to walk
+    and the way the box must go, not its distance.
     """
     # Flat views and unsigned offsets: numba skips the negative-index check
     # for unsigned indices, which lets LLVM turn the zeroing into a memset.
@@ -162,22 +196,15 @@ def observe_batch(
                         seen = seen or sel_box[s] == b
                     if seen:
                         continue
-                    br = box_pos[e, b, 0]
-                    bc = box_pos[e, b, 1]
-                    dist = max(max(br - ar, ar - br - 1), max(bc - ac, ac - bc - 1), 0)
-                    key = (np.int64(dist) << 32) | b
-                    if n_sel == x and key >= sel_key[x - 1]:
-                        continue
-                    # insertion into the sorted top-x
-                    s = n_sel if n_sel < x else x - 1
-                    while s > 0 and sel_key[s - 1] > key:
-                        sel_key[s] = sel_key[s - 1]
-                        sel_box[s] = sel_box[s - 1]
-                        s -= 1
-                    sel_key[s] = key
-                    sel_box[s] = b
-                    if n_sel < x:
-                        n_sel += 1
+                    n_sel = _insert_nearest(sel_box, sel_key, n_sel, x, b, _box_key(box_pos, e, b, ar, ac))
+            if far and n_sel < x:
+                # Every box meeting the window is selected by now, and every box beyond it is farther away.
+                for b in range(box_pos.shape[1]):
+                    seen = delivered[e, b]
+                    for s in range(n_sel):
+                        seen = seen or sel_box[s] == b
+                    if not seen:
+                        n_sel = _insert_nearest(sel_box, sel_key, n_sel, x, b, _box_key(box_pos, e, b, ar, ac))
             g[base + centre] = 0  # the agent itself
             for s in range(x):
                 box_mask[e, i, s] = s < n_sel
@@ -186,11 +213,16 @@ def observe_batch(
                 br = box_pos[e, b, 0]
                 bc = box_pos[e, b, 1]
                 d = best_dir[br, bc]
+                top0 = br - ar + PAD
+                left0 = bc - ac + PAD
+                if top0 < -1 or top0 >= WINDOW or left0 < -1 or left0 >= WINDOW:  # beyond the window (far only)
+                    top0 = min(max(top0, 0), WINDOW - 2)
+                    left0 = min(max(left0, 0), WINDOW - 2)
                 for layer in range(2):  # the footprint, then the best next anchor's
                     if layer == 1 and d < 0:
                         break
-                    top = br - ar + PAD + (DR[d + 1] if layer == 1 else 0)
-                    left = bc - ac + PAD + (DC[d + 1] if layer == 1 else 0)
+                    top = top0 + (DR[d + 1] if layer == 1 else 0)
+                    left = left0 + (DC[d + 1] if layer == 1 else 0)
                     channel = base + uintp(3 + 2 * s + layer) * area
                     for dr in range(2):
                         for dc in range(2):

@@ -22,6 +22,7 @@ def spec_to_pb(spec: EnvSpec) -> env_pb2.CreateRequest:
     msg = env_pb2.CreateRequest(
         mode=spec.mode, max_steps=spec.max_steps, seed=spec.seed, n_envs=spec.n_envs, map_seed=spec.map_seed,
         obs_boxes=spec.obs_boxes, auto_reset=spec.auto_reset, overrides=list(spec.overrides),
+        far_boxes=spec.far_boxes,
     )
     if spec.ascii_map:
         msg.ascii_map = spec.ascii_map
@@ -37,7 +38,7 @@ def spec_from_pb(msg: env_pb2.CreateRequest) -> EnvSpec:
     return EnvSpec(
         scenario=msg.scenario, ascii_map=msg.ascii_map, mode=msg.mode, max_steps=msg.max_steps, seed=msg.seed,
         n_envs=msg.n_envs, map_seed=msg.map_seed, obs_boxes=msg.obs_boxes, auto_reset=msg.auto_reset,
-        overrides=tuple(msg.overrides),
+        overrides=tuple(msg.overrides), far_boxes=msg.far_boxes,
     )
 
 
@@ -104,6 +105,7 @@ def info_to_pb(info: EnvInfo, initial: EnvView) -> env_pb2.CreateReply:
     msg = env_pb2.CreateReply(
         env_id=info.env_id, scenario=info.scenario, mode=info.mode, max_steps=info.max_steps, n_envs=info.n_envs,
         n_agents=layout.n_agents, n_boxes=layout.n_boxes, obs_boxes=info.obs_boxes, auto_reset=info.auto_reset,
+        far_boxes=info.far_boxes,
     )
     fill_fields(msg, layout, ("walls", "goals"))
     fill_fields(msg, info, ("potential", "best_push_dir"))
@@ -130,6 +132,7 @@ def info_from_pb(msg: env_pb2.CreateReply) -> tuple[EnvInfo, EnvView]:
         obs_boxes=msg.obs_boxes, auto_reset=msg.auto_reset, layout=layout,
         potential=array_from_pb(msg.potential, "potential", ("int32",), grid_shape),
         best_push_dir=array_from_pb(msg.best_push_dir, "best_push_dir", ("int8",), grid_shape),
+        far_boxes=msg.far_boxes,
     )
     return info, view_from_pb(msg.initial)
 

@@ -87,6 +87,12 @@ class ModelConfig(ConfigModel):
     """Hidden width of every transformer MLP, as a multiple of embed_dim."""
     obs_boxes: int = Field(3, ge=1)
     """x: box maps per observation (the observation has 3 + 2x channels)."""
+    far_boxes: bool = False
+    """The far-box observation (issue 24): box slots that the boxes in the 11x11 window leave free show the
+    nearest boxes beyond it, their footprint clamped onto the window's edge and their best next anchor one push
+    from there (a direction to walk and the way the box must go, not its distance; docs/INTERFACES.md). The
+    world writes it (``BoxPushCore(far_boxes=)``): every env a run or an evaluation builds for this policy
+    reads it from here. Off: the paper's window only."""
     env_cnn_channels: tuple[_Channels, _Channels] = (16, 32)
     """Channels of the two 2x2 stride-2 convolutions of the environment-map CNN (12x12 -> 6x6 -> 3x3)."""
     box_cnn_channels: tuple[_Channels, _Channels] = (8, 16)

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from env_server.constants import NUM_ACTIONS
+from learner.config import ModelConfig
 from sosmarl.policy_files import load_policy
 
 if TYPE_CHECKING:
@@ -41,14 +42,16 @@ Policy = Callable[["BoxPushParallelEnv"], Decision]
 """Looks at the env's current state (positions, ``observe_joint()``) and decides; a checkpoint's policy fits here."""
 
 
-def episode_env(scenario: Scenario, map_seed: int, seed: int) -> BoxPushParallelEnv:
-    """The PettingZoo env of one copy of ``scenario`` on the map of ``map_seed``, drawing RGB frames."""
+def episode_env(scenario: Scenario, map_seed: int, seed: int, model: ModelConfig | None = None) -> BoxPushParallelEnv:
+    """The PettingZoo env of one copy of ``scenario`` on the map of ``map_seed``, drawing RGB frames; with a
+    policy's ``model`` config, its agents observe what that policy was trained on (box slots, far boxes)."""
     from env_server.pz_env import BoxPushParallelEnv
     from env_server.scenarios import build_layout
 
+    model = model or ModelConfig()
     return BoxPushParallelEnv(
         build_layout(scenario, map_seed), mode=scenario.mode, max_steps=scenario.max_steps,
-        seed=seed, render_mode="rgb_array", name=scenario.name,
+        obs_boxes=model.obs_boxes, far_boxes=model.far_boxes, seed=seed, render_mode="rgb_array", name=scenario.name,
     )
 
 
@@ -74,8 +77,9 @@ def render_checkpoint(path: Path, scenario: Scenario, map_seed: int, out: Path,
     frames (uint8 [H, W, 3])."""
     from env_server.render import save_gif, save_png
 
-    env = episode_env(scenario, map_seed, 0)
-    policy = trained_policy(load_policy(path), len(env.possible_agents))
+    trained = load_policy(path)
+    env = episode_env(scenario, map_seed, 0, trained.model_config)
+    policy = trained_policy(trained, len(env.possible_agents))
     frames = rollout_frames(env, policy, scenario.max_steps if steps is None else steps, seed=0)
     out.parent.mkdir(parents=True, exist_ok=True)  # a folder inside the run directory may not exist yet
     if out.suffix.lower() == ".gif":

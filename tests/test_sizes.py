@@ -28,6 +28,8 @@ EXCEPTIONS: dict[str, str] = {
     "env_server/grid.py::replace_copies": _KERNEL,
     "env_server/placement.py::place_draws": _KERNEL,
     "actors/shaping.py::_agent_distances": _KERNEL,
+    "env_server/pz_env.py::__init__": ("the PettingZoo env's keyword settings mirror BoxPushCore's one by one (layout, "
+                                       "mode, T, x, far boxes, seed) plus its own render mode, name and backend"),
 }
 """``file::function`` -> why it may be longer or take more parameters than the figures allow."""
 

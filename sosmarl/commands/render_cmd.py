@@ -69,10 +69,13 @@ def run(args: argparse.Namespace) -> int:
     check_output_file(out, "--out")  # before the rollout, not after it
     scenario = resolve_scenario(args.scenario, ascii_map=args.map, mode=args.mode)
     scenario = apply_overrides(scenario, args.settings)
-    env = episode_env(scenario, args.seed if args.map_seed is None else args.map_seed, args.seed)
+    map_seed = args.seed if args.map_seed is None else args.map_seed
     if args.checkpoint is not None:
-        policy = trained_policy(load_policy(args.checkpoint), len(env.possible_agents))
+        trained = load_policy(args.checkpoint)
+        env = episode_env(scenario, map_seed, args.seed, trained.model_config)  # the observation it was trained on
+        policy = trained_policy(trained, len(env.possible_agents))
     else:
+        env = episode_env(scenario, map_seed, args.seed)
         policy = random_policy(len(env.possible_agents), args.seed)
     frames = rollout_frames(env, policy, args.steps, seed=args.seed, cell_size=args.cell_size)
     if out.suffix.lower() == ".gif":

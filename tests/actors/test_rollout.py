@@ -123,3 +123,17 @@ def test_a_truncated_episode_keeps_the_state_it_ended_in() -> None:
     rows = batch.next_rows()
     cut_rows = np.flatnonzero(batch.truncated.reshape(-1))
     assert (rows[cut_rows] >= (batch.steps + 1) * batch.n_envs).all()
+
+
+def test_a_far_box_policys_worker_observes_every_live_box() -> None:
+    # close-2b4a-30: most agents see no box in their 11x11 window; with far boxes each of the x = 3 slots holds a
+    # live box while there is one, so every agent's mask counts the boxes not yet delivered.
+    settings = RolloutSettings(n_envs=2, rollout_length=5, seed=3, map_seed=0)
+    model = MODEL.model_copy(update={"far_boxes": True})
+    worker = RolloutWorker(0, get_scenario("close-2b4a-30"), settings, model, GROUPING)
+    assert worker.core.far_boxes
+    batch = worker.rollout()
+    live = (~batch.delivered).sum(-1)  # [T + 1, E]
+    assert (batch.box_mask.sum(-1) == live[..., None]).all()
+    window_only = RolloutWorker(0, get_scenario("close-2b4a-30"), settings, MODEL, GROUPING).rollout()
+    assert window_only.box_mask.sum() < batch.box_mask.sum()

@@ -168,9 +168,11 @@ def _opposite(action: int) -> int:
 
 
 def reference_observe(
-    world: RefWorld, agents: list[Cell], boxes: list[Cell], delivered: list[bool], obs_boxes: int
+    world: RefWorld, agents: list[Cell], boxes: list[Cell], delivered: list[bool], obs_boxes: int,
+    far: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(grid uint8 [N, 3 + 2x, 11, 11], box_mask bool [N, x]) of one copy, cell by cell."""
+    """(grid uint8 [N, 3 + 2x, 11, 11], box_mask bool [N, x]) of one copy, cell by cell; ``far``: boxes beyond
+    the window fill the free slots, drawn clamped onto its edge (their best anchor: that, moved one push)."""
     h, w = world.walls.shape
     half = WINDOW // 2
     n = len(agents)
@@ -191,13 +193,12 @@ def reference_observe(
             if delivered[b]:
                 continue
             dist = min(max(abs(r - ar), abs(c - ac)) for r, c in footprint(tuple(map(int, anchor))))
-            if dist <= half:
+            if dist <= half or far:
                 ranked.append((dist, b))
         ranked.sort()
-        for slot, (_, b) in enumerate(ranked[:obs_boxes]):
+        for slot, (dist, b) in enumerate(ranked[:obs_boxes]):
             mask[i, slot] = True
             anchor = (int(boxes[b][0]), int(boxes[b][1]))
-            _draw(grid[i, 3 + 2 * slot], footprint(anchor), ar, ac)
             p = world.potential[anchor]
             best, best_pot = None, p
             if 0 < p < UNREACHABLE:
@@ -205,6 +206,13 @@ def reference_observe(
                     nxt = shifted(anchor, a)
                     if _push_valid(world.walls, anchor, a) and world.potential[nxt] < best_pot:
                         best, best_pot = nxt, world.potential[nxt]
+            if dist > half:  # beyond the window: the footprint put on the window's edge, in map cells
+                anchor_seen = (ar - half + min(max(anchor[0] - ar + half, 0), WINDOW - 2),
+                               ac - half + min(max(anchor[1] - ac + half, 0), WINDOW - 2))
+                if best is not None:
+                    best = (anchor_seen[0] + best[0] - anchor[0], anchor_seen[1] + best[1] - anchor[1])
+                anchor = anchor_seen
+            _draw(grid[i, 3 + 2 * slot], footprint(anchor), ar, ac)
             if best is not None:
                 _draw(grid[i, 4 + 2 * slot], footprint(best), ar, ac)
     return grid, mask

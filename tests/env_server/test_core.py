@@ -79,13 +79,14 @@ def test_observations_match_the_reference_on_random_states() -> None:
     for trial in range(40):
         h, w, n, m, density = SCALES[trial % len(SCALES)]
         layout, state = random_world(rng, h + trial % 7, w, min(n, 15), m, density)
-        x = trial % 4
-        core = BoxPushCore(layout, n_envs=2, obs_boxes=x, seed=trial)
+        x, far = trial % 4, trial % 8 >= 4
+        core = BoxPushCore(layout, n_envs=2, obs_boxes=x, seed=trial, far_boxes=far)
         core.restore(1, state)
         world = ref_world(layout, core)
         obs = core.observe()
         for e, st in ((0, core.snapshot(0)), (1, state)):
-            grid, mask = reference_observe(world, st.agent_pos.tolist(), st.box_pos.tolist(), st.delivered.tolist(), x)
+            grid, mask = reference_observe(world, st.agent_pos.tolist(), st.box_pos.tolist(), st.delivered.tolist(), x,
+                                           far)
             np.testing.assert_array_equal(obs.grid[e], grid)
             np.testing.assert_array_equal(obs.box_mask[e], mask)
 
@@ -424,6 +425,20 @@ def test_observation_drops_boxes_outside_the_window_and_delivered_boxes() -> Non
     obs = core.observe()
     assert obs.box_mask[0, 0].tolist() == [True, True, False, False]
     assert obs.grid[0, 0, 3, 2:4, 9:11].all()  # slot 0 now holds box 1
+
+
+def test_far_boxes_fill_the_free_slots_clamped_onto_the_window_edge() -> None:
+    layout = parse_ascii(NEAREST_MAP)
+    near = BoxPushCore(layout, obs_boxes=4).observe()
+    obs = BoxPushCore(layout, obs_boxes=4, far_boxes=True).observe()
+    assert obs.box_mask[0, 0].tolist() == [True, True, True, True]
+    np.testing.assert_array_equal(obs.grid[0, 0, :9], near.grid[0, 0, :9])  # the boxes in view are drawn as before
+    g = obs.grid[0, 0]
+    # box 3 at anchor (12, 3), beyond the window's bottom edge: clamped to window rows 9-10, columns 1-2
+    assert g[9, 9:11, 1:3].all() and g[9].sum() == 4
+    assert BoxPushCore(layout, far_boxes=True).far_boxes and not BoxPushCore(layout).far_boxes
+    with pytest.raises(BoxPushError, match="far_boxes"):
+        BoxPushCore(layout, far_boxes=1)  # type: ignore[arg-type]
 
 
 def test_observe_into_a_preallocated_buffer() -> None:

@@ -73,6 +73,22 @@ def test_remote_env_steps_exactly_like_the_in_process_core(target: str) -> None:
         assert remote.step_calls == 40
 
 
+def test_a_remote_env_writes_the_far_box_observation_as_the_core_does(target: str) -> None:
+    scenario = get_scenario(SCENARIO)
+    local = BoxPushCore(build_layout(scenario, 2), n_envs=2, mode=scenario.mode, max_steps=scenario.max_steps,
+                        seed=5, far_boxes=True)
+    window_only = BoxPushCore(build_layout(scenario, 2), n_envs=2, mode=scenario.mode, max_steps=scenario.max_steps,
+                              seed=5)
+    # 30x30: most agents see no box in their window, so the far slots differ from the window-only observation
+    assert local.observe().box_mask.sum() > window_only.observe().box_mask.sum()
+    with EnvClient(target, spec_for_scenario(scenario, n_envs=2, seed=5, map_seed=2, far_boxes=True)) as remote:
+        assert remote.far_boxes
+        _equal_records(local.observe(), remote.observe())
+        actions = np.random.default_rng(1).integers(0, 5, (2, 4))
+        _equal_records(local.step(actions), remote.step(actions))
+        _equal_records(local.observe(), remote.observe())
+
+
 def test_scenario_overrides_and_ascii_maps_are_rebuilt_remotely(target: str) -> None:
     scenario = apply_overrides(get_scenario(SCENARIO), ["max_steps=17", "n_agents=6"])
     with EnvClient(target, spec_for_scenario(scenario, seed=1)) as remote:

@@ -28,16 +28,17 @@ def _view(core: BoxPushCore) -> EnvView:
 
 def test_env_records_round_trip(core: BoxPushCore) -> None:
     spec = EnvSpec(scenario="close-2b4a-30", mode="normal", max_steps=9, seed=3, n_envs=2, map_seed=1,
-                   obs_boxes=2, auto_reset=True, overrides=("n_agents=6",))
+                   obs_boxes=2, auto_reset=True, overrides=("n_agents=6",), far_boxes=True)
     same(spec, wire.spec_from_pb(wire.spec_to_pb(spec)))
     ascii_spec = EnvSpec(ascii_map="####\n#AG#\n####\n")
     same(ascii_spec, wire.spec_from_pb(wire.spec_to_pb(ascii_spec)))
     view = _view(core)
     same(view, wire.view_from_pb(wire.view_to_pb(view)))
-    info = EnvInfo("abc", "close-2b4a-30", "close", 20, 3, 3, False, core.layout, core.potential, core.best_push_dir)
+    info = EnvInfo("abc", "close-2b4a-30", "close", 20, 3, 3, False, core.layout, core.potential, core.best_push_dir,
+                   far_boxes=True)
     back_info, back_view = wire.info_from_pb(wire.info_to_pb(info, view))
     same(view, back_view)
-    for name in ("env_id", "scenario", "mode", "max_steps", "n_envs", "obs_boxes", "auto_reset"):
+    for name in ("env_id", "scenario", "mode", "max_steps", "n_envs", "obs_boxes", "auto_reset", "far_boxes"):
         assert getattr(back_info, name) == getattr(info, name)
     for name in ("walls", "goals"):
         same(getattr(info.layout, name), getattr(back_info.layout, name).copy())

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from protos.sosmarl.v1 import array_pb2 as protos_dot_sosmarl_dot_v1_dot_array__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1bprotos/sosmarl/v1/env.proto\x12\nsosmarl.v1\x1a\x1dprotos/sosmarl/v1/array.proto\"\x07\n\x05\x45mpty\"\x18\n\x06\x45nvRef\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\"\xcd\x01\n\rCreateRequest\x12\x12\n\x08scenario\x18\x01 \x01(\tH\x00\x12\x13\n\tascii_map\x18\x02 \x01(\tH\x00\x12\x0c\n\x04mode\x18\x03 \x01(\t\x12\x11\n\tmax_steps\x18\x04 \x01(\x05\x12\x0c\n\x04seed\x18\x05 \x01(\x03\x12\x0e\n\x06n_envs\x18\x06 \x01(\x05\x12\x10\n\x08map_seed\x18\x07 \x01(\x03\x12\x11\n\tobs_boxes\x18\x08 \x01(\x05\x12\x12\n\nauto_reset\x18\t \x01(\x08\x12\x11\n\toverrides\x18\n \x03(\tB\x08\n\x06source\"\xb8\x03\n\x0b\x43reateReply\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x10\n\x08scenario\x18\x02 \x01(\t\x12\x0c\n\x04mode\x18\x03 \x01(\t\x12\x11\n\tmax_steps\x18\x04 \x01(\x05\x12\x0e\n\x06n_envs\x18\x05 \x01(\x05\x12\x10\n\x08n_agents\x18\x06 \x01(\x05\x12\x0f\n\x07n_boxes\x18\x07 \x01(\x05\x12\x11\n\tobs_boxes\x18\x08 \x01(\x05\x12\x12\n\nauto_reset\x18\t \x01(\x08\x12 \n\x05walls\x18\n \x01(\x0b\x32\x11.sosmarl.v1.Array\x12 \n\x05goals\x18\x0b \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\'\n\x0c\x66ixed_agents\x18\x0c \x01(\x0b\x32\x11.sosmarl.v1.Array\x12&\n\x0b\x66ixed_boxes\x18\r \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tpotential\x18\x0e \x01(\x0b\x32\x11.sosmarl.v1.Array\x12(\n\rbest_push_dir\x18\x0f \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\'\n\x07initial\x18\x10 \x01(\x0b\x32\x16.sosmarl.v1.StateReply\"S\n\x0bObservation\x12\x1f\n\x04grid\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12#\n\x08\x62ox_mask\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\"\xea\x01\n\x0bGlobalState\x12$\n\tagent_pos\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12&\n\x0blast_action\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\"\n\x07\x62ox_pos\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tdelivered\x18\x04 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tpotential\x18\x05 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\x0e\n\x06height\x18\x06 \x01(\x05\x12\r\n\x05width\x18\x07 \x01(\x05\"\x84\x01\n\nStateReply\x12,\n\x0bobservation\x18\x01 \x01(\x0b\x32\x17.sosmarl.v1.Observation\x12&\n\x05state\x18\x02 \x01(\x0b\x32\x17.sosmarl.v1.GlobalState\x12 \n\x05steps\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\"^\n\x0cResetRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x11\n\x04seed\x18\x02 \x01(\x03H\x00\x88\x01\x01\x12\"\n\x07\x65nv_ids\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.ArrayB\x07\n\x05_seed\"R\n\x0bStepRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\"\n\x07\x61\x63tions\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\x0f\n\x07observe\x18\x03 \x01(\x08\"\xa3\x02\n\tStepReply\x12!\n\x06reward\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12%\n\nterminated\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\ttruncated\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\"\n\x07success\x18\x04 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12%\n\nreach_rate\x18\x05 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12 \n\x05steps\x18\x06 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12%\n\x05\x61\x66ter\x18\x07 \x01(\x0b\x32\x16.sosmarl.v1.StateReply\x12\x12\n\nstep_calls\x18\x08 \x01(\x03\"/\n\x0fSnapshotRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x0c\n\x04\x63opy\x18\x02 \x01(\x05\"\xad\x01\n\x08\x45nvState\x12$\n\tagent_pos\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\"\n\x07\x62ox_pos\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tdelivered\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12&\n\x0blast_action\x18\x04 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\t\n\x01t\x18\x05 \x01(\x03\"S\n\x0eRestoreRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x0c\n\x04\x63opy\x18\x02 \x01(\x05\x12#\n\x05state\x18\x03 \x01(\x0b\x32\x14.sosmarl.v1.EnvState\"n\n\rBranchRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12#\n\x05state\x18\x02 \x01(\x0b\x32\x14.sosmarl.v1.EnvState\x12(\n\rjoint_actions\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\"\xa0\x01\n\x0b\x42ranchReply\x12$\n\tagent_pos\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\"\n\x07\x62ox_pos\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tdelivered\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12!\n\x06reward\x18\x04 \x01(\x0b\x32\x11.sosmarl.v1.Array2\xdb\x03\n\nEnvService\x12<\n\x06\x43reate\x12\x19.sosmarl.v1.CreateRequest\x1a\x17.sosmarl.v1.CreateReply\x12\x39\n\x05Reset\x12\x18.sosmarl.v1.ResetRequest\x1a\x16.sosmarl.v1.StateReply\x12\x36\n\x04Step\x12\x17.sosmarl.v1.StepRequest\x1a\x15.sosmarl.v1.StepReply\x12\x35\n\x07Observe\x12\x12.sosmarl.v1.EnvRef\x1a\x16.sosmarl.v1.StateReply\x12=\n\x08Snapshot\x12\x1b.sosmarl.v1.SnapshotRequest\x1a\x14.sosmarl.v1.EnvState\x12\x38\n\x07Restore\x12\x1a.sosmarl.v1.RestoreRequest\x1a\x11.sosmarl.v1.Empty\x12<\n\x06\x42ranch\x12\x19.sosmarl.v1.BranchRequest\x1a\x17.sosmarl.v1.BranchReply\x12.\n\x05\x43lose\x12\x12.sosmarl.v1.EnvRef\x1a\x11.sosmarl.v1.Emptyb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1bprotos/sosmarl/v1/env.proto\x12\nsosmarl.v1\x1a\x1dprotos/sosmarl/v1/array.proto\"\x07\n\x05\x45mpty\"\x18\n\x06\x45nvRef\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\"\xe0\x01\n\rCreateRequest\x12\x12\n\x08scenario\x18\x01 \x01(\tH\x00\x12\x13\n\tascii_map\x18\x02 \x01(\tH\x00\x12\x0c\n\x04mode\x18\x03 \x01(\t\x12\x11\n\tmax_steps\x18\x04 \x01(\x05\x12\x0c\n\x04seed\x18\x05 \x01(\x03\x12\x0e\n\x06n_envs\x18\x06 \x01(\x05\x12\x10\n\x08map_seed\x18\x07 \x01(\x03\x12\x11\n\tobs_boxes\x18\x08 \x01(\x05\x12\x12\n\nauto_reset\x18\t \x01(\x08\x12\x11\n\toverrides\x18\n \x03(\t\x12\x11\n\tfar_boxes\x18\x0b \x01(\x08\x42\x08\n\x06source\"\xcb\x03\n\x0b\x43reateReply\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x10\n\x08scenario\x18\x02 \x01(\t\x12\x0c\n\x04mode\x18\x03 \x01(\t\x12\x11\n\tmax_steps\x18\x04 \x01(\x05\x12\x0e\n\x06n_envs\x18\x05 \x01(\x05\x12\x10\n\x08n_agents\x18\x06 \x01(\x05\x12\x0f\n\x07n_boxes\x18\x07 \x01(\x05\x12\x11\n\tobs_boxes\x18\x08 \x01(\x05\x12\x12\n\nauto_reset\x18\t \x01(\x08\x12 \n\x05walls\x18\n \x01(\x0b\x32\x11.sosmarl.v1.Array\x12 \n\x05goals\x18\x0b \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\'\n\x0c\x66ixed_agents\x18\x0c \x01(\x0b\x32\x11.sosmarl.v1.Array\x12&\n\x0b\x66ixed_boxes\x18\r \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tpotential\x18\x0e \x01(\x0b\x32\x11.sosmarl.v1.Array\x12(\n\rbest_push_dir\x18\x0f \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\'\n\x07initial\x18\x10 \x01(\x0b\x32\x16.sosmarl.v1.StateReply\x12\x11\n\tfar_boxes\x18\x11 \x01(\x08\"S\n\x0bObservation\x12\x1f\n\x04grid\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12#\n\x08\x62ox_mask\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\"\xea\x01\n\x0bGlobalState\x12$\n\tagent_pos\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12&\n\x0blast_action\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\"\n\x07\x62ox_pos\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tdelivered\x18\x04 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tpotential\x18\x05 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\x0e\n\x06height\x18\x06 \x01(\x05\x12\r\n\x05width\x18\x07 \x01(\x05\"\x84\x01\n\nStateReply\x12,\n\x0bobservation\x18\x01 \x01(\x0b\x32\x17.sosmarl.v1.Observation\x12&\n\x05state\x18\x02 \x01(\x0b\x32\x17.sosmarl.v1.GlobalState\x12 \n\x05steps\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\"^\n\x0cResetRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x11\n\x04seed\x18\x02 \x01(\x03H\x00\x88\x01\x01\x12\"\n\x07\x65nv_ids\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.ArrayB\x07\n\x05_seed\"R\n\x0bStepRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\"\n\x07\x61\x63tions\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\x0f\n\x07observe\x18\x03 \x01(\x08\"\xa3\x02\n\tStepReply\x12!\n\x06reward\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12%\n\nterminated\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\ttruncated\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\"\n\x07success\x18\x04 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12%\n\nreach_rate\x18\x05 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12 \n\x05steps\x18\x06 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12%\n\x05\x61\x66ter\x18\x07 \x01(\x0b\x32\x16.sosmarl.v1.StateReply\x12\x12\n\nstep_calls\x18\x08 \x01(\x03\"/\n\x0fSnapshotRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x0c\n\x04\x63opy\x18\x02 \x01(\x05\"\xad\x01\n\x08\x45nvState\x12$\n\tagent_pos\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\"\n\x07\x62ox_pos\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tdelivered\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12&\n\x0blast_action\x18\x04 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\t\n\x01t\x18\x05 \x01(\x03\"S\n\x0eRestoreRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x0c\n\x04\x63opy\x18\x02 \x01(\x05\x12#\n\x05state\x18\x03 \x01(\x0b\x32\x14.sosmarl.v1.EnvState\"n\n\rBranchRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12#\n\x05state\x18\x02 \x01(\x0b\x32\x14.sosmarl.v1.EnvState\x12(\n\rjoint_actions\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\"\xa0\x01\n\x0b\x42ranchReply\x12$\n\tagent_pos\x18\x01 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12\"\n\x07\x62ox_pos\x18\x02 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12$\n\tdelivered\x18\x03 \x01(\x0b\x32\x11.sosmarl.v1.Array\x12!\n\x06reward\x18\x04 \x01(\x0b\x32\x11.sosmarl.v1.Array2\xdb\x03\n\nEnvService\x12<\n\x06\x43reate\x12\x19.sosmarl.v1.CreateRequest\x1a\x17.sosmarl.v1.CreateReply\x12\x39\n\x05Reset\x12\x18.sosmarl.v1.ResetRequest\x1a\x16.sosmarl.v1.StateReply\x12\x36\n\x04Step\x12\x17.sosmarl.v1.StepRequest\x1a\x15.sosmarl.v1.StepReply\x12\x35\n\x07Observe\x12\x12.sosmarl.v1.EnvRef\x1a\x16.sosmarl.v1.StateReply\x12=\n\x08Snapshot\x12\x1b.sosmarl.v1.SnapshotRequest\x1a\x14.sosmarl.v1.EnvState\x12\x38\n\x07Restore\x12\x1a.sosmarl.v1.RestoreRequest\x1a\x11.sosmarl.v1.Empty\x12<\n\x06\x42ranch\x12\x19.sosmarl.v1.BranchRequest\x1a\x17.sosmarl.v1.BranchReply\x12.\n\x05\x43lose\x12\x12.sosmarl.v1.EnvRef\x1a\x11.sosmarl.v1.Emptyb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -37,31 +37,31 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_ENVREF']._serialized_start=83
   _globals['_ENVREF']._serialized_end=107
   _globals['_CREATEREQUEST']._serialized_start=110
-  _globals['_CREATEREQUEST']._serialized_end=315
-  _globals['_CREATEREPLY']._serialized_start=318
-  _globals['_CREATEREPLY']._serialized_end=758
-  _globals['_OBSERVATION']._serialized_start=760
-  _globals['_OBSERVATION']._serialized_end=843
-  _globals['_GLOBALSTATE']._serialized_start=846
-  _globals['_GLOBALSTATE']._serialized_end=1080
-  _globals['_STATEREPLY']._serialized_start=1083
-  _globals['_STATEREPLY']._serialized_end=1215
-  _globals['_RESETREQUEST']._serialized_start=1217
-  _globals['_RESETREQUEST']._serialized_end=1311
-  _globals['_STEPREQUEST']._serialized_start=1313
-  _globals['_STEPREQUEST']._serialized_end=1395
-  _globals['_STEPREPLY']._serialized_start=1398
-  _globals['_STEPREPLY']._serialized_end=1689
-  _globals['_SNAPSHOTREQUEST']._serialized_start=1691
-  _globals['_SNAPSHOTREQUEST']._serialized_end=1738
-  _globals['_ENVSTATE']._serialized_start=1741
-  _globals['_ENVSTATE']._serialized_end=1914
-  _globals['_RESTOREREQUEST']._serialized_start=1916
-  _globals['_RESTOREREQUEST']._serialized_end=1999
-  _globals['_BRANCHREQUEST']._serialized_start=2001
-  _globals['_BRANCHREQUEST']._serialized_end=2111
-  _globals['_BRANCHREPLY']._serialized_start=2114
-  _globals['_BRANCHREPLY']._serialized_end=2274
-  _globals['_ENVSERVICE']._serialized_start=2277
-  _globals['_ENVSERVICE']._serialized_end=2752
+  _globals['_CREATEREQUEST']._serialized_end=334
+  _globals['_CREATEREPLY']._serialized_start=337
+  _globals['_CREATEREPLY']._serialized_end=796
+  _globals['_OBSERVATION']._serialized_start=798
+  _globals['_OBSERVATION']._serialized_end=881
+  _globals['_GLOBALSTATE']._serialized_start=884
+  _globals['_GLOBALSTATE']._serialized_end=1118
+  _globals['_STATEREPLY']._serialized_start=1121
+  _globals['_STATEREPLY']._serialized_end=1253
+  _globals['_RESETREQUEST']._serialized_start=1255
+  _globals['_RESETREQUEST']._serialized_end=1349
+  _globals['_STEPREQUEST']._serialized_start=1351
+  _globals['_STEPREQUEST']._serialized_end=1433
+  _globals['_STEPREPLY']._serialized_start=1436
+  _globals['_STEPREPLY']._serialized_end=1727
+  _globals['_SNAPSHOTREQUEST']._serialized_start=1729
+  _globals['_SNAPSHOTREQUEST']._serialized_end=1776
+  _globals['_ENVSTATE']._serialized_start=1779
+  _globals['_ENVSTATE']._serialized_end=1952
+  _globals['_RESTOREREQUEST']._serialized_start=1954
+  _globals['_RESTOREREQUEST']._serialized_end=2037
+  _globals['_BRANCHREQUEST']._serialized_start=2039
+  _globals['_BRANCHREQUEST']._serialized_end=2149
+  _globals['_BRANCHREPLY']._serialized_start=2152
+  _globals['_BRANCHREPLY']._serialized_end=2312
+  _globals['_ENVSERVICE']._serialized_start=2315
+  _globals['_ENVSERVICE']._serialized_end=2790
 # @@protoc_insertion_point(module_scope)

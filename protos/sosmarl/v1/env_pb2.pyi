@@ -18,7 +18,7 @@ class EnvRef(_message.Message):
     def __init__(self, env_id: _Optional[str] = ...) -> None: ...
 
 class CreateRequest(_message.Message):
-    __slots__ = ("scenario", "ascii_map", "mode", "max_steps", "seed", "n_envs", "map_seed", "obs_boxes", "auto_reset", "overrides")
+    __slots__ = ("scenario", "ascii_map", "mode", "max_steps", "seed", "n_envs", "map_seed", "obs_boxes", "auto_reset", "overrides", "far_boxes")
     SCENARIO_FIELD_NUMBER: _ClassVar[int]
     ASCII_MAP_FIELD_NUMBER: _ClassVar[int]
     MODE_FIELD_NUMBER: _ClassVar[int]
@@ -29,6 +29,7 @@ class CreateRequest(_message.Message):
     OBS_BOXES_FIELD_NUMBER: _ClassVar[int]
     AUTO_RESET_FIELD_NUMBER: _ClassVar[int]
     OVERRIDES_FIELD_NUMBER: _ClassVar[int]
+    FAR_BOXES_FIELD_NUMBER: _ClassVar[int]
     scenario: str
     ascii_map: str
     mode: str
@@ -39,10 +40,11 @@ class CreateRequest(_message.Message):
     obs_boxes: int
     auto_reset: bool
     overrides: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, scenario: _Optional[str] = ..., ascii_map: _Optional[str] = ..., mode: _Optional[str] = ..., max_steps: _Optional[int] = ..., seed: _Optional[int] = ..., n_envs: _Optional[int] = ..., map_seed: _Optional[int] = ..., obs_boxes: _Optional[int] = ..., auto_reset: _Optional[bool] = ..., overrides: _Optional[_Iterable[str]] = ...) -> None: ...
+    far_boxes: bool
+    def __init__(self, scenario: _Optional[str] = ..., ascii_map: _Optional[str] = ..., mode: _Optional[str] = ..., max_steps: _Optional[int] = ..., seed: _Optional[int] = ..., n_envs: _Optional[int] = ..., map_seed: _Optional[int] = ..., obs_boxes: _Optional[int] = ..., auto_reset: _Optional[bool] = ..., overrides: _Optional[_Iterable[str]] = ..., far_boxes: _Optional[bool] = ...) -> None: ...
 
 class CreateReply(_message.Message):
-    __slots__ = ("env_id", "scenario", "mode", "max_steps", "n_envs", "n_agents", "n_boxes", "obs_boxes", "auto_reset", "walls", "goals", "fixed_agents", "fixed_boxes", "potential", "best_push_dir", "initial")
+    __slots__ = ("env_id", "scenario", "mode", "max_steps", "n_envs", "n_agents", "n_boxes", "obs_boxes", "auto_reset", "walls", "goals", "fixed_agents", "fixed_boxes", "potential", "best_push_dir", "initial", "far_boxes")
     ENV_ID_FIELD_NUMBER: _ClassVar[int]
     SCENARIO_FIELD_NUMBER: _ClassVar[int]
     MODE_FIELD_NUMBER: _ClassVar[int]
@@ -59,6 +61,7 @@ class CreateReply(_message.Message):
     POTENTIAL_FIELD_NUMBER: _ClassVar[int]
     BEST_PUSH_DIR_FIELD_NUMBER: _ClassVar[int]
     INITIAL_FIELD_NUMBER: _ClassVar[int]
+    FAR_BOXES_FIELD_NUMBER: _ClassVar[int]
     env_id: str
     scenario: str
     mode: str
@@ -75,7 +78,8 @@ class CreateReply(_message.Message):
     potential: _array_pb2.Array
     best_push_dir: _array_pb2.Array
     initial: StateReply
-    def __init__(self, env_id: _Optional[str] = ..., scenario: _Optional[str] = ..., mode: _Optional[str] = ..., max_steps: _Optional[int] = ..., n_envs: _Optional[int] = ..., n_agents: _Optional[int] = ..., n_boxes: _Optional[int] = ..., obs_boxes: _Optional[int] = ..., auto_reset: _Optional[bool] = ..., walls: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., goals: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., fixed_agents: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., fixed_boxes: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., potential: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., best_push_dir: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., initial: _Optional[_Union[StateReply, _Mapping]] = ...) -> None: ...
+    far_boxes: bool
+    def __init__(self, env_id: _Optional[str] = ..., scenario: _Optional[str] = ..., mode: _Optional[str] = ..., max_steps: _Optional[int] = ..., n_envs: _Optional[int] = ..., n_agents: _Optional[int] = ..., n_boxes: _Optional[int] = ..., obs_boxes: _Optional[int] = ..., auto_reset: _Optional[bool] = ..., walls: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., goals: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., fixed_agents: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., fixed_boxes: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., potential: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., best_push_dir: _Optional[_Union[_array_pb2.Array, _Mapping]] = ..., initial: _Optional[_Union[StateReply, _Mapping]] = ..., far_boxes: _Optional[bool] = ...) -> None: ...
 
 class Observation(_message.Message):
     __slots__ = ("grid", "box_mask")
