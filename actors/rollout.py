@@ -25,7 +25,8 @@ from env_server.scenarios import Scenario, build_layout
 from env_server.state import StepResult
 from common.seeds import Stream, stream_seed
 from learner.batch import EpisodeStats, FinalStates, TrajectoryBatch
-from learner.config import ConfigError, GroupingConfig, ModelConfig
+from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig
+from learner.grouping import random_group_copies
 from learner.phase_clock import PhaseClock
 from learner.policy import Policy, PolicyOutput
 from learner.weights_io import load_weights
@@ -108,6 +109,9 @@ class RolloutWorker:
         self.version = -1  # no weights loaded yet: the policy's own initialisation
         e, n = settings.n_envs, layout.n_agents
         self._hidden = self.policy.initial_hidden(e, n)
+        # [E] the copies that group at random in training (grouping.train_random_share; None: none of them)
+        self._random_copies = (random_group_copies(e, grouping.train_random_share)
+                               if grouping.mode is GroupingMode.AUTO else None)
         self._return = np.zeros(e, np.float32)
         self._rng = np.random.default_rng(settings.seed)
         self._pending: PolicyOutput | None = None  # decision for the current state, made at the end of the last batch
@@ -175,7 +179,8 @@ class RolloutWorker:
             obs = core.observe()
             if out is None:
                 clock.lap("env")
-                out = self.policy.act(obs.grid, obs.box_mask, state.agent_pos, self._hidden)
+                out = self.policy.act(obs.grid, obs.box_mask, state.agent_pos, self._hidden,
+                                      random_copies=self._random_copies)
                 clock.lap("inference")
             grid[t], box_mask[t] = obs.grid, obs.box_mask
             agent_pos[t], last_action[t] = state.agent_pos, state.last_action
@@ -245,7 +250,8 @@ class RolloutWorker:
         it would act there)."""
         obs, state = self.core.observe(), self.core.state()
         grid, box_mask, agent_pos = obs.grid[envs], obs.box_mask[envs], state.agent_pos[envs]
-        groups = self.policy.form_groups(grid, box_mask, agent_pos, hidden[envs])
+        groups = self.policy.form_groups(grid, box_mask, agent_pos, hidden[envs],
+                                         None if self._random_copies is None else self._random_copies[envs])
         return FinalStates(
             step=np.full(envs.size, t, np.int64), env=envs.astype(np.int64), grid=grid, box_mask=box_mask,
             agent_pos=agent_pos.astype(np.int16), last_action=state.last_action[envs].astype(np.int8),

@@ -244,6 +244,9 @@ class RunConfig(ConfigModel):
             f"algorithm {self.algorithm.value} acts per agent: it needs grouping.mode=none and probe.num_workers=0 "
             f"(got {self.grouping.mode.value} and {self.probe.num_workers}; `sosmarl train --algo` sets both)",
         )
+        require(not self.grouping.train_random_share or self.grouping.mode.value == "auto",
+                f"grouping.train_random_share mixes random grouping into the learned one: it needs grouping.mode=auto "
+                f"(got {self.grouping.mode.value})")
         length = self.learner.sequence_length
         if length:
             require(self.model.recurrent, "learner.sequence_length needs model.recurrent=true: only the memory "

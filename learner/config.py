@@ -214,6 +214,11 @@ class GroupingConfig(ConfigModel):
     an edge while w > tau - keep_margin, and ranks above the new pairs, so that groups do not flicker with w's
     noise around tau (issue 23); 0 = off. Each agent's previous group rides in the policy's hidden array (one
     column after the affect GRU's state: group id + 1, 0 at an episode's start)."""
+    train_random_share: float = Field(0.0, ge=0, lt=1)
+    """Auto mode: the share of a rollout worker's copies (the first round(share x E)) whose agents group at random
+    in training (the paper's Rand-group: sigma and w drawn uniformly every step), so that grouped play stays in
+    the training distribution while the learned grouping is still sparse (issue 23); evaluation, render and the
+    policy server never do. 0 = off."""
     order: DecisionOrder = DecisionOrder.AFFECT
     """The decision order inside a group (random mode draws sigma at random, so ``affect`` is a random order
     there); ``index`` where no probe workers train the affect scorer."""

@@ -310,6 +310,26 @@ def random_scores(rng: np.random.Generator, n_envs: int, n_agents: int, n_pairs:
     return sigma, w
 
 
+def random_group_copies(n_envs: int, share: float) -> np.ndarray | None:
+    """bool [E]: the copies that group at random in training (``GroupingConfig.train_random_share``): the first
+    round(share x E); None when that is none of them."""
+    n_random = int(round(share * n_envs))
+    return None if n_random == 0 else np.arange(n_envs) < n_random
+
+
+def randomised_scores(
+    rng: np.random.Generator, sigma: np.ndarray, pairs: np.ndarray, w: np.ndarray, copies: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """sigma float32 [E, N] and w float32 [P] (pairs int64 [P, 2], flat ids e * N + i) with the scores of the
+    copies ``copies`` (bool [E]) drawn uniformly in [0, 1]: grouped by ``group_agents`` in auto mode, those
+    copies get the Rand-group grouping, the others the learned one."""
+    n_envs, n_agents = sigma.shape
+    draws_sigma, draws_w = random_scores(rng, n_envs, n_agents, pairs.shape[0])
+    pair_random = copies[pairs[:, 0] // max(n_agents, 1)]  # [P]: a pair never crosses copies
+    return (np.where(copies[:, None], draws_sigma, sigma).astype(np.float32),
+            np.where(pair_random, draws_w, w).astype(np.float32))
+
+
 def group_agents(
     config: GroupingConfig,
     agent_pos: np.ndarray,

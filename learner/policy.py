@@ -14,7 +14,6 @@ are ``learner/weights_io.py``'s.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -22,7 +21,7 @@ from torch import nn
 
 from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig
 from learner.grouping import (GroupAssignment, build_group_index, group_agents, kept_scores, neighbour_pairs,
-                              random_scores)
+                              random_scores, randomised_scores)
 from learner.networks.action_mask import wall_moves_allowed
 from learner.networks.actor import SequentialActor
 from learner.networks.critic import GroupCritic, expected_q, taken_q
@@ -33,49 +32,10 @@ from learner.networks.obs_encoder import ObsEncoder
 from learner.networks.scoring import AffectScorer, RelatedScorer
 from learner.networks.state_encoder import GlobalStateEncoder
 from learner.observations import AgentObservations, agent_indices, check_act_inputs, prepare_observations
+from learner.policy_types import GroupEvaluation, PolicyOutput
 from learner.precision import float32
 from learner.sequences import scan_tokens
 from learner.state_features import EntitySets
-
-
-@dataclass(frozen=True)
-class PolicyOutput:
-    """One joint decision for E copies x N agents."""
-
-    actions: np.ndarray
-    """int64 [E, N]: the joint action."""
-    log_prob: np.ndarray
-    """float32 [E, N]: log pi(a_m | o_g, a_{1:m-1}) of each agent's action."""
-    groups: GroupAssignment
-    """The groups, decision order and sigma of this step."""
-    values: np.ndarray | None
-    """float32 [E, N]: V^m of each agent (None unless asked for)."""
-    q_taken: np.ndarray | None
-    """float32 [E, N]: Q^m of each agent's action (None unless asked for)."""
-    hidden: np.ndarray
-    """float32 [E, N, H]: the affect GRU's state, the previous groups (``grouping.keep_margin``) and the recurrent
-    state (``Policy.hidden_size``) to pass to the next call (zero it where an episode restarts)."""
-
-
-@dataclass(frozen=True)
-class GroupEvaluation:
-    """Teacher-forced outputs for G groups of up to K agents (training)."""
-
-    codes: torch.Tensor
-    """[B, d]: observation codes f of the flat agent batch."""
-    encoded: torch.Tensor
-    """[G, K, d]: group encodings f'."""
-    logits: torch.Tensor
-    """[G, K, A]: actor logits of pi(. | o_g, a_{1:m-1})."""
-    q: torch.Tensor
-    """[G, K, A]: critic Q(o_g, a_{1:m-1}, .)."""
-    aux: torch.Tensor
-    """[G, K, AUX_STATE_DIM]: reconstructed state features (eq. 1)."""
-    value: torch.Tensor
-    """[G, K]: the value head's V(o_g)_m, the state value of the team return seen from agent m's encoding
-    (the baseline of the return-based advantage, as MAT reads it off its encoder)."""
-    allowed: torch.Tensor | None
-    """bool [G, K, A]: the available actions (``ModelConfig.mask_wall_moves``), None when every action is."""
 
 
 def _as_tensor(x: np.ndarray | torch.Tensor, device: torch.device) -> torch.Tensor:
@@ -264,12 +224,14 @@ class Policy(nn.Module):
         *,
         greedy: bool = False,
         with_values: bool = True,
+        random_copies: np.ndarray | None = None,
     ) -> PolicyOutput:
         """One joint decision.
 
         grid uint8 [E, N, C, 11, 11] (or flat [E*N, C, 11, 11]), box_mask bool
         [E, N, x] (or [E*N, x]), agent_pos int [E, N, 2], hidden float32
-        [E, N, H] (None: zeros, a fresh episode).
+        [E, N, H] (None: zeros, a fresh episode); ``random_copies`` bool [E]: in auto mode the copies that group
+        at random (training only: ``grouping.train_random_share``).
         """
         device = self.device
         grid_t = _as_tensor(grid, device)
@@ -284,7 +246,7 @@ class Policy(nn.Module):
         if self.q_epsilon is not None:
             return self._act_on_q(grid_t.reshape(batch, *grid_t.shape[-3:]), mask_t.reshape(batch, -1),
                                   n_envs, n_agents, hidden, greedy)
-        codes, groups, new_hidden = self._encode_and_group(grid_t, mask_t, agent_pos, hidden)
+        codes, groups, new_hidden = self._encode_and_group(grid_t, mask_t, agent_pos, hidden, random_copies)
         gi = build_group_index(groups)
         index = _as_tensor(gi.index, device)  # [G, K]
         member = _as_tensor(gi.mask, device)  # [G, K]
@@ -313,7 +275,8 @@ class Policy(nn.Module):
         )
 
     def _encode_and_group(
-        self, grid: torch.Tensor, box_mask: torch.Tensor, agent_pos: np.ndarray, hidden: np.ndarray
+        self, grid: torch.Tensor, box_mask: torch.Tensor, agent_pos: np.ndarray, hidden: np.ndarray,
+        random_copies: np.ndarray | None = None,
     ) -> tuple[torch.Tensor, GroupAssignment, torch.Tensor]:
         # grid [E(, N), C, 11, 11], box_mask, agent_pos [E, N, 2], hidden [E, N, H] -> codes [B, d], groups, hidden [B, H].
         batch = agent_pos.shape[0] * agent_pos.shape[1]
@@ -326,6 +289,8 @@ class Policy(nn.Module):
         hs, kept = self.affect.hidden_size, self._group_size
         if kept:  # hysteresis: the pairs grouped at the previous step keep their edges a while
             w = kept_scores(pairs, w, np.asarray(hidden)[..., hs].reshape(-1), self.grouping_config.keep_margin)
+        if random_copies is not None and self.grouping_config.mode is GroupingMode.AUTO:  # auto: pairs and w are set
+            sigma, w = randomised_scores(self._rng, sigma, pairs, w, np.asarray(random_copies, bool))  # type: ignore[arg-type]
         groups = group_agents(self.grouping_config, agent_pos, sigma, pairs, w)
         group_column = _as_tensor(groups.group_id.reshape(-1, 1)[:, :kept] + 1, self.device).to(new_affect.dtype)
         new_hidden = torch.cat([new_affect, group_column, new_recurrent.to(new_affect.dtype)], dim=-1)  # [B, H]
@@ -333,14 +298,15 @@ class Policy(nn.Module):
 
     @torch.inference_mode()
     def form_groups(
-        self, grid: np.ndarray, box_mask: np.ndarray, agent_pos: np.ndarray, hidden: np.ndarray
+        self, grid: np.ndarray, box_mask: np.ndarray, agent_pos: np.ndarray, hidden: np.ndarray,
+        random_copies: np.ndarray | None = None,
     ) -> GroupAssignment:
         """The groups :meth:`act` would form in these states (same inputs), without deciding any action:
         what a rollout records for the final state of a truncated episode (``learner.batch.FinalStates``)."""
         grid_t, mask_t = _as_tensor(grid, self.device), _as_tensor(box_mask, self.device)
         agent_pos = np.asarray(agent_pos)
         check_act_inputs(self.model_config, grid_t, mask_t, agent_pos)
-        return self._encode_and_group(grid_t, mask_t, agent_pos, hidden)[1]
+        return self._encode_and_group(grid_t, mask_t, agent_pos, hidden, random_copies)[1]
 
     def _act_on_q(
         self, grid: torch.Tensor, box_mask: torch.Tensor, n_envs: int, n_agents: int, hidden: np.ndarray, greedy: bool

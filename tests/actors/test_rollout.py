@@ -137,3 +137,12 @@ def test_a_far_box_policys_worker_observes_every_live_box() -> None:
     assert (batch.box_mask.sum(-1) == live[..., None]).all()
     window_only = RolloutWorker(0, get_scenario("close-2b4a-30"), settings, MODEL, GROUPING).rollout()
     assert window_only.box_mask.sum() < batch.box_mask.sum()
+
+
+def test_a_workers_random_copies_group_at_random_in_training_and_the_others_as_learned() -> None:
+    settings = RolloutSettings(n_envs=4, rollout_length=6, seed=2, map_seed=0)
+    model = MODEL.model_copy(update={"related_prior": 0.05})  # no learned group
+    grouping = GroupingConfig(mode=GroupingMode.AUTO, train_random_share=0.5, neighbour_distance=20.0)
+    batch = RolloutWorker(0, get_scenario("close-1b2a-10"), settings, model, grouping).rollout()
+    grouped = (batch.group_id[..., 0] == batch.group_id[..., 1])  # [T + 1, E]: the two agents in one group
+    assert not grouped[:, 2:].any() and grouped[:, :2].any()

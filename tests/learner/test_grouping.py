@@ -13,7 +13,9 @@ from learner.grouping import (
     group_agents,
     kept_scores,
     neighbour_pairs,
+    random_group_copies,
     random_scores,
+    randomised_scores,
 )
 
 
@@ -292,3 +294,25 @@ def test_group_index_rejects_inconsistent_assignment() -> None:
     )
     with pytest.raises(ConfigError, match="inconsistent"):
         build_group_index(missing)
+
+
+def test_the_random_copies_are_the_first_share_of_a_workers_copies() -> None:
+    assert random_group_copies(16, 0.15).tolist() == [True, True] + [False] * 14  # round(2.4) = 2
+    assert random_group_copies(4, 0.1) is None and random_group_copies(8, 0.0) is None
+
+
+def test_randomised_scores_redraw_only_the_random_copies_scores() -> None:
+    rng = np.random.default_rng(3)
+    n_envs, n = 4, 6
+    pos = rng.integers(0, 5, size=(n_envs, n, 2))
+    pairs = neighbour_pairs(pos, 3.0)
+    sigma = np.full((n_envs, n), 0.25, np.float32)
+    w = np.full(pairs.shape[0], 0.125, np.float32)
+    copies = np.array([True, False, True, False])
+    new_sigma, new_w = randomised_scores(np.random.default_rng(7), sigma, pairs, w, copies)
+    draws_sigma, draws_w = random_scores(np.random.default_rng(7), n_envs, n, pairs.shape[0])
+    for e in range(n_envs):  # a loop over copies and pairs as the reference
+        np.testing.assert_array_equal(new_sigma[e], draws_sigma[e] if copies[e] else sigma[e])
+    for p, (i, _) in enumerate(pairs):
+        assert new_w[p] == (draws_w[p] if copies[i // n] else w[p])
+    assert new_sigma.dtype == np.float32 and new_w.dtype == np.float32

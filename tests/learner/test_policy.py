@@ -289,3 +289,20 @@ def test_with_a_keep_margin_the_previous_groups_ride_in_the_hidden_array_and_hol
     np.testing.assert_allclose(affect, plain.split_hidden(plain.act(grid, box_mask, agent_pos).hidden)[0], rtol=1e-5,
                                atol=1e-6)
     assert recurrent.shape[-1] == policy.recurrent_size
+
+
+def test_the_random_copies_group_at_random_and_the_others_as_learned() -> None:
+    rng = np.random.default_rng(0)
+    grid = (rng.random((6, 5, 9, 11, 11)) < 0.15).astype(np.uint8)
+    box_mask, agent_pos = rng.random((6, 5, X)) < 0.6, rng.integers(0, 4, size=(6, 5, 2))
+    model = MODEL.replace(related_prior=0.05)  # every learned w far below tau: no learned group
+    policy = Policy(model, GroupingConfig(mode=GroupingMode.AUTO), seed=5)
+    copies = np.array([True, True, True, False, False, False])
+    mixed = policy.act(grid, box_mask, agent_pos, random_copies=copies).groups
+    learned = policy.act(grid, box_mask, agent_pos).groups
+    assert (learned.group_id == np.arange(5)).all()
+    np.testing.assert_array_equal(mixed.group_id[~copies], learned.group_id[~copies])
+    assert (mixed.group_id[copies] != np.arange(5)).any()  # crowded copies: about half the pairs above tau
+    # form_groups takes the same copies (the final states of truncated episodes)
+    final = policy.form_groups(grid[3:], box_mask[3:], agent_pos[3:], policy.initial_hidden(3, 5), copies[3:])
+    np.testing.assert_array_equal(final.group_id, learned.group_id[3:])
