@@ -67,6 +67,14 @@ class LearnerConfig(ConfigModel):
     PPO (and Schulman et al. 2017's adaptive KL penalty, applied to the step size). Why: with the rate held,
     ``close-2b4a-14``'s team reached 90% of its training episodes and then lost them within 60 updates, after
     updates of KL 0.3-0.5 where most are below 0.03 (docs/LEARNING.md)."""
+    kl_stop: float = Field(0.0, ge=0)
+    """PPO's early stopping (0 = off; Stable-Baselines3's ``target_kl``, Spinning Up's PPO): once a minibatch's
+    approximate KL (measured in its forward pass, before its step) exceeds this, that step and the rest of the
+    update's minibatch steps train the critic side only (no PPO, no entropy term), so that one update cannot
+    carry the policy far from the one that collected the batch. Why: ``close-2b4a-14`` seed 3 held 90% of its
+    training episodes and lost them all within 20 updates at 2.96M env steps, after a run of updates of KL
+    0.1-72 where the median is 0.012 (docs/LEARNING.md, eleventh session). The ``actor_steps`` figure is the
+    share of minibatch steps that trained the actor."""
     kl_adapt_factor: float = Field(1.5, gt=1)
     """The factor of each adaptation step of ``kl_target``."""
     ema_decay: float = Field(0.0, ge=0, lt=1)

@@ -163,11 +163,12 @@ class Learner:
             group["lr"] = self.config.lr_at(clock_updates) * self.lr_scale
 
         totals: dict[str, float] = {}
-        count = 0
+        count, stopped = 0, False  # stopped: a minibatch's KL passed learner.kl_stop, the actor rests
         for epoch in range(self.config.passes):
             train_actor = epoch < self.config.epochs and self.updates >= self.config.actor_warmup_updates
             for rows in minibatch_rows(self.rng, steps, n_envs, self.config.minibatches, self.config.sequence_length):
-                parts = self._minibatch_loss(targets, rows, train_actor)
+                parts = self._minibatch_loss(targets, rows, train_actor and not stopped)
+                stopped = stopped or bool(parts["actor_steps"] < 0.5 and train_actor)
                 self._optimise(parts["total"])
                 for name, value in parts.items():
                     totals[name] = totals.get(name, 0.0) + float(value.detach())
@@ -302,6 +303,9 @@ class Learner:
         weight = t.rho[global_ids]
         actor = ppo_clip_loss(log_prob, t.old_log_prob[global_ids], adv * weight, mask, cfg.clip_eps)
         entropy = entropy_bonus(fwd.logits, mask)
+        kl = approx_kl(log_prob, t.old_log_prob[global_ids], mask)
+        # Early stopping (learner.kl_stop): a policy already this far from the batch's takes no actor step.
+        train_actor = train_actor and not (0 < self.config.kl_stop < float(kl))
         critic = self._critic_losses(fwd, t.returns[data.tensor(rows)])
         value = value_loss(fwd.value, t.value_targets[global_ids], mask)
         pos = data.agent_pos[data.tensor(rows)].reshape(-1, 2)[fwd.index]  # [G, K, 2]
@@ -314,8 +318,8 @@ class Learner:
             + cfg.value_coef * value
             + cfg.aux_coef * aux
         )
-        kl = approx_kl(log_prob, t.old_log_prob[global_ids], mask)
-        return {"total": total, "actor": actor, "entropy": entropy, "kl": kl, **critic, "value": value, "aux": aux}
+        return {"total": total, "actor": actor, "entropy": entropy, "kl": kl, **critic, "value": value, "aux": aux,
+                "actor_steps": total.new_tensor(actor_on)}
 
     # ------------------------------------------------------------------ weights and state
 

@@ -328,3 +328,22 @@ def test_with_the_collision_mask_learning_recomputes_the_behaviour_log_probs() -
     assert torch.allclose(recomputed, behaviour, atol=1e-4)
     learner = Learner(Policy(model, GROUPING, seed=0), LearnerConfig(epochs=1, minibatches=1), LossConfig(), seed=3)
     assert all(np.isfinite(v) for v in learner.update(batch).losses.values())
+
+
+def test_kl_early_stopping_rests_the_actor_for_the_rest_of_the_update_once_a_minibatch_passes_it() -> None:
+    world = _world()
+    loose, strict = _learner(kl_stop=1e9), _learner(kl_stop=1e-3)
+    world.set_weights(loose.weights())
+    batch = world.next_batch()
+    # The first minibatch reads the weights the batch's proximal log-probs came from (KL about 0) and steps the
+    # actor; with a large lr every later minibatch is far beyond 1e-3, so the strict learner rests its actor.
+    for learner in (loose, strict):
+        for group in learner.optimizer.param_groups:
+            group["lr"] = 0.05
+        learner.config = learner.config.replace(lr=0.05, lr_decay_updates=0)
+    a, b = loose.update(batch), strict.update(batch)
+    assert a.losses["actor_steps"] == 1.0
+    assert b.losses["actor_steps"] == 0.25  # 1 of the 2 x 2 minibatch steps
+    assert b.losses["kl"] > 1e-3
+    off = _learner()
+    assert off.update(batch).losses["actor_steps"] == 1.0  # 0 = off
