@@ -56,8 +56,7 @@ def tau_for_precision(scores: np.ndarray, positive: np.ndarray, target: float) -
     tau = np.append(s[block_end[1:]], 0.0)  # [U] the threshold that selects blocks 1..j
     # tau = 0 selects every score above 0: when the lowest block is 0 itself, that block stays out.
     if s[-1] <= 0.0:
-        keep = np.arange(block_end.size) < block_end.size - 1
-        precision, tau = precision[keep], tau[keep]
+        precision, tau = precision[:-1], tau[:-1]
     good = np.flatnonzero(precision >= target)
     return float(tau[good[-1]]) if good.size else 1.0
 
