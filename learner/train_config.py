@@ -49,11 +49,16 @@ class LearnerConfig(ConfigModel):
     """Adam learning rate of actor, critic, mixer and encoders (at the first update; see lr_decay_updates)."""
     lr_decay_updates: int = Field(0, ge=0)
     """Updates over which the learning rate falls linearly from ``lr`` to ``lr * lr_final_fraction`` and then
-    stays (0: constant). Meant for the late instability of docs/LEARNING.md: a policy that is already good
+    stays (0: constant), from update ``lr_decay_start`` of its clock on. Meant for the late instability of docs/LEARNING.md: a policy that is already good
     takes ever smaller steps (MAPPO's ``use_linear_lr_decay``, over updates instead of the run's length,
     which a wall-clock budget does not know in advance)."""
     lr_final_fraction: float = Field(0.1, gt=0, le=1)
     """Fraction of ``lr`` reached after ``lr_decay_updates`` updates."""
+    lr_decay_start: int = Field(0, ge=0)
+    """Updates of the decay's clock during which ``lr`` is held before the decay begins (0: it begins at once).
+    Why: a decay from the end of ``close-2b4a-14``'s curriculum stopped its team at 21-41% greedy, while with the
+    rate held the team reaches about 90% and then, late, sometimes collapses (docs/LEARNING.md, eleventh
+    session): a late decay holds the rate while the team still learns and lowers it once it is good."""
     lr_decay_after_curriculum: bool = False
     """Count the decay's updates on the entropy clock (``loss.entropy_decay_after_curriculum``: from the first
     batch of the scenario's own starts) instead of from the first update, so that the learning rate falls once
@@ -174,7 +179,7 @@ class LearnerConfig(ConfigModel):
         """The main optimiser's learning rate at update number ``updates`` (the linear decay above)."""
         if self.lr_decay_updates == 0:
             return self.lr
-        frac = min(1.0, updates / self.lr_decay_updates)
+        frac = min(1.0, max(0, updates - self.lr_decay_start) / self.lr_decay_updates)
         return self.lr * (1.0 - frac * (1.0 - self.lr_final_fraction))
 
     @property

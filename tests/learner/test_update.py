@@ -207,6 +207,8 @@ def test_learning_rate_decays_linearly_to_its_floor_and_resumes() -> None:
     config = LearnerConfig(lr=1e-3, lr_decay_updates=4, lr_final_fraction=0.25)
     assert [config.lr_at(u) for u in (0, 2, 4, 9)] == pytest.approx([1e-3, 6.25e-4, 2.5e-4, 2.5e-4])
     assert LearnerConfig(lr=1e-3).lr_at(10**6) == 1e-3  # no decay by default
+    late = LearnerConfig(lr=1e-3, lr_decay_updates=4, lr_final_fraction=0.25, lr_decay_start=10)
+    assert [late.lr_at(u) for u in (0, 10, 12, 14, 99)] == pytest.approx([1e-3, 1e-3, 6.25e-4, 2.5e-4, 2.5e-4])
     from learner.config import ConfigError
 
     with pytest.raises(ConfigError, match="lr_final_fraction"):
