@@ -9,7 +9,8 @@ consecutive states of one env copy and the actions taken) into a
    ``core.counterfactual_sweep`` (one run of the box rules, the world's one
    counterfactual kernel), delta and the effect sets of the single deviations
    for every agent, and those of the 25 joint deviations for candidate pairs
-   at a common box;
+   at a common box; with ``probe.reach_horizon`` > 0 also the reach labels of
+   ``actors.reach_labels`` (pairs that could push a box together soon);
 2. the carry-back along the window (``actors.labels.window_labels``);
 3. the choice of agent and pair samples (``actors.labels.select_samples``,
    drawn with a generator seeded by the worker seed and the request key, so a
@@ -40,6 +41,7 @@ from actors.labels import (
     window_labels,
 )
 from actors.probe_types import ProbeConfig, ProbeRequest
+from actors.reach_labels import reach_labels
 from env_server.constants import WINDOW, Mode
 from env_server.core import BoxPushCore
 from env_server.layout import Layout
@@ -108,6 +110,12 @@ class ProbeWorker:
         if common.size:
             coupled = joint_coupling(joint, single[pairs[common, 0]], single[pairs[common, 1]])
             related[common] = np.maximum(related[common], coupled.astype(np.float32))
+        if cfg.reach_horizon:
+            reach = reach_labels(
+                self.layout.walls, self._core.potential, state.agent_pos, state.box_pos, state.delivered,
+                pairs, cfg.reach_horizon, cfg.gamma_label,
+            )
+            related = np.maximum(related, reach)
         return StepLabels(affect=affect, pairs=pairs, related=related)
 
     def compute(self, request: ProbeRequest) -> LabelBatch:

@@ -50,6 +50,10 @@ class ProbeConfig(ConfigModel):
     min_negative_pairs: int = Field(4, ge=0)
     """Negative pairs drawn per request even when it has fewer positives (the design's 'as many negatives as
     positives' alone would never show the related net a negative pair from a window without positives)."""
+    reach_horizon: int = Field(0, ge=0)
+    """h: also label a candidate pair related with gamma_label ** m when both agents could stand at one
+    goal-ward push side of a box within m <= h steps (``actors.reach_labels``: labels of what could be, not
+    only of what was); 0 turns these labels off (the counterfactual labels alone, the evaluation's truth)."""
     window: int = Field(8, ge=1)
     """W: steps per request (the carry-back horizon); rollout workers cut windows of at most this length."""
     request_fraction: float = Field(0.02, ge=0, le=1)

@@ -12,7 +12,9 @@ Prints, for the machine it runs on:
    actor) fed at the default request rate of one policy-driven rollout worker
    on close-2b4a-30: label lag, drops; and the pool's throughput with its queue kept full;
 4. the scoring nets' separation of the hand-made scenes' cases after a short
-   training run (``learner.scoring_update``).
+   training run (``learner.scoring_update``);
+5. the reach labels (``probe.reach_horizon``): the share of positive pair-steps
+   and the cost per request, against none, side by side.
 
 Run: ``.venv/bin/python benchmarks/bench_probe.py [--skip-pool]`` (about 2-3 minutes on 2 busy cores).
 """
@@ -245,10 +247,36 @@ def separation(train_seeds: int, steps: int) -> None:
               f"{sep['w_related']:>15.3f} {sep['w_unrelated']:>16.3f}")
 
 
+def reach_cost(horizon: int) -> None:
+    print(f"\n5. reach labels (probe.reach_horizon = {horizon}, actors/reach_labels.py) against none, side by side:")
+    print("   the share of candidate pair-steps with a positive instantaneous related label, and ms per request")
+    print(f"{'scenario':<22} {'agents':>6} {'positive, off':>13} {'positive, on':>12} {'ms/req off':>10} "
+          f"{'ms/req on':>9} {'ratio':>6}")
+    for name, n_requests in (("close-2b4a-14", 200), ("close-2b4a-30", 200), ("close-50b100a-100", 40)):
+        _, requests = random_windows(name, n_requests)
+        workers = [ProbeWorker(name, ProbeConfig(window=WINDOW, reach_horizon=h)) for h in (0, horizon)]
+        positive, pairs, seconds = [0, 0], 0, [[], []]
+        for request in requests:
+            for k, worker in enumerate(workers):  # alternated per request: both see the same machine load
+                start = time.perf_counter()
+                worker.compute(request)
+                seconds[k].append(time.perf_counter() - start)
+            state, acts = request.state(WINDOW - 1), request.joint_actions[WINDOW - 1]
+            for k, worker in enumerate(workers):
+                related = worker.step_labels(state, acts).related
+                positive[k] += int((related > 0).sum())
+            pairs += int(related.shape[0])
+        off, on = (1e3 * float(np.median(t[1:])) for t in seconds)
+        share = [p / max(pairs, 1) for p in positive]
+        print(f"{name:<22} {requests[0].n_agents:>6} {share[0]:>13.1%} {share[1]:>12.1%} {off:>10.2f} {on:>9.2f} "
+              f"{on / off:>6.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-pool", action="store_true", help="skip the Ray pool measurement")
     parser.add_argument("--train-steps", type=int, default=400)
+    parser.add_argument("--reach-horizon", type=int, default=4, help="probe.reach_horizon of section 5")
     args = parser.parse_args()
     torch.set_num_threads(1)  # tiny nets on a shared machine: one thread is faster and quieter
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, "
@@ -258,6 +286,7 @@ def main() -> None:
     if not args.skip_pool:
         pool_lag()
     separation(train_seeds=8, steps=args.train_steps)
+    reach_cost(args.reach_horizon)
     print(f"\nload average at the end: {os.getloadavg()[0]:.1f}")
 
 
