@@ -247,6 +247,9 @@ class RunConfig(ConfigModel):
         require(not self.grouping.train_random_share or self.grouping.mode.value == "auto",
                 f"grouping.train_random_share mixes random grouping into the learned one: it needs grouping.mode=auto "
                 f"(got {self.grouping.mode.value})")
+        require(not self.grouping.min_group_lifetime or self.grouping.mode.value == "auto",
+                f"grouping.min_group_lifetime holds the learned groups: it needs grouping.mode=auto "
+                f"(got {self.grouping.mode.value})")
         length = self.learner.sequence_length
         if length:
             require(self.model.recurrent, "learner.sequence_length needs model.recurrent=true: only the memory "

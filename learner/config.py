@@ -214,6 +214,11 @@ class GroupingConfig(ConfigModel):
     an edge while w > tau - keep_margin, and ranks above the new pairs, so that groups do not flicker with w's
     noise around tau (issue 23); 0 = off. Each agent's previous group rides in the policy's hidden array (one
     column after the affect GRU's state: group id + 1, 0 at an episode's start)."""
+    min_group_lifetime: int = Field(0, ge=0)
+    """L: a minimum lifetime of the learned groups (auto mode): a pair grouped at the previous step stays an edge
+    whatever its w while one of its two agents has been in a group for fewer than L steps without a break, so a
+    group formed before a push holds through it (issue 23); 0 = off. Each agent's steps in a group ride in the
+    policy's hidden array too (a column after the previous group)."""
     train_random_share: float = Field(0.0, ge=0, lt=1)
     """Auto mode: the share of a rollout worker's copies (the first round(share x E)) whose agents group at random
     in training (the paper's Rand-group: sigma and w drawn uniformly every step), so that grouped play stays in

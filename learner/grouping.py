@@ -293,14 +293,34 @@ def _group_kernel(
     return labels, _order_kernel(labels, sigma, n_envs, n)
 
 
-def kept_scores(pairs: np.ndarray, w: np.ndarray, previous: np.ndarray, margin: float) -> np.ndarray:
-    """Hysteresis (``GroupingConfig.keep_margin``): candidate pairs int64 [P, 2] (flat ids), their scores w [P]
-    and each agent's group at the previous step ``previous`` int [B] (id + 1; 0: none) -> w float32 [P] with
-    ``margin`` added where both ends were in one group (such a pair stays an edge while w > tau - margin and is
-    taken before the new pairs; pairs never cross copies, so equal ids mean one group)."""
+def kept_scores(
+    pairs: np.ndarray, w: np.ndarray, previous: np.ndarray, margin: float,
+    age: np.ndarray | None = None, lifetime: int = 0,
+) -> np.ndarray:
+    """Hysteresis (``GroupingConfig.keep_margin``) and minimum lifetime (``min_group_lifetime``): candidate pairs
+    int64 [P, 2] (flat ids), their scores w [P] and each agent's group at the previous step ``previous`` int [B]
+    (id + 1; 0: none) -> w float32 [P] with ``margin`` added where both ends were in one group (such a pair stays
+    an edge while w > tau - margin and is taken before the new pairs; pairs never cross copies, so equal ids mean
+    one group). With ``age`` [B] (``group_ages``) and ``lifetime`` L > 0, such a pair whose younger end has been
+    grouped for fewer than L steps gets 2 more: above any tau and ranked before every other pair, held whatever w."""
     ends = np.asarray(previous)[pairs]  # [P, 2]
     kept = (ends[:, 0] == ends[:, 1]) & (ends[:, 0] > 0)
-    return (np.asarray(w, np.float32) + np.float32(margin) * kept).astype(np.float32)
+    out = np.asarray(w, np.float32) + np.float32(margin) * kept
+    if lifetime > 0 and age is not None:
+        ages = np.asarray(age)[pairs]  # [P, 2]
+        young = kept & (ages.min(axis=1) < lifetime)
+        out = out + np.float32(2.0) * young
+    return out.astype(np.float32)
+
+
+def group_ages(group_id: np.ndarray, previous_age: np.ndarray) -> np.ndarray:
+    """int64 [E, N]: the steps each agent has been in a group of two or more without a break, this step included:
+    previous_age [E, N] + 1 where its group (group_id int [E, N]) has two or more members now, 0 elsewhere."""
+    gid = np.asarray(group_id, np.int64)
+    n_envs, n = gid.shape
+    flat = (np.arange(n_envs)[:, None] * max(n, 1) + gid).reshape(-1)  # group ids are below N within a copy
+    size = np.bincount(flat, minlength=n_envs * max(n, 1))[flat].reshape(n_envs, n)
+    return np.where(size >= 2, np.asarray(previous_age, np.int64) + 1, 0)
 
 
 def random_scores(rng: np.random.Generator, n_envs: int, n_agents: int, n_pairs: int) -> tuple[np.ndarray, np.ndarray]:

@@ -20,8 +20,8 @@ import torch
 from torch import nn
 
 from learner.config import ConfigError, GroupingConfig, GroupingMode, ModelConfig
-from learner.grouping import (GroupAssignment, build_group_index, group_agents, kept_scores, neighbour_pairs,
-                              random_scores, randomised_scores)
+from learner.grouping import (GroupAssignment, build_group_index, group_agents, group_ages, kept_scores,
+                              neighbour_pairs, random_scores, randomised_scores)
 from learner.networks.action_mask import wall_moves_allowed
 from learner.networks.actor import SequentialActor
 from learner.networks.critic import GroupCritic, expected_q, taken_q
@@ -126,9 +126,12 @@ class Policy(nn.Module):
 
     @property
     def _group_size(self) -> int:
-        """Dk: the previous step's group of each agent (1 column with ``grouping.keep_margin`` in auto mode)."""
+        """Dk: the previous step's group of each agent (1 column with ``grouping.keep_margin`` or
+        ``grouping.min_group_lifetime`` in auto mode) and its steps in a group (1 more with the lifetime)."""
         cfg = self.grouping_config
-        return int(cfg.mode is GroupingMode.AUTO and cfg.keep_margin > 0)
+        if cfg.mode is not GroupingMode.AUTO:
+            return 0
+        return int(cfg.keep_margin > 0 or cfg.min_group_lifetime > 0) + int(cfg.min_group_lifetime > 0)
 
     @property
     def hidden_size(self) -> int:
@@ -287,12 +290,19 @@ class Policy(nn.Module):
         sigma, pairs, w, new_affect = self._score(codes, affect_t, agent_pos)
         tokens, new_recurrent = self.tokens(codes, recurrent_t, agent_indices(*agent_pos.shape[:2], self.device))
         hs, kept = self.affect.hidden_size, self._group_size
-        if kept:  # hysteresis: the pairs grouped at the previous step keep their edges a while
-            w = kept_scores(pairs, w, np.asarray(hidden)[..., hs].reshape(-1), self.grouping_config.keep_margin)
+        cfg = self.grouping_config
+        previous = np.asarray(hidden)[..., hs : hs + kept].reshape(batch, kept)  # [B, Dk]: group id + 1, steps grouped
+        if kept:  # hysteresis and lifetime: the pairs grouped at the previous step keep their edges a while
+            age = previous[:, 1] if kept > 1 else None
+            w = kept_scores(pairs, w, previous[:, 0], cfg.keep_margin, age, cfg.min_group_lifetime)
         if random_copies is not None and self.grouping_config.mode is GroupingMode.AUTO:  # auto: pairs and w are set
             sigma, w = randomised_scores(self._rng, sigma, pairs, w, np.asarray(random_copies, bool))  # type: ignore[arg-type]
         groups = group_agents(self.grouping_config, agent_pos, sigma, pairs, w)
-        group_column = _as_tensor(groups.group_id.reshape(-1, 1)[:, :kept] + 1, self.device).to(new_affect.dtype)
+        columns = [groups.group_id.reshape(-1, 1) + 1]  # [B, 1]
+        if kept > 1:
+            age = group_ages(groups.group_id, previous[:, 1].reshape(groups.group_id.shape))
+            columns.append(age.reshape(-1, 1))
+        group_column = _as_tensor(np.concatenate(columns, axis=1)[:, :kept], self.device).to(new_affect.dtype)
         new_hidden = torch.cat([new_affect, group_column, new_recurrent.to(new_affect.dtype)], dim=-1)  # [B, H]
         return tokens, groups, new_hidden
 

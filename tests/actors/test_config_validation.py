@@ -114,6 +114,8 @@ def test_no_other_validation_helper_or_hand_raised_config_check() -> None:
       "baselines": {"mappo": {"chunk_length": 10}}}, r"baselines.mappo.chunk_length \(10\) must divide"),
     ({"grouping": {"mode": "single", "train_random_share": 0.2}},
      r"grouping.train_random_share .* needs grouping.mode=auto \(got single\)"),
+    ({"grouping": {"mode": "distance", "min_group_lifetime": 4}},
+     r"grouping.min_group_lifetime .* needs grouping.mode=auto \(got distance\)"),
 ])
 def test_sequence_training_settings_are_checked_early(settings: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message):

@@ -73,9 +73,9 @@ def _assert_same_batch(ours: TrajectoryBatch, theirs: TrajectoryBatch) -> None:
                                                       (GroupingMode.DISTANCE, True, 0.0), (GroupingMode.AUTO, True, 0.2)])
 def test_the_learner_tests_world_batches_are_a_default_workers(mode: GroupingMode, memory: bool, keep: float) -> None:
     """Episodes of 9 steps end inside batches of 7, other weights arrive in between (with ``model.recurrent``
-    and ``model.last_action`` the stored recurrent states too; with ``grouping.keep_margin`` the previous groups
-    in the hidden array)."""
-    grouping = GroupingConfig(mode=mode, keep_margin=keep)
+    and ``model.last_action`` the stored recurrent states too; with ``grouping.keep_margin`` and
+    ``grouping.min_group_lifetime`` the previous groups and their ages in the hidden array)."""
+    grouping = GroupingConfig(mode=mode, keep_margin=keep, min_group_lifetime=3 if keep else 0)
     scenario = dataclasses.replace(get_scenario("close-1b2a-10"), max_steps=9)
     model = MODEL.replace(recurrent=memory, last_action=memory)
     torch.manual_seed(0)  # the initial weights of each one's policy

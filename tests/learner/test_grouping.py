@@ -11,6 +11,7 @@ from learner.grouping import (
     build_group_index,
     capped_components,
     group_agents,
+    group_ages,
     kept_scores,
     neighbour_pairs,
     random_group_copies,
@@ -186,6 +187,36 @@ def test_kept_pairs_stay_edges_within_the_margin() -> None:
     previous, w = rng.integers(0, 4, 12), rng.random(40).astype(np.float32)
     expected = [w[p] + (0.2 if previous[a] == previous[b] and previous[a] > 0 else 0.0) for p, (a, b) in enumerate(pairs)]
     np.testing.assert_allclose(kept_scores(pairs, w, previous, 0.2), expected, rtol=1e-6)
+
+
+def test_young_kept_pairs_are_held_whatever_their_score() -> None:
+    pairs = np.array([[0, 1], [2, 3], [4, 5], [6, 7]])
+    w = np.array([0.05, 0.05, 0.9, 0.05], np.float32)
+    previous = np.array([1, 1, 2, 2, 3, 3, 0, 0])  # three kept pairs; the last had no group
+    age = np.array([1, 2, 3, 5, 1, 1, 0, 0])
+    held = kept_scores(pairs, w, previous, 0.0, age, lifetime=3)
+    np.testing.assert_allclose(held, [2.05, 0.05, 2.9, 0.05], rtol=1e-6)  # (2, 3) has held 3 steps: free again
+    np.testing.assert_allclose(kept_scores(pairs, w, previous, 0.0, age, lifetime=0), w)
+    # Slow reference on random inputs, with a margin as well.
+    rng = np.random.default_rng(1)
+    pairs = rng.integers(0, 12, (60, 2))
+    previous, age, w = rng.integers(0, 4, 12), rng.integers(0, 6, 12), rng.random(60).astype(np.float32)
+    expected = []
+    for p, (a, b) in enumerate(pairs):
+        same = previous[a] == previous[b] and previous[a] > 0
+        expected.append(w[p] + (0.1 if same else 0.0) + (2.0 if same and min(age[a], age[b]) < 4 else 0.0))
+    np.testing.assert_allclose(kept_scores(pairs, w, previous, 0.1, age, lifetime=4), expected, rtol=1e-6)
+
+
+def test_group_ages_count_the_steps_in_a_group_without_a_break() -> None:
+    group_id = np.array([[0, 0, 2, 3], [0, 1, 1, 1]])
+    previous = np.array([[4, 0, 7, 1], [2, 0, 3, 9]])
+    np.testing.assert_array_equal(group_ages(group_id, previous), [[5, 1, 0, 0], [0, 1, 4, 10]])
+    rng = np.random.default_rng(2)
+    group_id, previous = rng.integers(0, 6, (5, 6)), rng.integers(0, 9, (5, 6))
+    expected = [[previous[e, i] + 1 if (group_id[e] == group_id[e, i]).sum() >= 2 else 0 for i in range(6)]
+                for e in range(5)]
+    np.testing.assert_array_equal(group_ages(group_id, previous), expected)
 
 
 def test_none_and_single_modes() -> None:

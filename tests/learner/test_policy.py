@@ -291,6 +291,26 @@ def test_with_a_keep_margin_the_previous_groups_ride_in_the_hidden_array_and_hol
     assert recurrent.shape[-1] == policy.recurrent_size
 
 
+def test_with_a_minimum_lifetime_a_young_group_holds_and_its_age_rides_in_the_hidden_array() -> None:
+    rng = np.random.default_rng(0)
+    grid = (rng.random((1, 2, 9, 11, 11)) < 0.15).astype(np.uint8)
+    box_mask, agent_pos = rng.random((1, 2, X)) < 0.6, np.array([[[3, 3], [3, 4]]])
+    grouping = GroupingConfig(mode=GroupingMode.AUTO, min_group_lifetime=3)
+    policy = Policy(MODEL.replace(related_prior=0.05), grouping, seed=5)  # every pair far below tau
+    plain = Policy(MODEL.replace(related_prior=0.05), GroupingConfig(mode=GroupingMode.AUTO), seed=5)
+    assert policy.hidden_size == plain.hidden_size + 2
+    hs = policy.affect.hidden_size
+    first = policy.act(grid, box_mask, agent_pos)
+    assert first.groups.group_id.tolist() == [[0, 1]]
+    np.testing.assert_array_equal(first.hidden[..., hs : hs + 2], [[[1, 0], [2, 0]]])  # group id + 1, steps
+    young = first.hidden.copy()
+    young[..., hs], young[..., hs + 1] = 1, 2  # grouped at the previous step, for 2 steps
+    held = policy.act(grid, box_mask, agent_pos, young)
+    assert held.groups.group_id.tolist() == [[0, 0]]  # w = 0.05, but the group is younger than 3 steps
+    np.testing.assert_array_equal(held.hidden[..., hs + 1], [[3, 3]])
+    assert policy.act(grid, box_mask, agent_pos, held.hidden).groups.group_id.tolist() == [[0, 1]]  # 3 steps: free
+
+
 def test_the_random_copies_group_at_random_and_the_others_as_learned() -> None:
     rng = np.random.default_rng(0)
     grid = (rng.random((6, 5, 9, 11, 11)) < 0.15).astype(np.uint8)
