@@ -86,6 +86,23 @@ class Policy(nn.Module):
         # epsilon-greedily on the per-agent Q of the critic instead of sampling the actor (learner.q_acting);
         # None: the actor acts.
         self.q_epsilon: float | None = None
+        self._acting_grouping = self.grouping_config
+
+    @property
+    def acting_tau(self) -> float | None:
+        """The edge threshold the learned grouping acts with when it is not ``grouping.tau``: set from the held-out
+        labels by the trainer (``learner.tau_from_heldout``) and carried with the weights; None: ``grouping.tau``."""
+        tau = self._acting_grouping.tau
+        return None if self._acting_grouping is self.grouping_config else tau
+
+    @acting_tau.setter
+    def acting_tau(self, tau: float | None) -> None:
+        if tau is None:
+            self._acting_grouping = self.grouping_config
+        elif not 0.0 <= float(tau) <= 1.0:
+            raise ConfigError(f"the acting tau must be in [0, 1], got {tau}")
+        else:
+            self._acting_grouping = self.grouping_config.replace(tau=float(tau))
 
     @property
     def device(self) -> torch.device:
@@ -297,7 +314,7 @@ class Policy(nn.Module):
             w = kept_scores(pairs, w, previous[:, 0], cfg.keep_margin, age, cfg.min_group_lifetime)
         if random_copies is not None and self.grouping_config.mode is GroupingMode.AUTO:  # auto: pairs and w are set
             sigma, w = randomised_scores(self._rng, sigma, pairs, w, np.asarray(random_copies, bool))  # type: ignore[arg-type]
-        groups = group_agents(self.grouping_config, agent_pos, sigma, pairs, w)
+        groups = group_agents(self._acting_grouping, agent_pos, sigma, pairs, w)
         columns = [groups.group_id.reshape(-1, 1) + 1]  # [B, 1]
         if kept > 1:
             age = group_ages(groups.group_id, previous[:, 1].reshape(groups.group_id.shape))

@@ -40,6 +40,7 @@ class PolicyAverage:
     def update(self, policy: Policy) -> None:
         """One step of the average towards ``policy``'s current weights."""
         self.averaged.q_epsilon = policy.q_epsilon  # the same acting rule (QMIX/VDN's epsilon-greedy)
+        self.averaged.acting_tau = policy.acting_tau  # and the same grouping threshold
         own = self.averaged.state_dict()
         for name, value in policy.state_dict().items():
             target = own[name]

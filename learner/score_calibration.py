@@ -18,7 +18,7 @@ import numpy as np
 
 from learner.config import ConfigError
 
-__all__ = ["HeldOutScores", "precision_recall", "tau_for_precision"]
+__all__ = ["HeldOutScores", "applied_tau", "precision_recall", "tau_for_precision"]
 
 
 def precision_recall(scores: np.ndarray, positive: np.ndarray, tau: float) -> tuple[float, float]:
@@ -59,6 +59,17 @@ def tau_for_precision(scores: np.ndarray, positive: np.ndarray, target: float) -
         precision, tau = precision[:-1], tau[:-1]
     good = np.flatnonzero(precision >= target)
     return float(tau[good[-1]]) if good.size else 1.0
+
+
+def applied_tau(report: dict[str, float], tau: float, min_recall: float) -> float | None:
+    """The grouping threshold to act with (``learner.tau_from_heldout``) from a :meth:`HeldOutScores.report`: its
+    ``w_tau_at_precision`` when that is above the configured ``tau`` and keeps at least ``min_recall`` of the
+    held-out positives (``w_recall_at_precision``); None (act with ``tau``) otherwise, or when either figure is
+    missing. Never below ``tau``: the rule only makes the grouping more precise than configured."""
+    best, recall = report.get("w_tau_at_precision"), report.get("w_recall_at_precision")
+    if best is None or recall is None or best <= tau or recall < min_recall:
+        return None
+    return float(best)
 
 
 class HeldOutScores:

@@ -122,8 +122,16 @@ class LearnerConfig(ConfigModel):
     the held-out precision and recall of w at tau (``learner.score_calibration``; metrics ``w_heldout_*``)."""
     tau_target_precision: float = Field(0.6, ge=0, le=1)
     """The precision whose tau the held-out pair-steps report (``w_tau_at_precision``, with the recall kept there):
-    what grouping.tau would have to be for that share of grouped pairs to be coupled (issue 23). Reported only;
-    grouping.tau stays as configured."""
+    what grouping.tau would have to be for that share of grouped pairs to be coupled (issue 23). Reported only,
+    unless ``tau_from_heldout``."""
+    tau_from_heldout: bool = False
+    """Act with the held-out tau (auto grouping): once the held-out ring is full, after every update with scoring
+    steps the policy's grouping threshold becomes ``w_tau_at_precision`` where that is above grouping.tau and
+    keeps at least ``tau_min_recall`` of the held-out positives, and grouping.tau otherwise
+    (``learner.score_calibration.applied_tau``); the threshold travels with the weights (metric ``w_tau_applied``)."""
+    tau_min_recall: float = Field(0.5, ge=0, le=1)
+    """The share of held-out positives the held-out tau must keep to be applied (``tau_from_heldout``): below it the
+    related net is not yet good enough for a precise threshold, and a high tau would only stop the grouping."""
     threads: int = Field(1, ge=1)
     """torch intra-op threads of the learner process."""
     precision: Precision = Precision.AUTO

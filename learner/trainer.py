@@ -23,7 +23,7 @@ from learner.config import LossConfig
 from learner.label_batch import LabelBatch
 from learner.policy import Policy
 from learner.policy_average import PolicyAverage
-from learner.score_calibration import HeldOutScores
+from learner.score_calibration import HeldOutScores, applied_tau
 from learner.scoring_update import ScoringReplay, labels_as_batch, predict_scores, scoring_step
 from learner.train_config import LearnerConfig
 from learner.update import Learner, UpdateStats
@@ -44,6 +44,8 @@ class StepResult:
 
 POLICY_AVERAGE_KEY = "policy_average"
 """Key of the moving-average weights in a learner checkpoint's ``learner`` section."""
+ACTING_TAU_KEY = "acting_tau"
+"""Key of the policy's acting grouping threshold (``learner.tau_from_heldout``; None: grouping.tau) there."""
 
 
 class Trainer:
@@ -105,8 +107,14 @@ class Trainer:
             for name, value in scoring_step(self.learner.policy, self.learner.scoring_optimizer, sample,
                                             self.loss).items():
                 totals[name] = totals.get(name, 0.0) + value / cfg.scoring_steps
-        tau = self.learner.policy.grouping_config.tau
-        return {**totals, **self.heldout.report(tau, cfg.tau_target_precision)}
+        policy = self.learner.policy
+        tau = policy.grouping_config.tau
+        report = self.heldout.report(tau, cfg.tau_target_precision)
+        if cfg.tau_from_heldout:
+            full = len(self.heldout) >= self.heldout.capacity  # a threshold from a few pair-steps would be noise
+            policy.acting_tau = applied_tau(report, tau, cfg.tau_min_recall) if full else None
+            report["w_tau_applied"] = tau if policy.acting_tau is None else policy.acting_tau
+        return {**totals, **report}
 
     def continue_versions_after(self, version: int) -> None:
         """Number the current weights after ``version``: a learner restored from an older checkpoint must not
@@ -127,7 +135,7 @@ class Trainer:
         return self.learner.policy if self.average is None else self.average.averaged
 
     def state_dict(self) -> dict[str, object]:
-        state = self.learner.state_dict()
+        state = {**self.learner.state_dict(), ACTING_TAU_KEY: self.learner.policy.acting_tau}
         if self.average is not None:
             state = {**state, POLICY_AVERAGE_KEY: self.average.state_dict()}
         return state
@@ -135,7 +143,10 @@ class Trainer:
     def load_state_dict(self, state: dict[str, object]) -> None:
         state = dict(state)
         average = state.pop(POLICY_AVERAGE_KEY, None)
+        acting_tau = state.pop(ACTING_TAU_KEY, None)  # absent in checkpoints of before the option
         self.learner.load_state_dict(state)
+        self.learner.policy.acting_tau = acting_tau  # type: ignore[assignment]
         if self.average is not None:
             # A checkpoint written without the average (older, or the option was off) starts it at the weights.
             self.average.load_state_dict(average if average is not None else self.learner.policy.state_dict())
+            self.average.averaged.acting_tau = acting_tau  # type: ignore[assignment]

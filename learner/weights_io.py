@@ -25,7 +25,7 @@ from learner.policy import Policy
 from learner.q_acting import acting_metadata, epsilon_of
 
 __all__ = [
-    "SCHEMA_VERSION", "WEIGHTS_FORMAT", "load_policy", "load_weights", "policy_bytes", "policy_from_bytes",
+    "ACTING_TAU_KEY", "SCHEMA_VERSION", "WEIGHTS_FORMAT", "load_policy", "load_weights", "policy_bytes", "policy_from_bytes",
     "read_metadata", "save_policy", "with_metadata",
 ]
 
@@ -33,6 +33,8 @@ SCHEMA_VERSION = 2
 """Layout version of the saved weights; bumped whenever parameter names or shapes change."""
 WEIGHTS_FORMAT = "sosmarl-policy"
 """``format`` metadata entry that marks a safetensors blob as policy weights."""
+ACTING_TAU_KEY = "grouping_acting_tau"
+"""Metadata entry of ``Policy.acting_tau`` (absent when the policy acts with ``grouping.tau``)."""
 
 
 def read_metadata(data: bytes) -> dict[str, str]:
@@ -72,6 +74,8 @@ def policy_bytes(policy: Policy, version: int) -> bytes:
     }
     if policy.q_epsilon is not None:
         metadata.update(acting_metadata(policy.q_epsilon))
+    if policy.acting_tau is not None:  # the learned grouping's threshold, set from held-out labels
+        metadata[ACTING_TAU_KEY] = repr(policy.acting_tau)
     return safetensors.torch.save(tensors, metadata=metadata)
 
 
@@ -104,6 +108,10 @@ def load_weights(policy: Policy, data: bytes) -> int:
         )
     policy.load_state_dict({k: v.to(policy.device) for k, v in tensors.items()})
     policy.q_epsilon = epsilon_of(metadata)
+    try:
+        policy.acting_tau = float(metadata[ACTING_TAU_KEY]) if ACTING_TAU_KEY in metadata else None
+    except ValueError:
+        raise ConfigError(f"policy weights carry a bad {ACTING_TAU_KEY}: {metadata[ACTING_TAU_KEY]!r}") from None
     return int(metadata["policy_version"])
 
 

@@ -55,14 +55,15 @@ def _checkpoint_policy(path: Path) -> SosPolicy:
                         f"{str(config_path)!r} beside its folder): give the run directory or its policy.safetensors")
     try:
         config = load_run_config(config_path)
-        state = load_checkpoint(path)["learner"]["policy"]
+        learner = load_checkpoint(path)["learner"]
         policy = SosPolicy(config.model, config.grouping, seed=config.seed)
-        policy.load_state_dict(state)
+        policy.load_state_dict(learner["policy"])
+        policy.acting_tau = learner.get("acting_tau")  # learner.tau_from_heldout's threshold; None: grouping.tau
         if config.algorithm.value in ("qmix", "vdn"):  # acts on its Q-values (greedy play ignores epsilon)
             policy.q_epsilon = 0.0
     except (CheckpointError, ConfigError) as err:
         raise UserError(str(err)) from None
-    except (KeyError, TypeError, RuntimeError) as err:
+    except (KeyError, TypeError, AttributeError, RuntimeError) as err:
         raise UserError(f"{str(path)!r} is not a learner checkpoint of this service ({type(err).__name__})") from None
     return policy
 

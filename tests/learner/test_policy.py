@@ -311,6 +311,24 @@ def test_with_a_minimum_lifetime_a_young_group_holds_and_its_age_rides_in_the_hi
     assert policy.act(grid, box_mask, agent_pos, held.hidden).groups.group_id.tolist() == [[0, 1]]  # 3 steps: free
 
 
+def test_an_acting_tau_replaces_the_configured_one_and_rides_with_the_weights() -> None:
+    rng = np.random.default_rng(0)
+    grid = (rng.random((1, 2, 9, 11, 11)) < 0.15).astype(np.uint8)
+    box_mask, agent_pos = rng.random((1, 2, X)) < 0.6, np.array([[[3, 3], [3, 4]]])
+    policy = Policy(MODEL.replace(related_prior=0.7), GroupingConfig(mode=GroupingMode.AUTO), seed=5)  # w = 0.7
+    assert policy.acting_tau is None
+    assert policy.act(grid, box_mask, agent_pos).groups.group_id.tolist() == [[0, 0]]  # 0.7 > tau = 0.5
+    policy.acting_tau = 0.8
+    assert policy.act(grid, box_mask, agent_pos).groups.group_id.tolist() == [[0, 1]]  # 0.7 < 0.8
+    assert policy.grouping_config.tau == 0.5  # the config is not changed
+    loaded, _ = policy_from_bytes(policy_bytes(policy, 3))
+    assert loaded.acting_tau == 0.8
+    policy.acting_tau = None
+    assert policy_from_bytes(policy_bytes(policy, 3))[0].acting_tau is None
+    with pytest.raises(ConfigError, match="acting tau"):
+        policy.acting_tau = 1.5
+
+
 def test_the_random_copies_group_at_random_and_the_others_as_learned() -> None:
     rng = np.random.default_rng(0)
     grid = (rng.random((6, 5, 9, 11, 11)) < 0.15).astype(np.uint8)

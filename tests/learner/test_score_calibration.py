@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from learner.config import ConfigError
-from learner.score_calibration import HeldOutScores, precision_recall, tau_for_precision
+from learner.score_calibration import applied_tau, HeldOutScores, precision_recall, tau_for_precision
 
 
 def _reference_tau(scores: np.ndarray, positive: np.ndarray, target: float) -> float:
@@ -73,3 +73,12 @@ def test_the_ring_keeps_the_newest_pair_steps_and_reports_without_nans() -> None
     assert report["w_tau_at_precision"] == pytest.approx(0.05) and report["w_recall_at_precision"] == 1.0
     nothing = held.report(0.99, 0.6)
     assert "w_heldout_precision" not in nothing and nothing["w_heldout_recall"] == 0.0
+
+
+def test_the_applied_tau_is_the_heldout_one_only_above_tau_and_with_enough_recall() -> None:
+    report = {"w_tau_at_precision": 0.8, "w_recall_at_precision": 0.6}
+    assert applied_tau(report, 0.5, 0.5) == 0.8
+    assert applied_tau(report, 0.5, 0.7) is None  # keeps too few positives
+    assert applied_tau(report, 0.85, 0.5) is None  # never below the configured tau
+    assert applied_tau({"w_tau_at_precision": 0.8}, 0.5, 0.5) is None  # a figure missing
+    assert applied_tau({}, 0.5, 0.0) is None

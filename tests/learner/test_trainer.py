@@ -77,3 +77,27 @@ def test_each_reply_is_scored_before_it_is_trained_on_and_the_report_rides_with_
     for name, value in expected.items():
         assert losses[name] == pytest.approx(value, abs=1e-6)
     assert 0.0 <= losses["w_tau_at_precision"] <= 1.0
+
+
+def test_with_tau_from_heldout_the_policy_acts_with_the_heldout_tau_once_the_ring_is_full() -> None:
+    torch.manual_seed(0)
+    policy = Policy(ModelConfig(scoring_hidden=HS))
+    config = LearnerConfig(scoring_batch=8, scoring_steps=1, heldout_pairs=24, tau_target_precision=0.5,
+                           tau_from_heldout=True, tau_min_recall=0.0)
+    trainer = Trainer.build("sos", policy, config, LossConfig(), BaselineConfig(), label_window=4, seed=3)
+    rng = np.random.default_rng(1)
+    trainer.add_labels([make_batch(rng, s=12, p=3, w=4, first_id=0)])  # 12 of the ring's 24 pair-steps
+    losses = trainer.scoring_steps()
+    assert policy.acting_tau is None and losses["w_tau_applied"] == policy.grouping_config.tau  # not full yet
+    trainer.add_labels([make_batch(rng, s=12, p=6, w=4, first_id=100)])
+    losses = trainer.scoring_steps()
+    best = losses["w_tau_at_precision"]
+    expected = best if best > policy.grouping_config.tau else None
+    assert policy.acting_tau == expected
+    assert losses["w_tau_applied"] == (policy.grouping_config.tau if expected is None else expected)
+    # The threshold rides in the learner's state and comes back with it.
+    policy.acting_tau = 0.75
+    state = trainer.state_dict()
+    policy.acting_tau = None
+    trainer.load_state_dict(state)
+    assert policy.acting_tau == 0.75
