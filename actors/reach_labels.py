@@ -170,7 +170,9 @@ def _local(dist: np.ndarray, agent_pos: np.ndarray, i: int, r: int, c: int, hori
 
 
 @numba.njit(cache=True)
-def _reach_steps(dist: np.ndarray, agent_pos: np.ndarray, sides: np.ndarray, pairs: np.ndarray, horizon: int) -> np.ndarray:
+def _reach_steps(
+    dist: np.ndarray, agent_pos: np.ndarray, sides: np.ndarray, pairs: np.ndarray, horizon: int
+) -> np.ndarray:
     out = np.full(pairs.shape[0], horizon + 1, dtype=np.int64)
     for p in range(pairs.shape[0]):
         i = pairs[p, 0]

@@ -135,7 +135,7 @@ class Trainer:
         return self.learner.policy if self.average is None else self.average.averaged
 
     def state_dict(self) -> dict[str, object]:
-        state = {**self.learner.state_dict(), ACTING_TAU_KEY: self.learner.policy.acting_tau}
+        state = {**self.learner.state_dict(), ACTING_TAU_KEY: getattr(self.learner.policy, "acting_tau", None)}
         if self.average is not None:
             state = {**state, POLICY_AVERAGE_KEY: self.average.state_dict()}
         return state
@@ -145,7 +145,8 @@ class Trainer:
         average = state.pop(POLICY_AVERAGE_KEY, None)
         acting_tau = state.pop(ACTING_TAU_KEY, None)  # absent in checkpoints of before the option
         self.learner.load_state_dict(state)
-        self.learner.policy.acting_tau = acting_tau  # type: ignore[assignment]
+        if isinstance(self.learner.policy, Policy):
+            self.learner.policy.acting_tau = acting_tau  # type: ignore[assignment]
         if self.average is not None:
             # A checkpoint written without the average (older, or the option was off) starts it at the weights.
             self.average.load_state_dict(average if average is not None else self.learner.policy.state_dict())

@@ -25,8 +25,8 @@ from learner.policy import Policy
 from learner.q_acting import acting_metadata, epsilon_of
 
 __all__ = [
-    "ACTING_TAU_KEY", "SCHEMA_VERSION", "WEIGHTS_FORMAT", "load_policy", "load_weights", "policy_bytes", "policy_from_bytes",
-    "read_metadata", "save_policy", "with_metadata",
+    "ACTING_TAU_KEY", "SCHEMA_VERSION", "WEIGHTS_FORMAT", "load_policy", "load_weights", "policy_bytes",
+    "policy_from_bytes", "read_metadata", "save_policy", "with_metadata",
 ]
 
 SCHEMA_VERSION = 2
