@@ -134,6 +134,13 @@ class ModelConfig(ConfigModel):
     A memoryless greedy team that enters a loop stays in it (``close-2b4a-14``: 241 of 243 greedy failures are
     state cycles, docs/LEARNING.md)."""
 
+    frame_stack: int = Field(1, ge=1)
+    """k: frame stacking on the codes, the memory's simpler alternative (issue 24): with k > 1 each agent's token
+    is f_t + g W [f_{t-1}, ..., f_{t-k+1}], its codes of the k - 1 previous steps (zeros before its episode's
+    start) through one linear layer and a gate that starts at zero (``learner.networks.memory.CodeStack``); the
+    previous codes ride in the recurrent state's columns, so the rollout stores them per row and the learner
+    reads them back (the behaviour policy's codes, as the GRU's stored state). 1 = off; not with ``recurrent``."""
+
     last_action: bool = False
     """Add a learned embedding of each agent's own previous action (none at an episode's first step) to its code
     (EPyMARL's ``obs_last_action``), zero-initialised so that an untrained one leaves the decisions as they were.
@@ -154,6 +161,8 @@ class ModelConfig(ConfigModel):
             self.embed_dim % self.num_heads == 0,
             f"embed_dim ({self.embed_dim}) must be divisible by num_heads ({self.num_heads})",
         )
+        require(not (self.recurrent and self.frame_stack > 1),
+                f"model.frame_stack ({self.frame_stack}) and model.recurrent are two memories: choose one")
         return self
 
     @property

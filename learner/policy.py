@@ -26,7 +26,7 @@ from learner.networks.action_mask import wall_moves_allowed
 from learner.networks.actor import SequentialActor
 from learner.networks.critic import GroupCritic, expected_q, taken_q
 from learner.networks.group_encoder import GroupEncoder
-from learner.networks.memory import LastActionInput, RecurrentMemory
+from learner.networks.memory import CodeStack, LastActionInput, RecurrentMemory
 from learner.networks.mixer import GroupMixer, group_states
 from learner.networks.obs_encoder import ObsEncoder
 from learner.networks.scoring import AffectScorer, RelatedScorer
@@ -72,7 +72,8 @@ class Policy(nn.Module):
             self.affect = AffectScorer(cfg)
             self.related = RelatedScorer(cfg)
             # Last, so that a model without it draws every other weight as before.
-            self.recurrent = RecurrentMemory(cfg) if cfg.recurrent else None
+            self.recurrent: RecurrentMemory | CodeStack | None = (
+                RecurrentMemory(cfg) if cfg.recurrent else CodeStack(cfg) if cfg.frame_stack > 1 else None)
             self.agent_embed = nn.Embedding(cfg.agent_ids, cfg.embed_dim) if cfg.agent_ids else None
             if self.agent_embed is not None:
                 nn.init.zeros_(self.agent_embed.weight)  # start as the id-free policy (the gradient is not zero)
@@ -138,7 +139,7 @@ class Policy(nn.Module):
 
     @property
     def memory_size(self) -> int:
-        """Dg: the memory's part of the recurrent state (its first columns; 0 without ``model.recurrent``)."""
+        """Dg: the memory's part of the recurrent state (its first columns; 0 without ``model.recurrent`` or ``model.frame_stack``)."""
         return 0 if self.recurrent is None else self.recurrent.hidden_size
 
     @property

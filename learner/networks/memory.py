@@ -1,4 +1,5 @@
-"""The recurrent memory of ``ModelConfig.recurrent``: a GRU over an agent's codes whose output joins its token.
+"""The memories of an agent's token: ``ModelConfig.recurrent`` (a GRU over the agent's codes whose output joins
+its token), ``ModelConfig.frame_stack`` (its previous codes, stacked) and ``ModelConfig.last_action``.
 
 token_t = f_t + g * h_t, h_t = GRU(f_t, h_{t-1}), with a per-dimension gate g that starts at zero: an untrained
 GRU's output (tanh-bounded, of the size of the LayerNorm'd codes) would otherwise perturb every token from the
@@ -32,6 +33,30 @@ class RecurrentMemory(nn.Module):
     def forward(self, codes: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         new_state = self.gru(codes, state.to(codes.dtype))
         return codes + self.gate.to(codes.dtype) * new_state, new_state
+
+
+class CodeStack(nn.Module):
+    """Frame stacking on the codes (``ModelConfig.frame_stack`` k): codes f_t [B, d] and the state
+    [B, (k - 1) d] = [f_{t-1}, ..., f_{t-k+1}] -> tokens f_t + g * W [state] [B, d] and the next state
+    [f_t, ..., f_{t-k+2}]. Gated from zero as the GRU memory, so that the policy starts as the memoryless one."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        if config.frame_stack < 2:
+            raise ValueError(f"CodeStack needs model.frame_stack >= 2, got {config.frame_stack}")
+        d = config.embed_dim
+        self.proj = nn.Linear((config.frame_stack - 1) * d, d)
+        self.gate = nn.Parameter(torch.zeros(d))
+
+    @property
+    def hidden_size(self) -> int:
+        return self.proj.in_features
+
+    def forward(self, codes: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        state = state.to(codes.dtype)
+        tokens = codes + self.gate.to(codes.dtype) * self.proj(state)
+        d = codes.shape[-1]
+        return tokens, torch.cat([codes, state[:, : self.hidden_size - d]], dim=-1)  # the oldest code drops out
 
 
 class LastActionInput(nn.Module):

@@ -1,7 +1,8 @@
 """What the group encoder's tokens add to the codes: ``model.recurrent`` (a GRU over each agent's codes, its state
 carried in the policy's hidden array by the caller and stored per row in the batch, from which the learner's passes
 recompute what the actor did), ``model.last_action`` (an embedding of each agent's previous action, whose one-hot
-rides in the same array) and ``model.agent_ids`` (an embedding of each agent's index)."""
+rides in the same array), ``model.frame_stack`` (the previous codes, stacked in the same array) and
+``model.agent_ids`` (an embedding of each agent's index)."""
 
 from __future__ import annotations
 
@@ -72,13 +73,42 @@ def test_the_option_adds_a_gru_and_draws_every_other_weight_as_before() -> None:
     assert all(torch.equal(both[key], value) for key, value in theirs.items())
 
 
+def test_frame_stacking_adds_a_gated_projection_of_the_previous_codes_and_no_other_weight() -> None:
+    plain = Policy(MODEL.replace(recurrent=False), GROUPING, seed=4)
+    stacked = Policy(MODEL.replace(recurrent=False, frame_stack=3), GROUPING, seed=4)
+    theirs = stacked.state_dict()
+    assert {k for k in theirs if k not in plain.state_dict()} == {"recurrent.proj.weight", "recurrent.proj.bias",
+                                                                     "recurrent.gate"}
+    assert all(torch.equal(theirs[key], value) for key, value in plain.state_dict().items())
+    assert stacked.memory_size == 2 * MODEL.embed_dim
+    with pytest.raises(ConfigError, match="two memories"):
+        MODEL.replace(frame_stack=2)  # MODEL has the GRU memory
+
+
+def test_the_stacked_codes_shift_along_the_steps_and_change_the_decision() -> None:
+    policy = _opened(Policy(MODEL.replace(recurrent=False, frame_stack=3), GROUPING, seed=1))
+    d = MODEL.embed_dim
+    grid, box_mask, agent_pos = _observations(3, 4)
+    first = policy.act(grid, box_mask, agent_pos, greedy=True)
+    state = policy.split_hidden(first.hidden)[1]  # [E, N, 2d]: f_t, then f_{t-1} (none yet)
+    assert np.abs(state[..., :d]).max() > 0 and not state[..., d:].any()
+    other_grid = _observations(3, 4, seed=5)[0]
+    second = policy.act(other_grid, box_mask, agent_pos, first.hidden, greedy=True)
+    later = policy.split_hidden(second.hidden)[1]
+    np.testing.assert_allclose(later[..., d:], state[..., :d], rtol=1e-6)  # the previous step's code moved back
+    assert not np.allclose(later[..., :d], state[..., :d])
+    again = policy.act(grid, box_mask, agent_pos, first.hidden, greedy=True)  # the first step again, with a past
+    assert not np.allclose(again.values, first.values)
+
+
 def test_an_untrained_memory_or_id_embedding_leaves_the_decisions_as_they_were() -> None:
     grid, box_mask, agent_pos = _observations(3, 4)
     plain = Policy(MODEL.replace(recurrent=False), GROUPING, seed=1)
     plain_first = plain.act(grid, box_mask, agent_pos, greedy=True)
     plain_again = plain.act(grid, box_mask, agent_pos, plain_first.hidden, greedy=True)  # sigma moved on: the order
     for model in (MODEL, MODEL.replace(recurrent=False, agent_ids=4), MODEL.replace(agent_ids=4),
-                  MODEL.replace(recurrent=False, last_action=True), MODEL.replace(last_action=True, agent_ids=4)):
+                  MODEL.replace(recurrent=False, last_action=True), MODEL.replace(last_action=True, agent_ids=4),
+                  MODEL.replace(recurrent=False, frame_stack=3)):
         policy = Policy(model, GROUPING, seed=1)
         first = policy.act(grid, box_mask, agent_pos, greedy=True)
         again = policy.act(grid, box_mask, agent_pos, first.hidden, greedy=True)
@@ -143,16 +173,18 @@ def test_the_previous_action_rides_in_the_hidden_array_and_changes_the_decision(
         both.tokens(torch.zeros(2, MODEL.embed_dim), torch.zeros(2, MODEL.embed_dim))
 
 
-@pytest.mark.parametrize(("agent_ids", "last_action"), [(0, False), (4, False), (0, True)])
-def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state(agent_ids: int, last_action: bool) -> None:
-    model = MODEL.replace(agent_ids=agent_ids, last_action=last_action)
+@pytest.mark.parametrize(("agent_ids", "last_action", "stack"), [(0, False, 1), (4, False, 1), (0, True, 1),
+                                                                 (0, False, 3)])
+def test_the_learner_recomputes_the_behaviour_log_probs_from_the_stored_state(agent_ids: int, last_action: bool,
+                                                                             stack: int) -> None:
+    model = MODEL.replace(agent_ids=agent_ids, last_action=last_action, recurrent=stack == 1, frame_stack=stack)
     policy = Policy(model, GROUPING, seed=0)
     learner = Learner(_opened(Policy(model, GROUPING, seed=0)), LearnerConfig(epochs=1, minibatches=1), LossConfig(),
                       seed=3)
     policy.load_state_dict(learner.policy.state_dict())
     batch = _second_batch(model, GROUPING, learner.weights())
     n_envs, n_agents, width = batch.n_envs, batch.n_agents, policy.recurrent_size
-    assert width == MODEL.embed_dim + (NUM_ACTIONS if last_action else 0)
+    assert width == MODEL.embed_dim * max(1, stack - 1) + (NUM_ACTIONS if last_action else 0)
     assert batch.recurrent.shape == (batch.steps + 1, n_envs, n_agents, width)
     assert batch.final.count > 0 and batch.final.recurrent.shape == (batch.final.count, n_agents, width)
     assert np.abs(batch.final.recurrent).max() > 0
