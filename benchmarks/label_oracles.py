@@ -36,7 +36,7 @@ from actors.eval_seed import EVAL_SEED  # noqa: E402
 from actors.evaluation import coupled_pairs, play_episodes  # noqa: E402
 from actors.group_report import DEFAULT_PRECISION_HORIZON, group_rates, pair_index, pair_position  # noqa: E402
 from actors.probe import ProbeConfig, ProbeWorker  # noqa: E402
-from actors.reach_labels import reach_labels  # noqa: E402
+from actors.reach_labels import push_sides, reach_steps, walking_distances  # noqa: E402
 from env_server.core import BoxPushCore  # noqa: E402
 from env_server.scenarios import build_layout, get_scenario  # noqa: E402
 from learner.grouping import neighbour_pairs  # noqa: E402
@@ -64,6 +64,7 @@ def main() -> None:
                         obs_boxes=policy.model_config.obs_boxes, far_boxes=policy.model_config.far_boxes)
     n_pairs = len(pair_index(layout.n_agents))
     rules = ["distance", *(f"reach_h{h}" for h in args.horizons)]
+    longest = max(args.horizons)
     seen: dict[str, list[np.ndarray]] = {"coupled": [], "live": [], **{rule: [] for rule in rules}}
 
     def record(out: PolicyOutput, live: np.ndarray) -> None:
@@ -75,10 +76,12 @@ def main() -> None:
             pairs = neighbour_pairs(np.asarray(state.agent_pos)[None], v)  # [P, 2] local ids (one copy)
             rows = pair_position(pairs, layout.n_agents)
             marks["distance"][e, rows] = True
+            # One search at the largest horizon: distances up to it are exact, so m <= h for every smaller h.
+            dist = walking_distances(layout.walls, state.box_pos, state.delivered, state.agent_pos, longest)
+            sides = push_sides(layout.walls, core.potential, state.box_pos, state.delivered)
+            m = reach_steps(dist, state.agent_pos, sides, pairs, longest)  # [P]
             for h in args.horizons:
-                reach = reach_labels(layout.walls, core.potential, state.agent_pos, state.box_pos, state.delivered,
-                                     pairs, h, truth.config.gamma_label)
-                marks[f"reach_h{h}"][e, rows[reach > 0]] = True
+                marks[f"reach_h{h}"][e, rows[m <= h]] = True
         for rule in rules:
             seen[rule].append(marks[rule])
 

@@ -49,8 +49,8 @@ class LearnerConfig(ConfigModel):
     """Adam learning rate of actor, critic, mixer and encoders (at the first update; see lr_decay_updates)."""
     lr_decay_updates: int = Field(0, ge=0)
     """Updates over which the learning rate falls linearly from ``lr`` to ``lr * lr_final_fraction`` and then
-    stays (0: constant), from update ``lr_decay_start`` of its clock on. Meant for the late instability of docs/LEARNING.md: a policy that is already good
-    takes ever smaller steps (MAPPO's ``use_linear_lr_decay``, over updates instead of the run's length,
+    stays (0: constant), from update ``lr_decay_start`` of its clock on. Meant for the late instability of
+    docs/LEARNING.md: a policy that is already good takes ever smaller steps (MAPPO's ``use_linear_lr_decay``, over updates instead of the run's length,
     which a wall-clock budget does not know in advance)."""
     lr_final_fraction: float = Field(0.1, gt=0, le=1)
     """Fraction of ``lr`` reached after ``lr_decay_updates`` updates."""

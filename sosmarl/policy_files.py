@@ -48,6 +48,7 @@ def _checkpoint_policy(path: Path) -> SosPolicy:
     from learner.checkpoint import CheckpointError, load_checkpoint
     from learner.config import ConfigError
     from learner.policy import Policy as SosPolicy
+    from learner.trainer import ACTING_TAU_KEY
 
     config_path = path.resolve().parent.parent / "config.yaml"
     if not config_path.is_file():
@@ -58,7 +59,7 @@ def _checkpoint_policy(path: Path) -> SosPolicy:
         learner = load_checkpoint(path)["learner"]
         policy = SosPolicy(config.model, config.grouping, seed=config.seed)
         policy.load_state_dict(learner["policy"])
-        policy.acting_tau = learner.get("acting_tau")  # learner.tau_from_heldout's threshold; None: grouping.tau
+        policy.acting_tau = learner.get(ACTING_TAU_KEY)  # learner.tau_from_heldout's threshold; None: grouping.tau
         if config.algorithm.value in ("qmix", "vdn"):  # acts on its Q-values (greedy play ignores epsilon)
             policy.q_epsilon = 0.0
     except (CheckpointError, ConfigError) as err:
